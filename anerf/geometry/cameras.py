@@ -106,7 +106,9 @@ class Intrinsics:
         This is Blender's ``camera_angle_x`` rule: ``fx = (W / 2) / tan(fov_x / 2)``,
         ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``.
         """
-        fov_x_t = torch.as_tensor(fov_x, dtype=dtype or torch.get_default_dtype(), device=device).reshape(-1)
+        if dtype is None:
+            dtype = fov_x.dtype if isinstance(fov_x, torch.Tensor) else torch.get_default_dtype()
+        fov_x_t = torch.as_tensor(fov_x, dtype=dtype, device=device).reshape(-1)
         fx = focal_from_fov(fov_x_t, width)
         fy = fx if fov_y is None else focal_from_fov(
             torch.as_tensor(fov_y, dtype=fx.dtype, device=fx.device).reshape(-1), height)

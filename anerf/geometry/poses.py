@@ -789,7 +789,7 @@ def llff_spiral_path(c2w: torch.Tensor, bounds: torch.Tensor, n_frames: int | No
 
     up = -_normalize(c2w[:, :3, 1].sum(0))
     theta = _TWO_PI * n_rots * torch.arange(n_frames, dtype=c2w.dtype, device=c2w.device) / max(n_frames, 1)
-    local = torch.stack([torch.cos(theta) * rads[0], -torch.sin(theta) * rads[1],
+    local = torch.stack([torch.cos(theta) * rads[0], torch.sin(theta) * rads[1],
                          torch.sin(theta * zrate) * rads[2]], -1)
     centres = local @ avg[:3, :3].T + avg[:3, 3]
     focus = avg[:3, 3] + focal * avg[:3, 2]

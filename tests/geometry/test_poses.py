@@ -309,12 +309,12 @@ def _forward_facing_gl(seed: int, n: int = 20) -> np.ndarray:
     for i in range(n):
         axis = rng.normal(size=3)
         angle = rng.uniform(0.0, 0.15)
-        poses[i, :3, :3] = opengl_rot(axis, angle)
+        poses[i, :3, :3] = _np_rot(axis, angle)
         poses[i, :3, 3] = rng.normal(size=3) * np.array([0.6, 0.4, 0.1])
     return poses
 
 
-def opengl_rot(axis, angle):
+def _np_rot(axis, angle):
     k = _np_normalize(axis)
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
@@ -341,7 +341,7 @@ def test_llff_spiral_matches_opengl_reference(path_zflat):
 def test_llff_spiral_is_rigidly_equivariant_and_float32():
     cv = opengl_to_opencv(torch.from_numpy(_forward_facing_gl(2)))  # not recentred
     bds = torch.tensor([[2.0, 8.0]]).double().expand(cv.shape[0], 2)
-    rot = torch.from_numpy(opengl_rot(np.array([0.3, -1.0, 0.5]), 1.1))
+    rot = torch.from_numpy(_np_rot(np.array([0.3, -1.0, 0.5]), 1.1))
     world = torch.eye(4, dtype=torch.float64)
     world[:3, :3], world[:3, 3] = rot, torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
     a = llff_spiral_path(cv, bds, n_frames=30, n_rots=1.5)

@@ -1,10 +1,20 @@
 """Camera geometry: pinhole cameras, conventions, look-at, pose samplers, rays, bounds.
 
 Depends on torch and kornia only; never imports :mod:`anerf.data` or :mod:`anerf.models`.
-Conventions (tested in tests/geometry): OpenCV camera axes (x right, y down, z forward),
-camera-to-world poses ``(B, 4, 4)``, pixel centres at integer coordinates.
+
+Conventions (each tested in ``tests/geometry``):
+
+* camera axes are OpenCV's: x right, y down, z forward; Blender/LLFF/pyrender (OpenGL: y up,
+  z back) are converted at the edges with :func:`opengl_to_opencv` / :func:`opencv_to_opengl`;
+* poses are camera-to-world ``(B, 4, 4)``;
+* pixel ``(i, j)`` has its centre at ``(u, v) = (i, j)``; a centred principal point is
+  ``((W - 1) / 2, (H - 1) / 2)``; resizing by ``s`` maps ``c -> s (c + 0.5) - 0.5``;
+* world: right-handed, z up for object collections; azimuth from +x towards +y, elevation
+  above the xy plane;
+* rays have unit directions; ``z_scale`` converts distance along a ray to camera z-depth.
 """
 
+from anerf.geometry.bounds import intersect_aabb, intersect_sphere, rays_with_aabb_bounds, rays_with_sphere_bounds
 from anerf.geometry.cameras import Cameras, Intrinsics, focal_from_fov, fov_from_focal
 from anerf.geometry.conventions import (
     camera_to_world,
@@ -19,10 +29,57 @@ from anerf.geometry.conventions import (
     world_to_camera,
 )
 from anerf.geometry.look_at import look_at
+from anerf.geometry.poses import (
+    GaussianSampler,
+    GRAFPriorSampler,
+    HemisphereSampler,
+    PoseSampler,
+    RangeSampler,
+    SphereSampler,
+    available_pose_samplers,
+    average_pose,
+    llff_spiral_path,
+    make_pose_sampler,
+    orbit_poses,
+    pose_angles,
+    poses_looking_at,
+    register_pose_sampler,
+    sample_gaussian,
+    sample_graf_prior,
+    sample_hemisphere,
+    sample_radius,
+    sample_ranges,
+    sample_sphere,
+    spherical_to_cartesian,
+    spiral_poses,
+)
+from anerf.geometry.rays import (
+    RayBundle,
+    ndc_rays,
+    patch_grid_to_pixels,
+    pixel_grid,
+    random_pixels,
+    rays_from_cameras,
+    rays_from_intrinsics,
+    sample_image_patches,
+    sample_image_pixels,
+    sample_patch_grid,
+)
 
 __all__ = [
+    # cameras
     "Cameras", "Intrinsics", "focal_from_fov", "fov_from_focal",
+    # conventions
     "camera_to_world", "check_poses", "invert_pose", "opencv_to_opengl", "opengl_to_opencv", "pose_error",
-    "pose_from_rotation_translation", "pose_to_se3", "se3_to_pose", "world_to_camera",
-    "look_at",
+    "pose_from_rotation_translation", "pose_to_se3", "se3_to_pose", "world_to_camera", "look_at",
+    # poses
+    "PoseSampler", "SphereSampler", "HemisphereSampler", "RangeSampler", "GaussianSampler", "GRAFPriorSampler",
+    "available_pose_samplers", "make_pose_sampler", "register_pose_sampler", "average_pose", "llff_spiral_path",
+    "orbit_poses", "spiral_poses", "pose_angles", "poses_looking_at", "sample_gaussian", "sample_graf_prior",
+    "sample_hemisphere", "sample_radius", "sample_ranges", "sample_sphere", "spherical_to_cartesian",
+    # rays
+    "RayBundle", "ndc_rays", "patch_grid_to_pixels", "pixel_grid", "random_pixels", "rays_from_cameras",
+    "rays_from_intrinsics", "sample_image_patches", "sample_image_pixels", "sample_patch_grid",
+    # bounds
+    "intersect_aabb", "intersect_sphere", "rays_with_aabb_bounds", "rays_with_sphere_bounds",
 ]

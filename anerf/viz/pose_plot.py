@@ -17,8 +17,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from anerf.geometry.cameras import Cameras  # noqa: E402
+from anerf.geometry.poses import pose_angles  # noqa: E402
 
-__all__ = ["frustum_corners", "look_at_error", "camera_angles", "plot_poses"]
+__all__ = ["frustum_corners", "look_at_error", "plot_poses"]
 
 # (horizontal axis, vertical axis, label) of the three orthographic views (z up world)
 _VIEWS = ((0, 1, "top (x, y)"), (0, 2, "front (x, z)"), (1, 2, "side (y, z)"))
@@ -51,15 +52,6 @@ def look_at_error(cameras: Cameras, center: torch.Tensor | tuple[float, float, f
     along = (rel * axis).sum(-1)
     perp = (rel - along[:, None] * axis).norm(dim=-1)
     return torch.where(along > 0, perp, rel.norm(dim=-1))
-
-
-def camera_angles(cameras: Cameras, center=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Azimuth (deg, from +x towards +y), elevation (deg above the xy plane) and radius of centres."""
-    rel = (cameras.centers - torch.as_tensor(center, dtype=cameras.c2w.dtype)).double().numpy()
-    radius = np.linalg.norm(rel, axis=-1)
-    azimuth = np.degrees(np.arctan2(rel[:, 1], rel[:, 0]))
-    elevation = np.degrees(np.arcsin(np.clip(rel[:, 2] / np.maximum(radius, 1e-12), -1, 1)))
-    return azimuth, elevation, radius
 
 
 def _bbox_edges(lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -99,7 +91,8 @@ def plot_poses(
         median and max.
     """
     cameras = cameras.to(torch.float64)
-    azimuth, elevation, radius = camera_angles(cameras, center)
+    azimuth, elevation, radius = (a.numpy() for a in pose_angles(cameras.c2w, target=center))
+    azimuth, elevation = np.degrees(azimuth), np.degrees(elevation)
     err = look_at_error(cameras, center).numpy()
     depth = frustum_depth or 0.15 * float(np.median(radius)) if len(cameras) else 1.0
     stride = max(1, len(cameras) // max_cameras)
@@ -136,9 +129,14 @@ def plot_poses(
     axes[1, 0].set_xlim(-180, 180)
     axes[1, 1].hist(elevation, bins=36, range=(-90, 90), color="tab:green", alpha=0.8, density=True,
                     label="cameras")
-    # reference: the density of elevation for points uniform in area on the sphere is cos(e) / 2
-    e = np.linspace(-90, 90, 181)
-    axes[1, 1].plot(e, np.cos(np.radians(e)) / 2 * np.pi / 180, "k--", lw=1, label="uniform on sphere")
+    # reference: elevation density of cameras uniform in area over the band they cover,
+    # cos(e) / (sin(e_max) - sin(e_min)) per radian
+    if len(elevation):
+        lo, hi = np.radians(elevation.min()), np.radians(elevation.max())
+        e = np.linspace(lo, hi, 181)
+        band = max(np.sin(hi) - np.sin(lo), 1e-9)
+        axes[1, 1].plot(np.degrees(e), np.cos(e) / band * np.pi / 180, "k--", lw=1,
+                        label="uniform in area over that band")
     axes[1, 1].set_title("elevation (deg above the xy plane)")
     axes[1, 1].legend(fontsize=8)
     axes[1, 1].set_xlim(-90, 90)

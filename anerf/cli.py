@@ -9,13 +9,19 @@ import sys
 # command name -> (module under anerf.commands, one-line help)
 COMMANDS = {
     "demo": ("demo", "run the main demo job (currently: sample camera poses and draw the sanity pictures)"),
+    "prepare": ("prepare", "render meshes or procedural chairs into nerfstudio / Blender datasets"),
+    "view-poses": ("view_poses", "draw the cameras of a dataset or a pose sampler (frustums, coverage)"),
+    "check-multiview": ("check_multiview", "check a prepared dataset's depth and cameras for multiview consistency"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The CLI parser; with ``only``, just that command's module is imported (fast start-up)."""
     parser = argparse.ArgumentParser(prog="anerf", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, help_text) in COMMANDS.items():
+        if only is not None and name != only:
+            continue
         mod = importlib.import_module(f"anerf.commands.{module}")
         p = sub.add_parser(name, help=help_text, description=mod.__doc__,
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -25,7 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    only = argv[0] if argv and argv[0] in COMMANDS else None
+    args = build_parser(only).parse_args(argv)
     return int(args._run(args) or 0)
 
 

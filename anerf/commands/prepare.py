@@ -1,0 +1,82 @@
+"""Turn meshes (files, folders, or procedural chairs) into nerfstudio / Blender datasets.
+
+Examples::
+
+    anerf prepare --meshes chair.obj --out data/chair --views 100 --res 128 --sampler hemisphere
+    anerf prepare --procedural 200 --out data/chairs --views 40 --res 64 --sampler chairs3d --workers 2
+
+Angles on the command line are in degrees. A killed run continues where it stopped when run
+again with the same options. Exits 1 when any mesh failed (listed at the end), unless
+``--allow-failures``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from anerf.commands.sampler_args import add_sampler_arguments, sampler_options_from_args
+
+
+def _split(text: str) -> tuple[float, float, float]:
+    parts = tuple(float(x) for x in text.split(","))
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected three fractions 'train,val,test', got {text!r}")
+    return parts  # type: ignore[return-value]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--meshes", type=Path, help="a mesh file (or .zip) or a folder searched recursively")
+    src.add_argument("--procedural", type=int, metavar="N", help="N procedural chairs (seeds first..first+N-1)")
+    parser.add_argument("--first-seed", type=int, default=0, help="first procedural chair seed")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--views", type=int, default=100, help="views per object")
+    parser.add_argument("--res", type=int, default=64, help="image size (square)")
+    add_sampler_arguments(parser)
+    parser.add_argument("--fov", type=float, default=None, help="horizontal field of view (deg); default fits "
+                        "the unit sphere at the nearest camera")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--split", type=_split, default=(0.8, 0.1, 0.1), help="train,val,test fractions")
+    parser.add_argument("--normalise", choices=["sphere", "cube"], default="sphere")
+    parser.add_argument("--up-axis", choices=["z", "y"], default="z", help="'y' rotates y-up meshes to z-up")
+    parser.add_argument("--background", choices=["transparent", "white", "black"], default="transparent")
+    parser.add_argument("--depth-format", choices=["npy", "png16"], default="npy")
+    parser.add_argument("--depth-mode", choices=["raster_centred", "raycast", "raster"], default="raster_centred")
+    parser.add_argument("--lighting", choices=["fixed", "camera", "flat"], default="fixed")
+    parser.add_argument("--random-lighting", action="store_true", help="a random light setup per object")
+    parser.add_argument("--workers", type=int, default=1, help="processes rendering objects in parallel")
+    parser.add_argument("--allow-failures", action="store_true", help="exit 0 even when some meshes failed")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    import anerf.data.parsers.chairs3d  # noqa: F401 - registers the 'chairs3d' pose sampler
+    from anerf.data.prepare import PrepareOptions, find_mesh_sources, prepare_collection, procedural_sources
+
+    options = PrepareOptions(
+        views=args.views, resolution=args.res, sampler=args.sampler, sampler_options=sampler_options_from_args(args),
+        fov_deg=args.fov, seed=args.seed, split=args.split, normalise=args.normalise, up_axis=args.up_axis,
+        background=args.background, depth_format=args.depth_format, depth_mode=args.depth_mode,
+        lighting=args.lighting, random_lighting=args.random_lighting,
+    )
+    try:
+        options.validate()
+        if args.procedural is not None:
+            sources, single = procedural_sources(args.procedural, args.first_seed), False
+        else:
+            sources = find_mesh_sources(args.meshes)
+            single = args.meshes.is_file()
+        index = prepare_collection(sources, args.out, options, workers=args.workers, single_object_layout=single,
+                                   show_progress=not args.quiet)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    ok = len(index["objects"])
+    print(f"prepared {ok} object(s) in {index['seconds']:.1f} s ({index['views_rendered']} views rendered) -> {args.out}")
+    for f in index["failed"]:
+        print(f"FAILED {f['id']}: {f.get('error')}", file=sys.stderr)
+    if index["failed"] and not args.allow_failures:
+        return 1
+    return 0

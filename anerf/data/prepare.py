@@ -1,0 +1,481 @@
+"""Meshes to training views: a nerfstudio / Blender compatible dataset per object.
+
+For each object (a mesh file, or a procedural chair from a seed) this samples camera poses,
+renders RGBA, metric z-depth and masks with :class:`~anerf.data.render.MeshRenderer`, splits
+the views into train / val / test and writes::
+
+    OBJECT/
+      transforms_train.json  transforms_val.json  transforms_test.json
+      train/r_000.png   train/r_000_depth.npy (or .png)   train/r_000_mask.png   ...
+      manifest.json     # written last: the object is complete
+
+``transforms_*.json`` hold ``camera_angle_x`` and nerfstudio's ``fl_x fl_y cx cy w h``
+(nerfstudio puts pixel centres at +0.5, so ``cx = cx_ours + 0.5``), and per frame
+``file_path``, ``transform_matrix`` (camera-to-world in OpenGL axes, as Blender and nerfstudio
+expect), ``depth_file_path`` and ``mask_path``. Depth is metric z-depth with 0 for background,
+exact at pixel centres (the renderer's ``raster_centred`` or ``raycast`` mode), as float32
+``.npy`` or as a 16-bit PNG in ``1 / depth_png_scale`` units recorded as
+``depth_unit_scale_factor`` (nerfstudio's name: multiply the PNG value to get depth).
+
+A collection (a folder of meshes, or N procedural chairs) gets one folder per object and an
+``index.json``. Every file is written atomically and views already on disk are not rendered
+again, so a killed run resumes where it stopped; ``prepare.json`` records the options and a
+resumed run with different options is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import time
+import traceback
+import zlib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+import torch
+
+from anerf import __version__
+from anerf.geometry import Cameras, Intrinsics, make_pose_sampler, opencv_to_opengl, pose_angles
+from anerf.io import atomic_save_image, atomic_save_npy, atomic_write_json
+
+__all__ = [
+    "PrepareOptions",
+    "MeshSource",
+    "find_mesh_sources",
+    "procedural_sources",
+    "prepare_object",
+    "prepare_collection",
+    "auto_fov",
+    "TOOL_VERSION",
+    "MESH_EXTENSIONS",
+]
+
+TOOL_VERSION = f"anerf-prepare {__version__} (format 1)"
+MESH_EXTENSIONS = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf", ".zip")
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class PrepareOptions:
+    """Everything that determines the written dataset (saved in ``prepare.json``).
+
+    Attributes:
+        views: views rendered per object (split into train / val / test).
+        resolution: square image size in pixels.
+        sampler: pose sampler name (:func:`anerf.geometry.make_pose_sampler`).
+        sampler_options: its options (radius, ranges; angles in radians).
+        fov_deg: horizontal field of view; ``None`` fits the unit sphere at the nearest radius.
+        seed: camera and split seed (each object also mixes in a hash of its id).
+        split: fractions for train, val, test.
+        normalise: ``"sphere"`` (bounding radius 1) or ``"cube"`` (into ``[-1, 1]^3``).
+        up_axis: ``"z"`` keeps the mesh file's axes; ``"y"`` rotates y-up meshes to z-up.
+        background: ``"transparent"`` (RGBA PNG, straight alpha) or ``"white"`` / ``"black"`` (RGB).
+        depth_format: ``"npy"`` (float32) or ``"png16"``.
+        depth_png_scale: PNG units per world unit for ``png16`` (1000: millimetres).
+        depth_mode: renderer depth mode (``"raster_centred"`` exact at pixel centres, ``"raycast"``).
+        lighting: renderer lighting (``"fixed"``, ``"camera"``, ``"flat"``).
+        random_lighting: draw a random light setup per object (recorded in the manifest).
+        chunk: views rendered per renderer call.
+    """
+
+    views: int = 100
+    resolution: int = 64
+    sampler: str = "sphere"
+    sampler_options: dict = field(default_factory=lambda: {"radius": 2.5})
+    fov_deg: float | None = None
+    seed: int = 0
+    split: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    normalise: str = "sphere"
+    up_axis: str = "z"
+    background: str = "transparent"
+    depth_format: str = "npy"
+    depth_png_scale: float = 1000.0
+    depth_mode: str = "raster_centred"
+    lighting: str = "fixed"
+    random_lighting: bool = False
+    chunk: int = 16
+
+    def validate(self) -> None:
+        if self.views < 1:
+            raise ValueError(f"views must be >= 1, got {self.views}")
+        if self.resolution < 1:
+            raise ValueError(f"resolution must be >= 1, got {self.resolution}")
+        if len(self.split) != 3 or any(f < 0 for f in self.split) or not math.isclose(sum(self.split), 1.0,
+                                                                                       abs_tol=1e-6):
+            raise ValueError(f"split must be three non-negative fractions summing to 1, got {self.split}")
+        if self.normalise not in ("sphere", "cube"):
+            raise ValueError(f"normalise must be 'sphere' or 'cube', got {self.normalise!r}")
+        if self.background not in ("transparent", "white", "black"):
+            raise ValueError(f"background must be transparent, white or black, got {self.background!r}")
+        if self.depth_format not in ("npy", "png16"):
+            raise ValueError(f"depth_format must be 'npy' or 'png16', got {self.depth_format!r}")
+        if self.fov_deg is not None and not 0 < self.fov_deg < 180:
+            raise ValueError(f"fov_deg must be in (0, 180), got {self.fov_deg}")
+        make_pose_sampler(self.sampler, **self.sampler_options)  # raises naming a bad option
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["split"] = list(self.split)
+        return d
+
+
+@dataclass
+class MeshSource:
+    """One object to prepare: a mesh file, or a procedural chair seed."""
+
+    id: str
+    path: Path | None = None
+    chair_seed: int | None = None
+
+    def describe(self) -> dict[str, Any]:
+        if self.path is not None:
+            return {"kind": "file", "path": str(self.path)}
+        return {"kind": "procedural_chair", "seed": self.chair_seed}
+
+
+def _safe_id(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "object"
+
+
+def find_mesh_sources(path: str | Path) -> list[MeshSource]:
+    """Mesh files under ``path`` (a file or a folder, searched recursively), with unique ids.
+
+    A ``.mtl`` or texture next to an OBJ is not a mesh; ids are the relative paths without
+    the extension, made filesystem-safe.
+    """
+    path = Path(path)
+    if path.is_file():
+        return [MeshSource(_safe_id(path.stem), path=path)]
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such mesh file or folder")
+    files = sorted(p for p in path.rglob("*") if p.is_file() and p.suffix.lower() in MESH_EXTENSIONS)
+    if not files:
+        raise FileNotFoundError(f"{path}: no mesh files ({', '.join(MESH_EXTENSIONS)}) found")
+    sources, seen = [], set()
+    for f in files:
+        base = _safe_id(str(f.relative_to(path).with_suffix("")).replace("/", "__"))
+        sid, k = base, 1
+        while sid in seen:  # chair.obj and chair.zip side by side
+            k += 1
+            sid = f"{base}_{f.suffix.lstrip('.').lower()}" if k == 2 else f"{base}_{k}"
+        seen.add(sid)
+        sources.append(MeshSource(sid, path=f))
+    return sources
+
+
+def procedural_sources(n: int, first_seed: int = 0) -> list[MeshSource]:
+    """``n`` procedural chairs with seeds ``first_seed .. first_seed + n - 1``."""
+    return [MeshSource(f"chair_{s:05d}", chair_seed=s) for s in range(first_seed, first_seed + n)]
+
+
+def auto_fov(sampler_options: dict, bounding_radius: float = 1.0, margin: float = 1.05) -> float:
+    """Horizontal field of view (degrees) that fits a sphere of ``bounding_radius`` at the nearest radius."""
+    radius = sampler_options.get("radius", 1.0)
+    r_min = min(radius) if isinstance(radius, (list, tuple)) else float(radius)
+    ratio = bounding_radius * margin / r_min
+    if ratio >= 1.0:
+        raise ValueError(f"cameras at radius {r_min} are inside the object's bounding sphere "
+                         f"({bounding_radius * margin:.3g}); increase the radius")
+    return math.degrees(2.0 * math.asin(ratio))
+
+
+def _object_seed(seed: int, object_id: str) -> int:
+    # stable under adding or removing other objects (unlike the position in a listing)
+    return (seed * 1_000_003 + zlib.crc32(object_id.encode())) % (2**63)
+
+
+def _split_views(n: int, fractions: tuple[float, float, float], generator: torch.Generator) -> dict[str, list[int]]:
+    order = torch.randperm(n, generator=generator).tolist()
+    n_train = int(round(fractions[0] * n))
+    n_val = int(round(fractions[1] * n))
+    if n_train + n_val > n:
+        n_val = n - n_train
+    parts = {"train": order[:n_train], "val": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
+    return {k: sorted(v) for k, v in parts.items()}
+
+
+def _load_source(source: MeshSource, options: PrepareOptions):
+    """``(normalised mesh, normalisation dict, generator params or None, mesh info)``."""
+    from anerf.data.meshes import load_mesh, normalise_mesh, procedural_chair
+
+    if source.path is not None:
+        mesh = load_mesh(source.path, up_axis=options.up_axis)
+        digest = hashlib.sha256(source.path.read_bytes()).hexdigest()
+        params = None
+    else:
+        mesh, chair = procedural_chair(int(source.chair_seed))
+        digest = None
+        params = {"seed": source.chair_seed, "params": chair.to_dict(), "shape": chair.shape_params(),
+                  "appearance": chair.appearance_params()}
+    mesh, norm = normalise_mesh(mesh, mode=options.normalise)
+    info = {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)), "sha256": digest,
+            "watertight": bool(mesh.is_watertight)}
+    return mesh, norm.to_dict(), params, info
+
+
+_RENDERERS: dict[tuple, Any] = {}
+
+
+def _renderer(options: PrepareOptions):
+    """One renderer (GL context) per process and configuration, reused across objects."""
+    from anerf.data.render import MeshRenderer
+
+    key = (options.resolution, options.background, options.depth_mode, options.lighting)
+    if key not in _RENDERERS:
+        _RENDERERS[key] = MeshRenderer(options.resolution, options.resolution, background=options.background,
+                                       depth_mode=options.depth_mode, lighting=options.lighting)
+    return _RENDERERS[key]
+
+
+def _frame_files(split: str, k: int, options: PrepareOptions) -> dict[str, str]:
+    depth_ext = ".npy" if options.depth_format == "npy" else ".png"
+    return {"file_path": f"{split}/r_{k:03d}.png", "depth_file_path": f"{split}/r_{k:03d}_depth{depth_ext}",
+            "mask_path": f"{split}/r_{k:03d}_mask.png"}
+
+
+def _image_array(rgba: np.ndarray, background: str) -> np.ndarray:
+    """uint8 PNG pixels: straight-alpha RGBA for a transparent background, else RGB."""
+    if background != "transparent":
+        return (np.clip(rgba[..., :3], 0, 1) * 255 + 0.5).astype(np.uint8)
+    alpha = rgba[..., 3:4]
+    # the renderer composites over black (premultiplied); PNG alpha is straight
+    rgb = np.where(alpha > 0, rgba[..., :3] / np.maximum(alpha, 1e-8), 0.0)
+    return (np.clip(np.concatenate([rgb, alpha], -1), 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def _write_view(out_dir: Path, files: dict[str, str], rgba: np.ndarray, depth: np.ndarray, mask: np.ndarray,
+                options: PrepareOptions) -> None:
+    if options.depth_format == "npy":
+        atomic_save_npy(out_dir / files["depth_file_path"], depth.astype(np.float32))
+    else:
+        units = np.round(depth.astype(np.float64) * options.depth_png_scale)
+        if units.max() > 65535:
+            raise ValueError(f"depth {depth.max():.3f} overflows a 16-bit PNG at scale {options.depth_png_scale}; "
+                             "lower depth_png_scale or use depth_format='npy'")
+        atomic_save_image(out_dir / files["depth_file_path"], units.astype(np.uint16))
+    atomic_save_image(out_dir / files["mask_path"], (mask.astype(np.uint8) * 255))
+    # the colour image last: a view counts as done when all three files exist
+    atomic_save_image(out_dir / files["file_path"], _image_array(rgba, options.background))
+
+
+def _view_done(out_dir: Path, files: dict[str, str]) -> bool:
+    return all((out_dir / f).is_file() for f in files.values())
+
+
+def prepare_object(
+    source: MeshSource,
+    out_dir: str | Path,
+    options: PrepareOptions,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Render and write one object's dataset; resumes from the views already on disk.
+
+    Args:
+        source: the mesh file or procedural chair.
+        out_dir: the object's folder.
+        options: dataset options.
+        progress: called with the number of views finished since the last call.
+
+    Returns:
+        ``{"id", "status": "ok" | "skipped" | "failed", "views_rendered", "seconds", "error"?}``.
+        Mesh problems (missing, unreadable, empty, degenerate) give ``"failed"`` with an error
+        naming the mesh, not an exception.
+    """
+    from anerf.data.meshes import MeshError
+
+    out_dir = Path(out_dir)
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {"id": source.id, "source": source.describe(), "views_rendered": 0}
+    if (out_dir / "manifest.json").is_file():
+        return {**result, "status": "skipped", "seconds": 0.0}
+    try:
+        mesh, normalisation, params, info = _load_source(source, options)
+    except MeshError as exc:
+        return {**result, "status": "failed", "error": str(exc), "seconds": time.perf_counter() - t0}
+    except Exception as exc:  # noqa: BLE001 - any reader failure names the mesh and the run goes on
+        where = source.path if source.path is not None else f"procedural chair seed {source.chair_seed}"
+        return {**result, "status": "failed", "error": f"{where}: {type(exc).__name__}: {exc}",
+                "seconds": time.perf_counter() - t0}
+
+    gen = torch.Generator().manual_seed(_object_seed(options.seed, source.id))
+    sampler = make_pose_sampler(options.sampler, **options.sampler_options)
+    c2w = sampler.sample(options.views, generator=gen, dtype=torch.float64)
+    splits = _split_views(options.views, options.split, gen)
+    fov = options.fov_deg if options.fov_deg is not None else auto_fov(options.sampler_options)
+    intr = Intrinsics.from_fov(math.radians(fov), options.resolution, options.resolution, dtype=torch.float64)
+    cameras = Cameras(intr, c2w)
+
+    renderer = _renderer(options)
+    renderer.set_mesh(mesh)
+    lights = None
+    if options.random_lighting:
+        lights = renderer.randomize_lighting(torch.Generator().manual_seed(_object_seed(options.seed + 1, source.id)))
+
+    # every view's split-local index and files, then render only those not yet on disk
+    todo = []
+    plan: dict[str, list[tuple[int, dict[str, str]]]] = {s: [] for s in SPLITS}
+    for split in SPLITS:
+        for k, view in enumerate(splits[split]):
+            files = _frame_files(split, k, options)
+            plan[split].append((view, files))
+            if not _view_done(out_dir, files):
+                todo.append((view, files))
+            elif progress:
+                progress(1)
+    for start in range(0, len(todo), options.chunk):
+        batch = todo[start:start + options.chunk]
+        idx = torch.tensor([v for v, _ in batch])
+        out = renderer.render(cameras[idx].to(torch.float32))
+        rgba = out.rgba.float().numpy() if out.rgba.dtype != torch.uint8 else out.rgba.numpy() / 255.0
+        depth, mask = out.depth.numpy(), out.mask.numpy()
+        for j, (_, files) in enumerate(batch):
+            _write_view(out_dir, files, rgba[j], depth[j], mask[j], options)
+        result["views_rendered"] += len(batch)
+        if progress:
+            progress(len(batch))
+
+    azimuth, elevation, radius = pose_angles(c2w)
+    c2w_gl = opencv_to_opengl(c2w)
+    common = {
+        "camera_angle_x": float(intr.fov_x[0]),
+        "camera_angle_y": float(intr.fov_y[0]),
+        "fl_x": float(intr.fx[0]), "fl_y": float(intr.fy[0]),
+        # nerfstudio's principal point has pixel centres at +0.5
+        "cx": float(intr.cx[0]) + 0.5, "cy": float(intr.cy[0]) + 0.5,
+        "w": options.resolution, "h": options.resolution,
+        "camera_model": "PINHOLE",
+        "aabb": [[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]],
+        "scene_scale": 1.0,
+        "object_id": source.id,
+    }
+    if options.depth_format == "png16":
+        common["depth_unit_scale_factor"] = 1.0 / options.depth_png_scale
+    for split in SPLITS:
+        frames = []
+        for view, files in plan[split]:
+            frames.append({
+                **{k: f"./{v}" for k, v in files.items()},
+                "transform_matrix": c2w_gl[view].tolist(),
+                "view_index": view,
+                "azimuth": float(azimuth[view]), "elevation": float(elevation[view]), "radius": float(radius[view]),
+            })
+        atomic_write_json(out_dir / f"transforms_{split}.json", {**common, "frames": frames})
+
+    manifest = {
+        "tool_version": TOOL_VERSION,
+        "object_id": source.id,
+        "source": source.describe(),
+        "mesh": info,
+        "normalisation": normalisation,
+        "generator": params,
+        "seed": options.seed,
+        "object_seed": _object_seed(options.seed, source.id),
+        "sampler": sampler.describe(),
+        "fov_deg": fov,
+        "options": options.to_dict(),
+        "lights": None if lights is None else {k: np.asarray(v).tolist() for k, v in asdict(lights).items()},
+        "views": {s: len(plan[s]) for s in SPLITS},
+        "depth": {"kind": "z-depth", "background": 0.0, "mode": options.depth_mode,
+                  "format": options.depth_format,
+                  "note": "exact at pixel centres" if options.depth_mode in ("raster_centred", "raycast")
+                  else "one MSAA sample, offset from the pixel centre"},
+    }
+    atomic_write_json(out_dir / "manifest.json", manifest)  # last: marks the object complete
+    return {**result, "status": "ok", "seconds": time.perf_counter() - t0}
+
+
+def _check_options(out: Path, options: PrepareOptions, sources: Iterable[MeshSource]) -> None:
+    record = {"tool_version": TOOL_VERSION, "options": options.to_dict(),
+              "sources": [s.describe() | {"id": s.id} for s in sources]}
+    path = out / "prepare.json"
+    if path.is_file():
+        import json
+
+        old = json.loads(path.read_text())
+        if old.get("options") != record["options"]:
+            diff = sorted(k for k in set(old.get("options", {})) | set(record["options"])
+                          if old.get("options", {}).get(k) != record["options"].get(k))
+            raise ValueError(f"{out} was prepared with other options (differ: {', '.join(diff)}); "
+                             "use the same options to resume, or another --out")
+    atomic_write_json(path, record)
+
+
+def _prepare_worker(source: MeshSource, out_dir: str, options: PrepareOptions) -> dict[str, Any]:
+    try:
+        return prepare_object(source, out_dir, options)
+    except Exception as exc:  # noqa: BLE001 - report, the other objects go on
+        return {"id": source.id, "source": source.describe(), "status": "failed",
+                "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+
+
+def prepare_collection(
+    sources: list[MeshSource],
+    out: str | Path,
+    options: PrepareOptions,
+    workers: int = 1,
+    single_object_layout: bool = False,
+    show_progress: bool = True,
+) -> dict[str, Any]:
+    """Prepare every source under ``out``; returns (and writes) the index.
+
+    Args:
+        sources: the objects.
+        out: output folder; each object goes to ``out/<id>`` unless ``single_object_layout``
+            (one source written straight into ``out``).
+        options: dataset options.
+        workers: processes rendering objects in parallel (each has its own GL context).
+        single_object_layout: write a single source directly into ``out`` (no index).
+        show_progress: a tqdm bar over views (one object) or objects (a collection).
+
+    Returns:
+        ``{"objects": [...], "failed": [...], "seconds": ...}`` -- also ``out/index.json`` for
+        collections.
+    """
+    from tqdm import tqdm
+
+    from anerf.data.render import ensure_gl_platform
+
+    options.validate()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if single_object_layout and len(sources) != 1:
+        raise ValueError("single_object_layout needs exactly one source")
+    _check_options(out, options, sources)
+    ensure_gl_platform()  # pick EGL / OSMesa once; worker processes inherit the choice
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    if single_object_layout:
+        with tqdm(total=options.views, desc=sources[0].id, unit="view", disable=not show_progress) as bar:
+            results.append(prepare_object(sources[0], out, options, progress=bar.update))
+    elif workers <= 1:
+        for source in tqdm(sources, desc="objects", unit="obj", disable=not show_progress):
+            results.append(_prepare_worker(source, str(out / source.id), options))
+    else:
+        import multiprocessing as mp
+
+        # spawn: a forked child must not inherit the parent's GL state
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_prepare_worker, s, str(out / s.id), options) for s in sources]
+            for fut in tqdm(as_completed(futures), total=len(futures), desc="objects", unit="obj",
+                            disable=not show_progress):
+                results.append(fut.result())
+        order = {s.id: i for i, s in enumerate(sources)}
+        results.sort(key=lambda r: order[r["id"]])
+
+    failed = [{k: r[k] for k in ("id", "source", "error") if k in r} for r in results if r["status"] == "failed"]
+    index = {
+        "tool_version": TOOL_VERSION,
+        "objects": [{"id": r["id"], "path": "." if single_object_layout else r["id"], "status": "ok",
+                     "source": r["source"]} for r in results if r["status"] in ("ok", "skipped")],
+        "failed": failed,
+        "seconds": time.perf_counter() - t0,
+        "views_rendered": int(sum(r.get("views_rendered", 0) for r in results)),
+    }
+    if not single_object_layout:
+        atomic_write_json(out / "index.json", index)
+    return index

@@ -201,14 +201,16 @@ def _split_views(n: int, fractions: tuple[float, float, float], generator: torch
 
 def _load_source(source: MeshSource, options: PrepareOptions):
     """``(normalised mesh, normalisation dict, generator params or None, mesh info)``."""
-    from anerf.data.meshes import load_mesh, normalise_mesh, procedural_chair
+    from anerf.data.meshes import build_chair_mesh, load_mesh, normalise_mesh, sample_chair_params
 
     if source.path is not None:
         mesh = load_mesh(source.path, up_axis=options.up_axis)
         digest = hashlib.sha256(source.path.read_bytes()).hexdigest()
         params = None
     else:
-        mesh, chair = procedural_chair(int(source.chair_seed))
+        chair = sample_chair_params(int(source.chair_seed))
+        # built in the chair frame (metres), so the recorded normalisation maps that frame
+        mesh = build_chair_mesh(chair, normalise=False)
         digest = None
         params = {"seed": source.chair_seed, "params": chair.to_dict(), "shape": chair.shape_params(),
                   "appearance": chair.appearance_params()}

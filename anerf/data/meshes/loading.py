@@ -79,7 +79,7 @@ def load_mesh(
         transforms are baked in. ``visual`` is a ``TextureVisuals`` when the file has a
         UV-mapped image texture, otherwise ``ColorVisuals`` (the file's vertex / face
         colours, else a uniform :data:`DEFAULT_COLOR` vertex colour). Note: face colours are
-        kept as faces colours; pyrender needs ``smooth=False`` for those.
+        kept as face colours; pyrender needs ``smooth=False`` for those.
         ``metadata["file_path"]`` holds the resolved path.
 
     Raises:
@@ -90,6 +90,8 @@ def load_mesh(
         UserWarning: an OBJ references a material library (``mtllib``) or texture image that
             does not exist; the mesh still loads, with default colours for those parts.
     """
+    if up_axis not in ("z", "y"):
+        raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
     p = Path(path).expanduser()
     name = str(p)
     if not p.is_file():
@@ -98,7 +100,10 @@ def load_mesh(
         raise MeshError(f"{name}: mesh file is empty (0 bytes)")
 
     # Warn ourselves: trimesh only logs missing materials at debug level.
-    missing_assets = _missing_obj_assets(p)
+    try:
+        missing_assets = _missing_obj_assets(p)
+    except (OSError, zipfile.BadZipFile, KeyError):
+        missing_assets = []  # unreadable: trimesh below reports it
     for _, what in missing_assets:
         warnings.warn(f"{name}: {what}; using default colours", UserWarning, stacklevel=2)
 
@@ -128,8 +133,6 @@ def load_mesh(
         mesh.process(validate=False)  # merges duplicate vertices; keeps faces
     if up_axis == "y":
         mesh.apply_transform(Y_UP_TO_Z_UP)
-    elif up_axis != "z":
-        raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
     mesh.metadata["file_path"] = str(p.resolve())
     return mesh
 
@@ -314,7 +317,7 @@ def _flatten(parts: list[trimesh.Trimesh], materials_missing: bool) -> trimesh.T
 # --------------------------------------------------------------------------- normalisation
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class MeshNormalisation:
     """Similarity transform into the canonical frame: ``normalised = (p - center) * scale``.
 
@@ -344,7 +347,7 @@ class MeshNormalisation:
             and self.mode == other.mode
         )
 
-    __hash__ = None  # type: ignore[assignment]  # mutable array field
+    __hash__ = None  # type: ignore[assignment]  # the centre is an array
 
     def apply(self, points):
         """Original -> normalised. ``points``: ``(..., 3)`` numpy array or torch tensor."""

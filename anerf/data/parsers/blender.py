@@ -180,7 +180,14 @@ def parse_blender(
 
     # ---- image size: the file's w/h (per frame may override) or the first image on disk
     first_image = next((p for p, ok in zip(paths, exists) if ok), None)
-    disk_size = read_image_size(first_image) if first_image is not None else None
+    needs_disk_size = any("w" not in f or "h" not in f for f in frames) and ("w" not in meta or "h" not in meta)
+    disk_size: tuple[int, int] | None = None
+    if first_image is not None:
+        try:
+            disk_size = read_image_size(first_image)
+        except DatasetError:
+            if needs_disk_size:  # only fatal when the size must come from this image
+                raise
 
     def get(i: int, key: str) -> tuple[Any, str] | None:
         """A frame's own value of ``key`` or the file-level one, with the field name to blame."""

@@ -43,30 +43,36 @@ def read_image_size(path: str | Path) -> tuple[int, int]:
 
 
 def read_image(path: str | Path, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """Decode an image file to a ``(H, W, C)`` float tensor in ``[0, 1]`` (C = 1, 3 or 4).
+    """Decode an image file to a ``(H, W, C)`` float tensor in ``[0, 1]`` (C = 1, 3 or 4, RGB(A) order).
 
-    8- and 16-bit integer images are divided by their maximum code value; float images are
-    returned as stored.
+    8- and 16-bit integer images are divided by their maximum code value (16-bit PNGs keep
+    their precision); float images are returned as stored.
 
     Raises:
         DatasetError: naming the file when it is absent, not an image, or has an odd layout.
     """
-    import imageio.v3 as iio
+    import cv2
 
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, "image file does not exist")
+    # OpenCV keeps 16-bit depth and alpha (IMREAD_UNCHANGED) and fails cleanly (None) on corrupt
+    # data; imdecode of the raw bytes also copes with non-ASCII paths.
     try:
-        arr = np.asarray(iio.imread(path))
-    except Exception as exc:  # imageio raises plugin-specific types for corrupt files
+        arr = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except (OSError, cv2.error) as exc:
         raise DatasetError(path, f"not a readable image ({type(exc).__name__}: {exc})") from exc
+    if arr is None:
+        raise DatasetError(path, "not a readable image (unknown format or corrupt data)")
     if arr.ndim == 2:
         arr = arr[..., None]
-    if arr.ndim != 3 or arr.shape[-1] not in (1, 2, 3, 4):
-        raise DatasetError(path, f"expected an (H, W, C) image with 1-4 channels, got array shape {arr.shape}")
-    if arr.dtype == np.bool_:
-        arr = arr.astype(np.float32)
-    elif np.issubdtype(arr.dtype, np.integer):
+    if arr.ndim != 3 or arr.shape[-1] not in (1, 3, 4):
+        raise DatasetError(path, f"expected an (H, W, C) image with 1, 3 or 4 channels, got array shape {arr.shape}")
+    if arr.shape[-1] == 3:
+        arr = arr[..., ::-1]  # BGR -> RGB
+    elif arr.shape[-1] == 4:
+        arr = arr[..., [2, 1, 0, 3]]  # BGRA -> RGBA
+    if np.issubdtype(arr.dtype, np.integer):
         arr = arr.astype(np.float32) / float(np.iinfo(arr.dtype).max)
     return torch.from_numpy(np.ascontiguousarray(arr)).to(dtype)
 
@@ -141,6 +147,7 @@ class ParsedScene:
         """
         idx = torch.as_tensor(indices).reshape(-1)
         idx = idx.nonzero().flatten() if idx.dtype == torch.bool else idx.to(torch.long)
+        idx = torch.where(idx < 0, idx + len(self), idx)  # so that i_* remapping sees positive indices
         order = idx.tolist()
         new_pos = {old: new for new, old in enumerate(order)}
 

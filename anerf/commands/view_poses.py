@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +59,7 @@ def closest_point_to_axes(c2w: torch.Tensor) -> torch.Tensor:
 def _load_dataset(path: Path, split: str):
     """``(cameras, title, bbox)`` from any supported dataset path."""
     from anerf.data.parsers import parse_blender, parse_llff
+    from anerf.data.parsers.errors import DatasetWarning
     from anerf.geometry import Cameras
 
     if path.is_dir() and (path / "index.json").is_file():
@@ -73,7 +75,9 @@ def _load_dataset(path: Path, split: str):
         else [path / f"transforms_{split}.json"])
     if not files:
         raise ValueError(f"{path}: no transforms_*.json or poses_bounds.npy found")
-    scenes = [parse_blender(f) for f in files]
+    with warnings.catch_warnings():  # the viewer needs cameras only; missing images do not matter
+        warnings.simplefilter("ignore", DatasetWarning)
+        scenes = [parse_blender(f) for f in files]
     cams = Cameras.cat([s.cameras for s in scenes]) if len(scenes) > 1 else scenes[0].cameras
     meta = json.loads(files[0].read_text())
     bbox = None

@@ -1,0 +1,64 @@
+"""The pose-sampling sanity viewer on real datasets and on every sampler; the demo command."""
+
+from __future__ import annotations
+
+import json
+
+import imageio.v3 as iio
+import pytest
+import torch
+
+from anerf.cli import main
+from anerf.commands.view_poses import closest_point_to_axes
+from anerf.geometry import available_pose_samplers, look_at
+
+
+def _run(capsys, argv) -> dict:
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_closest_point_to_axes_recovers_the_target():
+    g = torch.Generator().manual_seed(0)
+    target = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64)
+    c2w = look_at(torch.randn(20, 3, generator=g, dtype=torch.float64) * 3, target)
+    torch.testing.assert_close(closest_point_to_axes(c2w), target)
+
+
+def test_lego_cameras_look_at_the_origin(tmp_path, capsys, shared_data):
+    out = tmp_path / "lego.png"
+    stats = _run(capsys, ["view-poses", str(shared_data / "nerf_synthetic_lego"), "--out", str(out)])
+    assert stats["cameras"] == 200
+    assert stats["radius_min"] == pytest.approx(4.031, abs=0.01) and stats["radius_max"] == pytest.approx(4.031, abs=0.01)
+    assert stats["look_at_error_max"] < 1e-3 and max(abs(c) for c in stats["center"]) < 1e-3
+    assert stats["elevation_min_deg"] > 0  # the lego cameras are all on the upper hemisphere
+    assert iio.imread(out).shape[2] in (3, 4)
+
+
+def test_fern_forward_facing(tmp_path, capsys, shared_data):
+    stats = _run(capsys, ["view-poses", str(shared_data / "llff_fern"), "--out", str(tmp_path / "fern.png")])
+    assert stats["cameras"] == 20
+    # after recentring the cameras sit near the origin and look along +z at the scene in front
+    assert stats["center"][2] > 1.0
+
+
+@pytest.mark.parametrize("sampler", sorted(set(available_pose_samplers()) | {"chairs3d"}))
+def test_every_sampler(tmp_path, capsys, sampler):
+    stats = _run(capsys, ["view-poses", "--sampler", sampler, "--views", "60", "--out", str(tmp_path / "p.png")])
+    assert stats["cameras"] == 60 and stats["look_at_error_max"] < 1e-4
+
+
+def test_mesh_overlay_and_bad_input(tmp_path, capsys, shared_data):
+    stats = _run(capsys, ["view-poses", "--sampler", "hemisphere", "--views", "20", "--out", str(tmp_path / "m.png"),
+                          "--mesh", str(shared_data / "meshes/trimesh/teapot.stl"), "--normalise", "sphere"])
+    assert stats["elevation_min_deg"] >= 0
+    assert main(["view-poses", str(tmp_path / "nothing_here"), "--out", str(tmp_path / "x.png")]) == 2
+    assert main(["view-poses", "--out", str(tmp_path / "x.png")]) == 2
+
+
+def test_demo_writes_pictures(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--views", "30"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary) >= {"sphere", "hemisphere", "grafprior"}
+    assert summary["hemisphere"]["elevation_min_deg"] >= 0
+    assert (tmp_path / "poses_sphere.png").is_file()

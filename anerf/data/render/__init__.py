@@ -5,16 +5,14 @@ first, and :class:`MeshRenderer` imports pyrender after it.
 """
 
 from anerf.data.render.gl_platform import APT_PACKAGES, ensure_gl_platform, probe_gl_platform
+from anerf.data.render.raycast import as_trimesh, pixel_rays, render_depth_raycast
 from anerf.data.render.renderer import (
     BACKGROUNDS,
     DEPTH_MODES,
     LightSetup,
     MeshRenderer,
     RenderOutput,
-    as_trimesh,
     measure_depth_sample_offset,
-    pixel_rays,
-    render_depth_raycast,
 )
 
 __all__ = [

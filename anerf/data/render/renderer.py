@@ -29,10 +29,25 @@ pyrender traps handled here:
     shifted by ``(du, dv)`` so the kept sample lands exactly on the pixel centre; exact at
     pixel centres up to depth-buffer precision (~1e-6 relative), at GPU speed. The offset is
     measured once per process on the running driver.
-  - ``"raycast"``: trimesh ray casting through the exact pixel centres (float64, exact, slow).
+  - ``"raycast"``: one ray per exact pixel centre, float64
+    (:func:`~anerf.data.render.raycast.render_depth_raycast`; CPU, exact, slower).
 
 * **Colour read-back**: pyrender returns a flipped, read-only numpy view; it is copied before
   it becomes a torch tensor.
+* **DEPTH_ONLY culls**: pyrender's ``RenderFlags.DEPTH_ONLY`` pass always culls back faces,
+  ignoring ``SKIP_CULL_FACES``; the centred depth pass therefore uses an unlit ``FLAT`` pass
+  unless ``cull_faces=True``.
+* **eglTerminate**: pyrender's ``OffscreenRenderer.delete`` terminates the EGL display that every
+  context of the process shares, breaking all other live renderers; :meth:`MeshRenderer.close`
+  destroys only its own context.
+* **OSMesa** has no framebuffer objects in pyrender: it draws into the default framebuffer
+  without MSAA, so colour is aliased, there is no alpha channel (``alpha`` is then the hit mask)
+  and the depth sample sits at the pixel centre (offset ``(0, 0)``).
+
+Shading: ``lighting="fixed"`` / ``"camera"`` use pyrender's PBR shader (sRGB textures are
+linearised, the output gamma-encoded with 1/2.2); ``"flat"`` outputs the albedo (vertex colour
+times texture times base colour) unchanged. A renderer holds a GL context: it cannot be pickled;
+create one per process (DataLoader worker).
 """
 
 from __future__ import annotations
@@ -46,6 +61,7 @@ import torch
 import trimesh
 
 from anerf.data.render.gl_platform import APT_PACKAGES, ensure_gl_platform
+from anerf.data.render.raycast import as_trimesh, render_depth_raycast
 from anerf.geometry.cameras import Cameras, Intrinsics
 from anerf.geometry.conventions import opencv_to_opengl
 from anerf.geometry.look_at import look_at
@@ -57,10 +73,7 @@ __all__ = [
     "MeshRenderer",
     "RenderOutput",
     "LightSetup",
-    "render_depth_raycast",
     "measure_depth_sample_offset",
-    "pixel_rays",
-    "as_trimesh",
     "DEPTH_MODES",
     "BACKGROUNDS",
 ]
@@ -166,23 +179,6 @@ class LightSetup:
 # ---------------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------------
-def as_trimesh(mesh: trimesh.Trimesh | trimesh.Scene) -> trimesh.Trimesh:
-    """One geometry-only ``Trimesh`` (world frame) from a mesh or a scene, for ray casting."""
-    if isinstance(mesh, trimesh.Trimesh):
-        return mesh
-    if isinstance(mesh, trimesh.Scene):
-        parts = [g for g in mesh.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
-        if not parts:
-            raise ValueError("the scene holds no triangle meshes")
-        verts, faces, offset = [], [], 0
-        for p in parts:
-            verts.append(p.vertices)
-            faces.append(p.faces + offset)
-            offset += len(p.vertices)
-        return trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
-    raise TypeError(f"expected a trimesh.Trimesh or trimesh.Scene, got {type(mesh).__name__}")
-
-
 def _render_parts(mesh: trimesh.Trimesh | trimesh.Scene) -> list[trimesh.Trimesh]:
     """The meshes (with their visuals, world frame) that pyrender should draw."""
     if isinstance(mesh, trimesh.Trimesh):
@@ -195,85 +191,59 @@ def _render_parts(mesh: trimesh.Trimesh | trimesh.Scene) -> list[trimesh.Trimesh
     raise TypeError(f"expected a trimesh.Trimesh or trimesh.Scene, got {type(mesh).__name__}")
 
 
-def pixel_rays(cameras: Cameras) -> tuple[np.ndarray, np.ndarray]:
-    """Rays through the exact pixel centres, in float64.
+def _near_far(vertices: np.ndarray, c2w: np.ndarray) -> tuple[float, float]:
+    """Tight clipping planes for a mesh seen from ``c2w`` (OpenCV).
 
-    Pixel ``(i, j)`` is at ``(u, v) = (i, j)``; its direction is ``R K^-1 [u, v, 1]``, *not*
-    normalised, so its component along the optical axis is 1 and a hit at ``origin + t d`` has
-    z-depth exactly ``t``.
-
-    Returns:
-        ``(origins (B, 3), directions (B, H, W, 3))`` in world coordinates.
+    z-depth is linear in position, so its extremes over the mesh are at vertices: the planes
+    bracket every visible point, and tight planes keep the 24-bit depth buffer precise. Geometry
+    closer than ``far * 1e-4`` (a camera inside the mesh) is clipped.
     """
-    intr = cameras.intrinsics
-    c2w = cameras.c2w.detach().double().cpu().numpy()
-    fx, fy = intr.fx.detach().double().cpu().numpy(), intr.fy.detach().double().cpu().numpy()
-    cx, cy = intr.cx.detach().double().cpu().numpy(), intr.cy.detach().double().cpu().numpy()
-    u = np.arange(cameras.width, dtype=np.float64)
-    v = np.arange(cameras.height, dtype=np.float64)
-    x = (u[None, None, :] - cx[:, None, None]) / fx[:, None, None]  # (B, 1, W)
-    y = (v[None, :, None] - cy[:, None, None]) / fy[:, None, None]  # (B, H, 1)
-    x, y = np.broadcast_arrays(x, y)
-    d_cam = np.stack([x, y, np.ones_like(x)], -1)  # (B, H, W, 3)
-    dirs = np.einsum("bij,bhwj->bhwi", c2w[:, :3, :3], d_cam)
-    return c2w[:, :3, 3].copy(), dirs
-
-
-def render_depth_raycast(
-    mesh: trimesh.Trimesh | trimesh.Scene, cameras: Cameras
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Exact z-depth at pixel centres by ray casting (trimesh: rtree, or embree when installed).
-
-    Every triangle hit along each ray is found (``multiple_hits=True``) and the nearest kept, so
-    the result does not depend on the backend's first-hit rule; back faces count as hits, as
-    in the renderer (which does not cull).
-
-    Args:
-        mesh: a ``Trimesh`` or a ``Scene`` (flattened to world coordinates).
-        cameras: ``B`` cameras of one image size ``H x W``.
-
-    Returns:
-        ``(depth (B, H, W) float32, mask (B, H, W) bool)``; depth is 0 where nothing is hit.
-    """
-    tm = as_trimesh(mesh)
-    origins, dirs = pixel_rays(cameras)
-    b, h, w, _ = dirs.shape
-    depth = np.zeros((b, h * w), dtype=np.float64)
-    normals = tm.face_normals
-    p0 = tm.triangles[:, 0]
-    for k in range(b):
-        d = dirs[k].reshape(-1, 3)
-        o = np.broadcast_to(origins[k], d.shape)
-        tri, ray = tm.ray.intersects_id(o, d, multiple_hits=True, return_locations=False)
-        if len(tri) == 0:
-            continue
-        # t from the triangle's plane in float64 (d . axis = 1, so t is the z-depth)
-        n = normals[tri]
-        denom = np.einsum("ij,ij->i", n, d[ray])
-        ok = np.abs(denom) > 1e-12
-        t = np.einsum("ij,ij->i", n[ok], p0[tri[ok]] - origins[k]) / denom[ok]
-        ray, t = ray[ok], t[ok]
-        keep = t > 0
-        best = np.full(h * w, np.inf)
-        np.minimum.at(best, ray[keep], t[keep])
-        hit = np.isfinite(best)
-        depth[k, hit] = best[hit]
-    depth_t = torch.from_numpy(depth.reshape(b, h, w).astype(np.float32))
-    return depth_t, depth_t > 0
-
-
-def _near_far(center: np.ndarray, radius: float, c2w: np.ndarray) -> tuple[float, float]:
-    """Near and far planes that bracket a bounding sphere seen from ``c2w`` (OpenCV)."""
-    z = float((center - c2w[:3, 3]) @ c2w[:3, 2])
-    far = max(z + radius, 2.0 * radius) * 1.05
-    near = max(z - radius, 0.0) * 0.95
-    return max(near, far * 1e-4), far
+    z = (vertices - c2w[:3, 3]) @ c2w[:3, 2]
+    z_min, z_max = float(z.min()), float(z.max())
+    if z_max <= 0.0:  # everything behind the camera: any valid planes will do
+        return 0.01, 1.0
+    far = z_max * 1.02
+    return max(z_min * 0.98, far * 1e-4), far
 
 
 # ---------------------------------------------------------------------------------------------
 # the renderer
 # ---------------------------------------------------------------------------------------------
 _OFFSET_CACHE: dict[str, tuple[float, float]] = {}
+_LIVE_EGL_CONTEXTS = 0  # eglTerminate must wait for the last one
+
+
+def _delete_offscreen(offscreen: "pyrender.OffscreenRenderer") -> None:
+    """Free a pyrender OffscreenRenderer without killing the other ones in this process.
+
+    pyrender's ``EGLPlatform.delete_context`` calls ``eglTerminate`` on the display, which all
+    contexts of the process share: closing one renderer would break every other live one
+    (``EGL_BAD_DISPLAY``). Here the context alone is destroyed and the display terminated with
+    the last context. Touches pyrender internals (``_platform``, ``_renderer``) on purpose.
+    """
+    global _LIVE_EGL_CONTEXTS
+    platform = getattr(offscreen, "_platform", None)
+    if platform is None:
+        return
+    try:
+        platform.make_current()
+        offscreen._renderer.delete()
+        if hasattr(platform, "_egl_context"):
+            from OpenGL.EGL import eglDestroyContext, eglTerminate
+
+            if platform._egl_context is not None:
+                eglDestroyContext(platform._egl_display, platform._egl_context)
+                platform._egl_context = None
+            _LIVE_EGL_CONTEXTS = max(0, _LIVE_EGL_CONTEXTS - 1)
+            if _LIVE_EGL_CONTEXTS == 0 and platform._egl_display is not None:
+                eglTerminate(platform._egl_display)
+            platform._egl_display = None
+        else:
+            platform.delete_context()
+    finally:
+        # pyrender's own __del__ -> delete() now finds nothing to free
+        offscreen._renderer = None
+        offscreen._platform = None
 
 
 class MeshRenderer:
@@ -294,8 +264,8 @@ class MeshRenderer:
             follows each camera + ambient) or ``"flat"`` (unlit albedo: vertex colours or
             texture exactly, no gamma).
         lights: a :class:`LightSetup` replacing the default world lights (``"fixed"`` only).
-        znear, zfar: clipping planes; ``None`` fits them per camera to the mesh's bounding
-            sphere (tight planes keep the 24-bit depth buffer precise).
+        znear, zfar: clipping planes; ``None`` fits them per camera to the mesh's depth range
+            (tight planes keep the 24-bit depth buffer precise).
         smooth: interpolate vertex normals (False keeps CAD edges sharp and allows face colours).
         cull_faces: cull back faces (False renders both sides, matching ray casting; scanned
             and CAD meshes often have inconsistent winding).
@@ -328,14 +298,16 @@ class MeshRenderer:
         self.znear, self.zfar = znear, zfar
         self.smooth, self.cull_faces, self.uint8 = smooth, cull_faces, uint8
         self.background = self._parse_background(background)
-        self._transparent = isinstance(background, str) and background == "transparent"
 
         self.platform = ensure_gl_platform()
         import pyrender  # after ensure_gl_platform: PYOPENGL_PLATFORM is read on first import
 
         self._pyrender = pyrender
+        global _LIVE_EGL_CONTEXTS
         try:
             self._renderer: pyrender.OffscreenRenderer | None = pyrender.OffscreenRenderer(self.width, self.height)
+            if hasattr(self._renderer._platform, "_egl_context"):
+                _LIVE_EGL_CONTEXTS += 1
         except Exception as exc:  # noqa: BLE001 - re-raised with the fix
             raise RuntimeError(
                 f"could not create a pyrender OffscreenRenderer with PYOPENGL_PLATFORM={self.platform!r} "
@@ -346,7 +318,7 @@ class MeshRenderer:
         self._cam_node = None
         self._light_nodes: list = []
         self._mesh: trimesh.Trimesh | None = None  # geometry for ray casting and near/far
-        self._bsphere: tuple[np.ndarray, float] | None = None
+        self._vertices: np.ndarray | None = None
         self._offset: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ setup
@@ -386,8 +358,7 @@ class MeshRenderer:
                                                pose=np.eye(4)))
         self._scene = scene
         self._mesh = as_trimesh(mesh)
-        lo, hi = self._mesh.bounds
-        self._bsphere = ((lo + hi) / 2.0, float(np.linalg.norm(hi - lo) / 2.0))
+        self._vertices = np.asarray(self._mesh.vertices, dtype=np.float64)
 
     @staticmethod
     def _light_pose(direction: np.ndarray) -> np.ndarray:
@@ -420,7 +391,7 @@ class MeshRenderer:
         # ours -> pyrender: pixel centres move from integers to +0.5 (no y flip, see module doc)
         cam.cx = float(intr.cx[k]) + 0.5 + shift[0]
         cam.cy = float(intr.cy[k]) + 0.5 + shift[1]
-        near, far = _near_far(*self._bsphere, c2w_cv)  # type: ignore[misc]
+        near, far = _near_far(self._vertices, c2w_cv)  # type: ignore[arg-type]
         cam.znear = self.znear if self.znear is not None else near
         cam.zfar = self.zfar if self.zfar is not None else far
 
@@ -447,8 +418,11 @@ class MeshRenderer:
             flags |= RF.FLAT
         if not self.cull_faces:
             flags |= RF.SKIP_CULL_FACES
+        # pyrender's DEPTH_ONLY pass always culls back faces (it ignores SKIP_CULL_FACES), so
+        # without culling the depth pass is an unlit FLAT colour pass whose colour is dropped.
+        depth_flags = RF.DEPTH_ONLY if self.cull_faces else (RF.FLAT | RF.SKIP_CULL_FACES)
         if self.depth_mode == "raster_centred" and self._offset is None:
-            self._offset = measure_depth_sample_offset()
+            self._offset = measure_depth_sample_offset(self)
         c2w_cv = cameras.c2w.detach().double().cpu().numpy()
         c2w_gl = opencv_to_opengl(cameras.c2w.detach().double().cpu()).numpy()
         intr = cameras.intrinsics
@@ -461,11 +435,17 @@ class MeshRenderer:
             if self.lighting == "camera":
                 self._scene.set_pose(self._light_nodes[0], c2w_gl[k])
             color, z = self._renderer.render(self._scene, flags=flags)
-            rgba[k] = color  # copies pyrender's flipped read-only view
+            if color.shape[-1] == 4:
+                rgba[k] = color  # copies pyrender's flipped read-only view
+            else:  # OSMesa draws to its default framebuffer: RGB only, no MSAA; alpha = hit mask
+                rgba[k, ..., :3] = color
+                rgba[k, ..., 3] = np.where(z > 0, 255, 0)
             if self.depth_mode == "raster_centred":
                 # shift the image by the sample offset so the kept MSAA sample is the pixel centre
                 self._set_camera(intr, k, c2w_cv[k], shift=self._offset)  # type: ignore[arg-type]
-                z = self._renderer.render(self._scene, flags=flags | RF.DEPTH_ONLY)
+                z = self._renderer.render(self._scene, flags=depth_flags)
+                if isinstance(z, tuple):
+                    z = z[1]
             depth[k] = z
         if self.depth_mode == "raycast":
             depth_t, mask_t = render_depth_raycast(self._mesh, cameras)  # type: ignore[arg-type]
@@ -479,10 +459,10 @@ class MeshRenderer:
 
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
-        """Free the GL context and buffers (idempotent)."""
+        """Free the GL context and buffers (idempotent; other live renderers keep working)."""
         if self._renderer is not None:
             try:
-                self._renderer.delete()
+                _delete_offscreen(self._renderer)
             finally:
                 self._renderer = None
                 self._scene = None
@@ -504,61 +484,75 @@ class MeshRenderer:
 # the MSAA depth-sample offset
 # ---------------------------------------------------------------------------------------------
 def _tilted_plane_depth(
-    renderer: MeshRenderer, axis: str, size: int, tilt_deg: float = 40.0, distance: float = 2.0
+    offscreen: "pyrender.OffscreenRenderer", width: int, height: int, axis: str,
+    tilt_deg: float = 40.0, distance: float = 2.0,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Raster depth of a plane whose inverse depth is affine in ``u`` (or ``v``) alone.
 
-    Camera at the origin looking down +z (OpenCV); the plane passes through ``(0, 0, distance)``
-    with normal ``n`` tilted about the camera's y (or x) axis. Along the ray ``z (X, Y, 1)``,
-    ``1 / z = n . (X, Y, 1) / (n . p0)``.
+    Camera at the origin looking down +z (OpenCV), ``f = max(W, H)``, centred principal point;
+    the plane passes through ``(0, 0, distance)`` with its normal ``n`` tilted about the
+    camera's y (or x) axis. Along the ray ``z (X, Y, 1)``, ``1 / z = n . (X, Y, 1) / (n . p0)``.
+    Renders with ``offscreen`` in a throw-away scene, so it needs no second GL context.
 
     Returns:
-        ``(raster_depth (H, W), exact_depth (H, W), d(1/z)/d(pixel))`` with the derivative taken
-        along ``u`` for ``axis="u"`` and ``v`` for ``axis="v"``.
+        ``(raster_depth (H, W), exact_depth (H, W), d(1/z)/d(pixel))``, the derivative along
+        ``u`` for ``axis="u"`` and along ``v`` for ``axis="v"``.
     """
+    import pyrender
+
     t = math.radians(tilt_deg)
     n = np.array([math.sin(t), 0.0, -math.cos(t)]) if axis == "u" else np.array([0.0, math.sin(t), -math.cos(t)])
     p0 = np.array([0.0, 0.0, distance])
-    # a big square in the plane, spanned by two unit vectors orthogonal to n
     e1 = np.cross(n, [0.0, 1.0, 0.0] if axis == "u" else [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
-    s = 10.0 * distance
+    s = 10.0 * distance  # a square much larger than the view
     verts = np.stack([p0 + s * (a * e1 + c * e2) for a, c in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
     plane = trimesh.Trimesh(verts, [[0, 1, 2], [0, 2, 3]], process=False)
-    renderer.set_mesh(plane)
-    f = size * 1.0
-    c = (size - 1) / 2.0
-    intr = Intrinsics(f, f, c, c, size, size)
-    cams = Cameras(intr, torch.eye(4, dtype=torch.float64)[None])
-    out = renderer.render(cams)
-    x = (np.arange(size) - c) / f
-    X, Y = np.meshgrid(x, x)
+    f = float(max(width, height))
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    scene = pyrender.Scene()
+    scene.add(pyrender.Mesh.from_trimesh(plane, smooth=False))
+    camera = pyrender.IntrinsicsCamera(f, f, cx + 0.5, cy + 0.5, znear=0.5, zfar=20.0)
+    scene.add(camera, pose=opencv_to_opengl(torch.eye(4, dtype=torch.float64)).numpy())
+    RF = pyrender.RenderFlags
+    _, raster = offscreen.render(scene, flags=RF.FLAT | RF.SKIP_CULL_FACES)  # DEPTH_ONLY would cull
+    X, Y = np.meshgrid((np.arange(width) - cx) / f, (np.arange(height) - cy) / f)
     inv_z = (n[0] * X + n[1] * Y + n[2]) / float(n @ p0)
     slope = (n[0] if axis == "u" else n[1]) / (f * float(n @ p0))
-    return out.depth.numpy().astype(np.float64), 1.0 / inv_z, slope
+    return np.asarray(raster, dtype=np.float64), 1.0 / inv_z, slope
 
 
-def measure_depth_sample_offset(size: int = 64) -> tuple[float, float]:
+def measure_depth_sample_offset(renderer: MeshRenderer | None = None) -> tuple[float, float]:
     """Measure where, inside each pixel, pyrender's depth sample lies on this GL driver.
 
-    Renders two tilted planes whose inverse depth is affine in ``u`` (resp. ``v``), so a sample
-    displaced by ``(du, dv)`` reads ``1/z(u + du, v + dv) = 1/z(u, v) + slope * du``; the mean
+    Renders two tilted planes whose inverse depth is affine in ``u`` (resp. ``v``): a sample
+    displaced by ``(du, dv)`` reads ``1/z(u + du, v + dv) = 1/z(u, v) + slope * du``, so the median
     difference over interior pixels divided by the slope is the offset. Cached per platform.
 
+    Args:
+        renderer: a live renderer whose GL context is borrowed; ``None`` opens a 64 x 64 one.
+
     Returns:
-        ``(du, dv)`` in pixels, our image axes (u right, v down); Mesa gives ``(-0.125, 0.375)``.
+        ``(du, dv)`` in pixels, our image axes (u right, v down). Measured here: EGL (Mesa
+        llvmpipe, 4x MSAA framebuffer) ``(-0.125, +0.375)``; OSMesa ``(0, 0)`` (pyrender draws
+        to OSMesa's default framebuffer, without MSAA).
     """
     platform = ensure_gl_platform()
     if platform in _OFFSET_CACHE:
         return _OFFSET_CACHE[platform]
-    offset = []
-    with MeshRenderer(size, size, depth_mode="raster", lighting="flat", znear=0.5, zfar=20.0) as r:
+    own = renderer is None
+    r = MeshRenderer(64, 64, depth_mode="raster") if own else renderer
+    try:
+        offset = []
         for axis in ("u", "v"):
-            raster, exact, slope = _tilted_plane_depth(r, axis, size)
-            inner = (slice(2, -2), slice(2, -2))
+            raster, exact, slope = _tilted_plane_depth(r._renderer, r.width, r.height, axis)
+            inner = (slice(2, -2), slice(2, -2))  # keep clear of the image border
             diff = 1.0 / raster[inner] - 1.0 / exact[inner]
             offset.append(float(np.median(diff) / slope))
+    finally:
+        if own:
+            r.close()
     result = (offset[0], offset[1])
     _OFFSET_CACHE[platform] = result
     return result

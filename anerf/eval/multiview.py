@@ -1,0 +1,899 @@
+"""Multiview consistency of depth maps and cameras: does view A's geometry land where view B sees it?
+
+:func:`reproject_depth` is a *forward* check. Every valid pixel of view A is unprojected with
+its depth and A's intrinsics (Kornia's ``depth_to_3d_v2`` with our ``K``: pixel centres at
+integers), moved into view B with the two camera-to-world poses, and projected with B's
+intrinsics to a sub-pixel position ``(u, v)`` where the point's predicted B depth is ``z_pred``.
+B's depth is read at ``(u, v)`` by bilinear interpolation of **inverse** depth over the 2 x 2
+pixel block around it:
+
+* ``1 / z`` is affine in pixel coordinates on a plane (``n . X = d`` gives
+  ``1 / z = n . K^-1 [u, v, 1] / d``), so bilinear interpolation of ``1 / z`` is exact on a
+  planar facet, whereas interpolating ``z`` itself has an error of second order in the slope;
+* by default (``interpolation="quadratic"``) a second-order term is added,
+  ``-fu (1 - fu) w_uu / 2 - fv (1 - fv) w_vv / 2`` for ``w = 1/z``, with the second differences
+  of the surrounding 4 x 4 pixels combined by a minmod limiter. It is 0 on planes (so planar
+  facets stay exact) and next to a crease, and it cuts the bilinear error on curved surfaces
+  that are not planar at the scale of a pixel (measured: the Stanford bunny at 64 px, median
+  depth error 1.1e-3 -> 0.9e-3 of its radius with exact ray-cast depth; a smooth sphere 4x
+  lower). ``interpolation="bilinear"`` gives the plain bilinear value;
+* the block is used only when all four pixels are valid (inside B's mask) and do not straddle
+  a depth discontinuity (their inverse depths differ by less than ``discontinuity_tol``
+  relative), so no background or occluder leaks into the value;
+* the point is *visible* in B when the sampled depth agrees with ``z_pred`` within the
+  occlusion tolerance ``occlusion_tol * scene_scale``.
+
+For visible points it reports
+
+* the **reprojection error** in pixels, forward-backward: B's sampled depth at ``(u, v)`` is
+  unprojected to a world point, projected back into A and compared with the A pixel it came
+  from (0 exactly when the depths agree; it is the depth disagreement seen along B's ray,
+  measured in A's image);
+* the **depth error** ``|z_B(sampled) - z_pred| / scene_scale``;
+* the **colour difference** (mean absolute difference over RGB of A's pixel and B's colour
+  bilinearly sampled at ``(u, v)``) when images are given -- reported, never thresholded by
+  default, since shading and anti-aliasing legitimately differ between views.
+
+How this differs from Kornia's ``warp_frame_depth``: that function *backward*-warps a source
+image into the destination view using the **destination's** depth, one shared ``K``, and
+``grid_sample`` (bilinear interpolation of the *values themselves*, zeros outside, no
+visibility or discontinuity test). Here both views have their own intrinsics, each view's
+depth is used in its own frame, the depth read in the other view is interpolated in ``1 / z``
+only inside masked, continuous blocks, occlusion is tested explicitly, and the result is a set
+of per-point errors rather than a warped image. ``warp_frame_depth`` is not used anywhere in
+this module (the colour check samples B's image at the already-projected positions with the
+same 2 x 2 blocks as the depth).
+
+:func:`check_dataset` runs the check on datasets written in the Blender / nerfstudio layout
+(``transforms_{split}.json`` with per-frame ``depth_file_path`` and ``mask_path``) or on
+collections of them (``index.json``), and :func:`consistency_views` renders test views of a
+mesh with :class:`~anerf.data.render.MeshRenderer`.
+
+Blind spot, measured: a principal-point error along the cameras' x axis shears every
+reconstruction along x, and planes containing that direction are unchanged -- for look-at
+cameras in a z-up world (x horizontal) that is every horizontal plane. On a boxy procedural
+chair a 0.5 px ``cx`` error therefore leaves the median untouched (only the p95 grows), while
+the same error on a curved object, a ``cy`` error, a focal error, a resize rule or a pose
+convention error all fail the check.
+
+All geometry is computed in float64, whatever the input dtype.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+from kornia.geometry.camera import project_points, unproject_points
+from kornia.geometry.depth import depth_to_3d_v2
+
+from anerf.geometry.cameras import Cameras, Intrinsics
+from anerf.geometry.conventions import invert_pose
+from anerf.geometry.poses import make_pose_sampler, poses_looking_at, spherical_to_cartesian
+
+__all__ = [
+    "ReprojectionResult",
+    "Thresholds",
+    "DepthViews",
+    "ConsistencyViews",
+    "reproject_depth",
+    "reproject_pairs",
+    "overlapping_pairs",
+    "sample_pairs",
+    "load_depth_views",
+    "check_dataset",
+    "consistency_views",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# results
+# ---------------------------------------------------------------------------------------------
+def _quantile(x: torch.Tensor, q: float) -> float:
+    """``q``-quantile (linear interpolation) of a 1-D tensor; NaN when empty.
+
+    numpy rather than ``torch.quantile``, which refuses inputs above 2^24 elements.
+    """
+    if x.numel() == 0:
+        return float("nan")
+    return float(np.quantile(x.detach().double().cpu().numpy(), q))
+
+
+@dataclass
+class ReprojectionResult:
+    """Per-point errors of the points of view A that are visible in view B (``N`` of them), for a
+    batch of ``P`` (directed) pairs A -> B.
+
+    Attributes:
+        reprojection_px: ``(N,)`` forward-backward reprojection error in pixels of view A.
+        depth_rel: ``(N,)`` ``|z_B(sampled) - z_pred| / scene_scale``.
+        color_diff: ``(N,)`` mean absolute RGB difference in ``[0, 1]``, or ``None`` without images.
+        pixels_a: ``(N, 2)`` the A pixels ``(u, v)`` (integers).
+        pixels_b: ``(N, 2)`` where they project in B ``(u, v)`` (sub-pixel).
+        batch_index: ``(N,)`` which pair of the batch each point belongs to.
+        valid_per_pair: ``(P,)`` valid A pixels of each pair (the denominator of the visible fraction).
+        in_view_per_pair: ``(P,)`` of those, projected in front of B onto a valid, continuous 2 x 2 block.
+        scene_scale: the length that relative depth errors and tolerances are measured in
+            (NaN for pooled objects of different scales).
+    """
+
+    reprojection_px: torch.Tensor
+    depth_rel: torch.Tensor
+    color_diff: torch.Tensor | None
+    pixels_a: torch.Tensor
+    pixels_b: torch.Tensor
+    batch_index: torch.Tensor
+    valid_per_pair: torch.Tensor
+    in_view_per_pair: torch.Tensor
+    scene_scale: float
+
+    # ------------------------------------------------------------------ counts
+    @property
+    def count(self) -> int:
+        """Number of visible points ``N``."""
+        return int(self.reprojection_px.numel())
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.valid_per_pair.numel())
+
+    @property
+    def num_valid(self) -> int:
+        return int(self.valid_per_pair.sum())
+
+    @property
+    def num_in_view(self) -> int:
+        return int(self.in_view_per_pair.sum())
+
+    @property
+    def num_visible(self) -> int:
+        return self.count
+
+    @property
+    def visible_per_pair(self) -> torch.Tensor:
+        """``(P,)`` visible points of each pair."""
+        return torch.bincount(self.batch_index.cpu(), minlength=self.num_pairs)
+
+    @property
+    def visible_fraction(self) -> float:
+        """Visible points over valid A pixels (NaN when A had none)."""
+        return self.count / self.num_valid if self.num_valid else float("nan")
+
+    # ------------------------------------------------------------------ statistics
+    @property
+    def median_px(self) -> float:
+        return _quantile(self.reprojection_px, 0.5)
+
+    @property
+    def p95_px(self) -> float:
+        return _quantile(self.reprojection_px, 0.95)
+
+    @property
+    def median_depth_rel(self) -> float:
+        return _quantile(self.depth_rel, 0.5)
+
+    @property
+    def p95_depth_rel(self) -> float:
+        return _quantile(self.depth_rel, 0.95)
+
+    @property
+    def median_color_diff(self) -> float | None:
+        return None if self.color_diff is None else _quantile(self.color_diff, 0.5)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able summary (NaN where there are no points)."""
+        return {
+            "median_px": self.median_px, "p95_px": self.p95_px,
+            "median_depth_rel": self.median_depth_rel, "p95_depth_rel": self.p95_depth_rel,
+            "visible_fraction": self.visible_fraction, "count": self.count,
+            "num_valid": self.num_valid, "num_in_view": self.num_in_view,
+            "median_color_diff": self.median_color_diff,
+        }
+
+    # ------------------------------------------------------------------ combining
+    def select_pairs(self, pairs: Sequence[int] | torch.Tensor) -> "ReprojectionResult":
+        """The result restricted to some pairs of the batch (renumbered ``0..k-1`` in the given order)."""
+        idx = torch.as_tensor(pairs, dtype=torch.long).reshape(-1)
+        remap = torch.full((self.num_pairs,), -1, dtype=torch.long)
+        remap[idx] = torch.arange(idx.numel())
+        new = remap.to(self.batch_index.device)[self.batch_index]
+        keep = new >= 0
+        order = torch.argsort(new[keep], stable=True)
+        pick = lambda t: t[keep][order]  # noqa: E731
+        return ReprojectionResult(
+            reprojection_px=pick(self.reprojection_px), depth_rel=pick(self.depth_rel),
+            color_diff=None if self.color_diff is None else pick(self.color_diff),
+            pixels_a=pick(self.pixels_a), pixels_b=pick(self.pixels_b), batch_index=pick(new),
+            valid_per_pair=self.valid_per_pair[idx.to(self.valid_per_pair.device)],
+            in_view_per_pair=self.in_view_per_pair[idx.to(self.in_view_per_pair.device)],
+            scene_scale=self.scene_scale,
+        )
+
+    @staticmethod
+    def cat(results: Sequence["ReprojectionResult"]) -> "ReprojectionResult":
+        """Pool several results (pair indices are offset so they stay distinct)."""
+        if not results:
+            raise ValueError("cannot concatenate an empty list of results")
+        scales = {r.scene_scale for r in results}
+        offsets = np.cumsum([0] + [r.num_pairs for r in results]).tolist()
+        colors = [r.color_diff for r in results]
+        return ReprojectionResult(
+            reprojection_px=torch.cat([r.reprojection_px for r in results]),
+            depth_rel=torch.cat([r.depth_rel for r in results]),
+            color_diff=torch.cat(colors) if all(c is not None for c in colors) else None,  # type: ignore[arg-type]
+            pixels_a=torch.cat([r.pixels_a for r in results]),
+            pixels_b=torch.cat([r.pixels_b for r in results]),
+            batch_index=torch.cat([r.batch_index + o for r, o in zip(results, offsets)]),
+            valid_per_pair=torch.cat([r.valid_per_pair for r in results]),
+            in_view_per_pair=torch.cat([r.in_view_per_pair for r in results]),
+            # objects of different scales: the errors are relative already
+            scene_scale=scales.pop() if len(scales) == 1 else float("nan"),
+        )
+
+
+@dataclass
+class Thresholds:
+    """Pass criteria of :func:`check_dataset`: both medians within bounds and some point visible.
+
+    Attributes:
+        max_median_px: largest allowed median reprojection error (pixels).
+        max_depth_rel: largest allowed median relative depth error.
+        min_visible_fraction: smallest allowed visible fraction (off by default). A pose-convention
+            error leaves only ~1 % of the points visible, by chance, with small errors; 0.05
+            catches that directly (correct datasets measured 0.25-0.75 with pairs within 90 deg).
+    """
+
+    max_median_px: float = 0.05
+    max_depth_rel: float = 1e-3
+    min_visible_fraction: float = 0.0
+
+    @classmethod
+    def coerce(cls, value: "Thresholds | Mapping[str, float] | None") -> "Thresholds":
+        if value is None:
+            return cls()
+        if isinstance(value, Thresholds):
+            return value
+        return cls(**dict(value))
+
+    def passed(self, median_px: float, median_depth_rel: float, count: int,
+               visible_fraction: float | None = None) -> bool:
+        # NaN comparisons are False, so an empty check fails
+        ok = count > 0 and median_px <= self.max_median_px and median_depth_rel <= self.max_depth_rel
+        if self.min_visible_fraction > 0:
+            ok = ok and visible_fraction is not None and visible_fraction >= self.min_visible_fraction
+        return bool(ok)
+
+
+# ---------------------------------------------------------------------------------------------
+# the core check
+# ---------------------------------------------------------------------------------------------
+def _batched(depth: torch.Tensor, name: str) -> torch.Tensor:
+    if depth.dim() == 2:
+        depth = depth[None]
+    if depth.dim() != 3:
+        raise ValueError(f"{name} must be (B, H, W) or (H, W), got {tuple(depth.shape)}")
+    return depth
+
+
+def _expand_cameras(cams: Cameras, b: int, name: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(K (B, 3, 3), c2w (B, 4, 4))`` in float64, broadcasting a single camera."""
+    K = cams.intrinsics.K.double()
+    c2w = cams.c2w.double()
+    if len(cams) == 1 and b != 1:
+        K, c2w = K.expand(b, 3, 3), c2w.expand(b, 4, 4)
+    if K.shape[0] != b:
+        raise ValueError(f"{name} has {len(cams)} cameras for {b} depth maps")
+    return K, c2w
+
+
+def _minmod(x: torch.Tensor) -> torch.Tensor:
+    """Along the last dim: the value of smallest magnitude when all share a sign, else 0."""
+    same = (x > 0).all(-1) | (x < 0).all(-1)
+    smallest = x.gather(-1, x.abs().argmin(-1, keepdim=True))[..., 0]
+    return torch.where(same, smallest, torch.zeros_like(smallest))
+
+
+def _curvature_features(inv: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Per pixel of ``(B, H, W)`` inverse depth: ``(B*H*W, 5)`` = ``w_uu, w_vv``, max and min of
+    ``w`` over the 3 x 3 window, and whether that window is all valid (1.0 / 0.0; 0 at the border)."""
+    b, h, w = inv.shape
+    ipad = torch.nn.functional.pad(inv[:, None], (1, 1, 1, 1), mode="replicate")[:, 0]
+    vpad = torch.nn.functional.pad(valid[:, None].to(inv.dtype), (1, 1, 1, 1))[:, 0]
+
+    def win(t: torch.Tensor, dv: int, du: int) -> torch.Tensor:
+        return t[:, 1 + dv:1 + dv + h, 1 + du:1 + du + w]
+
+    w_uu = win(ipad, 0, -1) - 2 * inv + win(ipad, 0, 1)
+    w_vv = win(ipad, -1, 0) - 2 * inv + win(ipad, 1, 0)
+    hi, lo, ok = inv.clone(), inv.clone(), vpad[:, 1:-1, 1:-1].clone()
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            if dv or du:
+                hi = torch.maximum(hi, win(ipad, dv, du))
+                lo = torch.minimum(lo, win(ipad, dv, du))
+                ok = torch.minimum(ok, win(vpad, dv, du))
+    return torch.stack([w_uu, w_vv, hi, lo, ok], -1).reshape(b * h * w, 5)
+
+
+def reproject_depth(
+    depth_a: torch.Tensor,
+    cams_a: Cameras,
+    depth_b: torch.Tensor,
+    cams_b: Cameras,
+    *,
+    mask_a: torch.Tensor | None = None,
+    mask_b: torch.Tensor | None = None,
+    rgb_a: torch.Tensor | None = None,
+    rgb_b: torch.Tensor | None = None,
+    scene_scale: float = 1.0,
+    occlusion_tol: float = 0.01,
+    discontinuity_tol: float = 0.05,
+    interpolation: str = "quadratic",
+) -> ReprojectionResult:
+    """Reproject view A's depth into view B and measure how well B's depth agrees.
+
+    Pairs are batched: element ``k`` compares ``depth_a[k]`` seen by ``cams_a[k]`` with
+    ``depth_b[k]`` seen by ``cams_b[k]``. The two views may have different intrinsics and image
+    sizes. See the module docstring for the method.
+
+    Args:
+        depth_a: ``(B, H_a, W_a)`` (or ``(H, W)``) metric z-depth of view A, 0 = background.
+        cams_a: ``B`` (or 1) cameras of size ``W_a x H_a``.
+        depth_b: ``(B, H_b, W_b)`` metric z-depth of view B, 0 = background.
+        cams_b: ``B`` (or 1) cameras of size ``W_b x H_b``.
+        mask_a, mask_b: ``(B, H, W)`` bool object masks, ANDed with ``depth > 0``
+            (default: ``depth > 0`` alone).
+        rgb_a, rgb_b: ``(B, H, W, 3)`` colour in ``[0, 1]`` (both or neither).
+        scene_scale: the scene's length scale (e.g. the object's bounding radius); depth errors
+            are divided by it and ``occlusion_tol`` is relative to it.
+        occlusion_tol: a point is visible in B when ``|z_B - z_pred| <= occlusion_tol * scene_scale``.
+        discontinuity_tol: a 2 x 2 block of B is continuous when
+            ``max(1/z) / min(1/z) - 1 <= discontinuity_tol``.
+        interpolation: ``"quadratic"`` (bilinear in ``1/z`` plus the limited curvature term of
+            the module docstring) or ``"bilinear"`` (plain bilinear in ``1/z``); both are exact on
+            planar facets.
+
+    Returns:
+        :class:`ReprojectionResult` with the per-point errors of the visible points.
+    """
+    if not scene_scale > 0:
+        raise ValueError(f"scene_scale must be positive, got {scene_scale}")
+    if interpolation not in ("bilinear", "quadratic"):
+        raise ValueError(f"interpolation must be 'bilinear' or 'quadratic', got {interpolation!r}")
+    if (rgb_a is None) != (rgb_b is None):
+        raise ValueError("give both rgb_a and rgb_b, or neither")
+    depth_a = _batched(depth_a, "depth_a").double()
+    depth_b = _batched(depth_b, "depth_b").to(depth_a.device).double()
+    b = depth_a.shape[0]
+    if depth_b.shape[0] != b:
+        raise ValueError(f"depth_a has {b} maps but depth_b has {depth_b.shape[0]}")
+    h_a, w_a = depth_a.shape[-2:]
+    h_b, w_b = depth_b.shape[-2:]
+    if (cams_a.width, cams_a.height) != (w_a, h_a) or (cams_b.width, cams_b.height) != (w_b, h_b):
+        raise ValueError(f"camera sizes {cams_a.width}x{cams_a.height}, {cams_b.width}x{cams_b.height} do not "
+                         f"match the depth maps {w_a}x{h_a}, {w_b}x{h_b}")
+    if h_b < 2 or w_b < 2:
+        raise ValueError("view B must be at least 2 x 2 pixels for bilinear sampling")
+    device = depth_a.device
+    K_a, c2w_a = (t.to(device) for t in _expand_cameras(cams_a, b, "cams_a"))
+    K_b, c2w_b = (t.to(device) for t in _expand_cameras(cams_b, b, "cams_b"))
+
+    def valid_of(depth: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        v = torch.isfinite(depth) & (depth > 0)
+        return v if mask is None else v & _batched(mask, "mask").to(device=device, dtype=torch.bool)
+
+    valid_a = valid_of(depth_a, mask_a)
+    valid_b = valid_of(depth_b, mask_b)
+
+    # --- A: pixels -> camera-frame points (Kornia, our K) -> B's camera frame
+    pts_a_all = depth_to_3d_v2(torch.where(valid_a, depth_a, 0.0), K_a)  # (B, H, W, 3)
+    bi, vi, ui = valid_a.nonzero(as_tuple=True)
+    pts_a = pts_a_all[bi, vi, ui]  # (N0, 3)
+    b_from_a = invert_pose(c2w_b) @ c2w_a  # (B, 4, 4)
+    pts_b = torch.einsum("nij,nj->ni", b_from_a[bi, :3, :3], pts_a) + b_from_a[bi, :3, 3]
+    z_pred = pts_b[:, 2]
+
+    in_front = z_pred > 1e-9 * scene_scale
+    uv = project_points(pts_b, K_b[bi])  # (N0, 2); rows behind B are discarded below
+    u, v = uv[:, 0], uv[:, 1]
+    in_frame = in_front & (u >= 0) & (u <= w_b - 1) & (v >= 0) & (v <= h_b - 1)
+
+    # --- the 2 x 2 block of B around (u, v), gathered by flat index; the last column / row
+    # uses the block to its left / above
+    u0 = torch.where(in_frame, u, 0.0).floor().clamp(0, w_b - 2)
+    v0 = torch.where(in_frame, v, 0.0).floor().clamp(0, h_b - 2)
+    fu, fv = torch.where(in_frame, u - u0, 0.0), torch.where(in_frame, v - v0, 0.0)
+    base = (bi * h_b + v0.long()) * w_b + u0.long()
+    block = base[:, None] + torch.tensor([0, 1, w_b, w_b + 1], device=device)  # (N0, 4): (0,0) (1,0) (0,1) (1,1)
+    weights = torch.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], -1)
+    inv_b = torch.where(valid_b, 1.0 / depth_b.clamp_min(1e-300), 0.0)
+    inv = inv_b.reshape(-1)[block]
+    ok = valid_b.reshape(-1)[block].all(-1)
+    continuous = inv.amax(-1) <= inv.amin(-1) * (1.0 + discontinuity_tol)
+    usable = in_frame & ok & continuous
+    w_sampled = (weights * inv).sum(-1)
+    if interpolation == "quadratic":
+        # w - bilinear = -fu (1 - fu) w_uu / 2 - fv (1 - fv) w_vv / 2 for quadratic w; used only where
+        # the 4 x 4 pixels around the block are valid and continuous, limited by minmod (see module doc)
+        f = _curvature_features(inv_b, valid_b)[block]  # (N0, 4, 5)
+        ok_q = (f[..., 4] > 0.5).all(-1) & (f[..., 2].amax(-1) <= f[..., 3].amin(-1) * (1.0 + discontinuity_tol) ** 2)
+        corr = -0.5 * fu * (1 - fu) * _minmod(f[..., 0]) - 0.5 * fv * (1 - fv) * _minmod(f[..., 1])
+        w_sampled = w_sampled + torch.where(ok_q, corr, 0.0)
+    z_sampled = 1.0 / torch.where(usable, w_sampled, 1.0)
+
+    depth_err = (z_sampled - z_pred).abs()
+    visible = usable & (depth_err <= occlusion_tol * scene_scale)
+
+    # --- forward-backward: B's sampled depth at (u, v) -> A's frame -> A's image
+    sel = visible.nonzero(as_tuple=True)[0]
+    bs = bi[sel]
+    q_b = unproject_points(uv[sel], z_sampled[sel, None], K_b[bs])  # (N, 3) in B's frame
+    a_from_b = invert_pose(b_from_a)
+    q_a = torch.einsum("nij,nj->ni", a_from_b[bs, :3, :3], q_b) + a_from_b[bs, :3, 3]
+    back = project_points(q_a, K_a[bs])
+    pix_a = torch.stack([ui[sel], vi[sel]], -1).to(back.dtype)
+    reproj = (back - pix_a).norm(dim=-1)
+
+    color = None
+    if rgb_a is not None and rgb_b is not None:
+        ra = rgb_a.to(device).double().reshape(b, h_a, w_a, -1)[..., :3]
+        rb = rgb_b.to(device).double().reshape(b * h_b * w_b, -1)[:, :3]
+        cb = (weights[sel, :, None] * rb[block[sel]]).sum(1)
+        color = (ra[bs, vi[sel], ui[sel]] - cb).abs().mean(-1)
+
+    return ReprojectionResult(
+        reprojection_px=reproj,
+        depth_rel=depth_err[sel] / scene_scale,
+        color_diff=color,
+        pixels_a=pix_a,
+        pixels_b=uv[sel],
+        batch_index=bs,
+        valid_per_pair=torch.bincount(bi, minlength=b),
+        in_view_per_pair=torch.bincount(bi[usable], minlength=b),
+        scene_scale=float(scene_scale),
+    )
+
+# ---------------------------------------------------------------------------------------------
+# pairs of views
+# ---------------------------------------------------------------------------------------------
+def overlapping_pairs(cameras: Cameras, max_angle_deg: float = 90.0) -> list[tuple[int, int]]:
+    """All pairs ``(i, j)``, ``i < j``, whose optical axes are less than ``max_angle_deg`` apart."""
+    axes = cameras.optical_axes.double()
+    cos = axes @ axes.T
+    limit = math.cos(math.radians(max_angle_deg))
+    n = len(cameras)
+    return [(i, j) for i in range(n) for j in range(i + 1, n) if float(cos[i, j]) > limit]
+
+
+def sample_pairs(cameras: Cameras, n: int, generator: torch.Generator | None = None,
+                 max_angle_deg: float = 90.0) -> list[tuple[int, int]]:
+    """``n`` distinct random overlapping pairs (all of them when there are fewer)."""
+    candidates = overlapping_pairs(cameras, max_angle_deg)
+    if len(candidates) <= n:
+        return candidates
+    order = torch.randperm(len(candidates), generator=generator)[:n].tolist()
+    return [candidates[k] for k in order]
+
+
+def reproject_pairs(
+    depth: torch.Tensor,
+    cameras: Cameras,
+    pairs: Sequence[tuple[int, int]],
+    *,
+    mask: torch.Tensor | None = None,
+    rgb: torch.Tensor | None = None,
+    both_ways: bool = True,
+    **kwargs: Any,
+) -> ReprojectionResult:
+    """:func:`reproject_depth` over pairs of views of one set, pooled.
+
+    Args:
+        depth: ``(V, H, W)`` depth of ``V`` views, 0 = background.
+        cameras: ``V`` cameras.
+        pairs: ``(i, j)`` view indices; ``i -> j`` (and ``j -> i`` with ``both_ways``).
+        mask, rgb: ``(V, H, W)`` / ``(V, H, W, 3)``, optional.
+        **kwargs: passed to :func:`reproject_depth` (``scene_scale``, tolerances).
+
+    Returns:
+        The pooled result; ``batch_index`` counts directed pairs in order.
+    """
+    directed = [tuple(p) for p in pairs]
+    if both_ways:
+        directed += [(j, i) for i, j in pairs]
+    if not directed:
+        raise ValueError("no pairs to check")
+    ia = torch.tensor([p[0] for p in directed])
+    ib = torch.tensor([p[1] for p in directed])
+
+    def take(t: torch.Tensor | None, idx: torch.Tensor) -> torch.Tensor | None:
+        return None if t is None else t[idx.to(t.device)]
+
+    cams_a = Cameras(cameras.intrinsics[ia], cameras.c2w[ia])
+    cams_b = Cameras(cameras.intrinsics[ib], cameras.c2w[ib])
+    return reproject_depth(depth[ia.to(depth.device)], cams_a, depth[ib.to(depth.device)], cams_b,
+                           mask_a=take(mask, ia), mask_b=take(mask, ib),
+                           rgb_a=take(rgb, ia), rgb_b=take(rgb, ib), **kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# datasets on disk
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class DepthViews:
+    """Views of one dataset split with their depth.
+
+    Attributes:
+        cameras: ``V`` cameras (OpenCV axes, our pixel convention).
+        depth: ``(V, H, W)`` float32 metric z-depth, 0 = background.
+        mask: ``(V, H, W)`` bool, ``depth > 0`` and the mask file (>= 128) where given.
+        rgb: ``(V, H, W, 3)`` float32 colour, or ``None`` when images were not loaded.
+        scene_scale: the dataset's own scale (``scene_scale`` or ``aabb`` in the json), or ``None``.
+        names: ``V`` frame names.
+    """
+
+    cameras: Cameras
+    depth: torch.Tensor
+    mask: torch.Tensor
+    rgb: torch.Tensor | None
+    scene_scale: float | None
+    names: list[str] = field(default_factory=list)
+
+
+def _dataset_error(path: Path, reason: str, field_name: str | None = None) -> Exception:
+    from anerf.data.parsers.errors import DatasetError
+
+    return DatasetError(path, reason, field=field_name)
+
+
+def _resolve(base: Path, rel: str, exts: Sequence[str]) -> Path | None:
+    p = base / rel
+    if p.is_file():
+        return p
+    for ext in exts:
+        cand = p.with_name(p.name + ext)
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _read_depth(path: Path, unit_scale: float | None, file: Path, field_name: str) -> np.ndarray:
+    """``(H, W)`` float32 metric depth from a float ``.npy`` or a 16-bit PNG of ``unit_scale`` metres per unit."""
+    if path.suffix.lower() == ".npy":
+        arr = np.load(path)
+        if not np.issubdtype(arr.dtype, np.floating):
+            raise _dataset_error(path, f"expected a float depth array, got dtype {arr.dtype}")
+        arr = arr.astype(np.float32)
+    else:
+        import imageio.v3 as iio
+
+        arr = np.asarray(iio.imread(path))
+        if arr.dtype != np.uint16:
+            raise _dataset_error(path, f"expected a 16-bit depth PNG, got dtype {arr.dtype}")
+        # nerfstudio's default for integer depth images is millimetres
+        arr = arr.astype(np.float32) * np.float32(1e-3 if unit_scale is None else unit_scale)
+    if arr.ndim == 3 and arr.shape[-1] == 1:
+        arr = arr[..., 0]
+    if arr.ndim != 2:
+        raise _dataset_error(file, f"depth map {path.name} has shape {arr.shape}, expected (H, W)", field_name)
+    return np.where(np.isfinite(arr), arr, 0.0).astype(np.float32)
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    import imageio.v3 as iio
+
+    arr = np.asarray(iio.imread(path))
+    if arr.ndim == 3:
+        arr = arr[..., 0]
+    if arr.dtype == np.bool_:
+        return arr
+    return arr >= (128 if arr.dtype == np.uint8 else np.iinfo(arr.dtype).max // 2 + 1)
+
+
+def _scene_scale_of(meta: Mapping[str, Any]) -> float | None:
+    """``scene_scale``, or the bounding radius (half diagonal) of ``aabb`` ``[[min], [max]]``."""
+    value = meta.get("scene_scale")
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0:
+        return float(value)
+    aabb = meta.get("aabb")
+    if aabb is not None:
+        try:
+            box = np.asarray(aabb, dtype=np.float64).reshape(2, 3)
+        except (TypeError, ValueError):
+            return None
+        r = float(np.linalg.norm(box[1] - box[0]) / 2.0)
+        if math.isfinite(r) and r > 0:
+            return r
+    return None
+
+
+def load_depth_views(dataset_dir: str | Path, split: str = "train", indices: Sequence[int] | None = None,
+                     load_rgb: bool = True) -> DepthViews:
+    """Read cameras, depth, masks (and images) of one Blender / nerfstudio-format dataset.
+
+    Cameras come from :func:`~anerf.data.parsers.parse_blender` (OpenGL ``transform_matrix``
+    converted to OpenCV axes, nerfstudio ``cx - 0.5``); per frame ``depth_file_path`` (float
+    ``.npy`` metric z-depth, or a 16-bit PNG times ``depth_unit_scale_factor``, default 1e-3)
+    and optional ``mask_path`` (8-bit PNG, 255 = object) are read from the same json.
+
+    Args:
+        dataset_dir: the dataset folder (or its transforms file).
+        split: which ``transforms_{split}.json``.
+        indices: load only these frames (camera order); all by default.
+        load_rgb: also read the images (only when every selected frame has one).
+
+    Raises:
+        DatasetError: for a missing depth file or malformed maps.
+    """
+    from anerf.data.parsers import find_transforms_file, parse_blender
+
+    file = find_transforms_file(dataset_dir, split)
+    scene = parse_blender(file)  # first: it reports unreadable or malformed files as DatasetError
+    meta = json.loads(file.read_text())
+    if indices is not None:
+        scene = scene.subset(list(indices))
+    frames = meta["frames"]
+    base = file.parent
+    depths, masks, rgbs = [], [], []
+    for k, fi in enumerate(scene.view_data["frame_index"]):
+        frame = frames[fi]
+        where = f"frames[{fi}]"
+        rel = frame.get("depth_file_path")
+        if not isinstance(rel, str):
+            raise _dataset_error(file, "missing depth map (required for the multiview check)", f"{where}.depth_file_path")
+        path = _resolve(base, rel, (".npy", ".png"))
+        if path is None:
+            raise _dataset_error(file, f"depth file {base / rel} does not exist", f"{where}.depth_file_path")
+        unit = frame.get("depth_unit_scale_factor", meta.get("depth_unit_scale_factor"))
+        d = _read_depth(path, unit, file, f"{where}.depth_file_path")
+        if d.shape != (scene.height, scene.width):
+            raise _dataset_error(path, f"depth is {d.shape[1]}x{d.shape[0]}, cameras are {scene.width}x{scene.height}")
+        m = d > 0
+        mrel = frame.get("mask_path")
+        if isinstance(mrel, str):
+            mpath = _resolve(base, mrel, (".png",))
+            if mpath is None:
+                raise _dataset_error(file, f"mask file {base / mrel} does not exist", f"{where}.mask_path")
+            mk = _read_mask(mpath)
+            if mk.shape != d.shape:
+                raise _dataset_error(mpath, f"mask is {mk.shape[1]}x{mk.shape[0]}, depth is {d.shape[1]}x{d.shape[0]}")
+            m &= mk
+        depths.append(torch.from_numpy(d))
+        masks.append(torch.from_numpy(np.ascontiguousarray(m)))
+        if load_rgb and scene.image_paths[k] is not None:
+            img = scene.load_image(k)
+            rgbs.append(img[..., :3] if img.shape[-1] >= 3 else img[..., :1].expand(*img.shape[:2], 3))
+    rgb = torch.stack(rgbs) if load_rgb and rgbs and len(rgbs) == len(depths) else None
+    return DepthViews(cameras=scene.cameras, depth=torch.stack(depths), mask=torch.stack(masks), rgb=rgb,
+                      scene_scale=_scene_scale_of(meta), names=list(scene.names))
+
+
+def _objects(dataset_dir: Path) -> tuple[list[tuple[str, Path]], int]:
+    """``([(id, folder)], skipped)``: the collection's ``ok`` objects, or the folder itself."""
+    index = dataset_dir / "index.json"
+    if not index.is_file():
+        return [(dataset_dir.name, dataset_dir)], 0
+    try:
+        meta = json.loads(index.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _dataset_error(index, f"not a readable JSON file ({exc})") from exc
+    entries = meta.get("objects") if isinstance(meta, dict) else None
+    if not isinstance(entries, list):
+        raise _dataset_error(index, "expected a list of objects", "objects")
+    out, skipped = [], 0
+    for k, entry in enumerate(entries):
+        if not isinstance(entry, dict) or not isinstance(entry.get("path"), str):
+            raise _dataset_error(index, "expected an object with a 'path'", f"objects[{k}]")
+        if entry.get("status", "ok") != "ok":
+            skipped += 1
+            continue
+        out.append((str(entry.get("id", entry["path"])), dataset_dir / entry["path"]))
+    return out, skipped
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def check_dataset(
+    dataset_dir: str | Path,
+    pairs: int = 20,
+    seed: int = 0,
+    split: str = "train",
+    thresholds: Thresholds | Mapping[str, float] | None = None,
+    *,
+    scene_scale: float | None = None,
+    occlusion_tol: float = 0.01,
+    discontinuity_tol: float = 0.05,
+    max_angle_deg: float = 90.0,
+    max_objects: int | None = None,
+    colors: bool = True,
+    interpolation: str = "quadratic",
+) -> dict[str, Any]:
+    """Multiview consistency of a prepared dataset (or a collection of them).
+
+    For each object, ``pairs`` random view pairs whose optical axes are within
+    ``max_angle_deg`` are drawn (a ``torch.Generator`` seeded with ``seed``), each checked both
+    ways with :func:`reproject_pairs`; all points of all objects are pooled.
+
+    Args:
+        dataset_dir: a dataset folder (``transforms_{split}.json``) or a collection folder with
+            ``index.json`` (``{"objects": [{"id", "path", "status"}, ...]}``; only ``"ok"`` ones).
+        pairs: view pairs per object.
+        seed: seed of the pair selection.
+        split: which transforms file.
+        thresholds: :class:`Thresholds` or a dict of its fields.
+        scene_scale: overrides the datasets' own (``scene_scale`` / ``aabb`` in the json; 1.0
+            when absent, right for objects normalised into the unit cube or sphere).
+        occlusion_tol, discontinuity_tol, interpolation: see :func:`reproject_depth`.
+        max_angle_deg: largest angle between the optical axes of a pair.
+        max_objects: check at most this many objects of a collection (the first ones).
+        colors: also report colour differences when the images exist.
+
+    Returns:
+        JSON-able dict with ``median_px, p95_px, median_depth_rel, p95_depth_rel,
+        visible_fraction, count, pairs, objects, passed`` plus ``thresholds``,
+        ``median_color_diff``, ``skipped_objects`` and ``per_object`` summaries. Statistics with
+        no points are ``None``.
+    """
+    th = Thresholds.coerce(thresholds)
+    root = Path(dataset_dir)
+    objects, skipped = _objects(root)
+    if max_objects is not None:
+        objects = objects[:max_objects]
+    gen = torch.Generator().manual_seed(int(seed))
+    from anerf.data.parsers import find_transforms_file, parse_blender
+
+    results: list[ReprojectionResult] = []
+    per_object: list[dict[str, Any]] = []
+    n_pairs = 0
+    for obj_id, folder in objects:
+        cams = parse_blender(find_transforms_file(folder, split)).cameras
+        chosen = sample_pairs(cams, pairs, gen, max_angle_deg)
+        if not chosen:
+            per_object.append({"id": obj_id, "pairs": 0, "count": 0})
+            continue
+        used = sorted({i for p in chosen for i in p})
+        remap = {v: k for k, v in enumerate(used)}
+        views = load_depth_views(folder, split, indices=used, load_rgb=colors)
+        scale = scene_scale if scene_scale is not None else (views.scene_scale or 1.0)
+        res = reproject_pairs(views.depth, views.cameras, [(remap[i], remap[j]) for i, j in chosen],
+                              mask=views.mask, rgb=views.rgb, scene_scale=scale,
+                              occlusion_tol=occlusion_tol, discontinuity_tol=discontinuity_tol,
+                              interpolation=interpolation)
+        if res.color_diff is None:  # keep pooled colours only when every object has them
+            colors = False
+        results.append(res)
+        n_pairs += len(chosen)
+        per_object.append({"id": obj_id, "pairs": len(chosen), "scene_scale": scale,
+                           **{k: _finite_or_none(v) if isinstance(v, float) else v for k, v in res.summary().items()}})
+    if results:
+        pooled = ReprojectionResult.cat(results)
+        if not colors:
+            pooled.color_diff = None
+        s = pooled.summary()
+    else:
+        s = {"median_px": float("nan"), "p95_px": float("nan"), "median_depth_rel": float("nan"),
+             "p95_depth_rel": float("nan"), "visible_fraction": float("nan"), "count": 0,
+             "median_color_diff": None}
+    passed = th.passed(s["median_px"], s["median_depth_rel"], s["count"], s["visible_fraction"])
+    return {
+        "median_px": _finite_or_none(s["median_px"]),
+        "p95_px": _finite_or_none(s["p95_px"]),
+        "median_depth_rel": _finite_or_none(s["median_depth_rel"]),
+        "p95_depth_rel": _finite_or_none(s["p95_depth_rel"]),
+        "visible_fraction": _finite_or_none(s["visible_fraction"]),
+        "count": int(s["count"]),
+        "pairs": n_pairs,
+        "objects": len(objects),
+        "passed": passed,
+        "thresholds": {"max_median_px": th.max_median_px, "max_depth_rel": th.max_depth_rel,
+                       "min_visible_fraction": th.min_visible_fraction},
+        "median_color_diff": _finite_or_none(s["median_color_diff"]),
+        "skipped_objects": skipped,
+        "per_object": per_object,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# rendered views for tests
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class ConsistencyViews:
+    """Rendered views of a mesh.
+
+    Attributes:
+        cameras: ``V`` cameras.
+        depth: ``(V, H, W)`` float32 z-depth, 0 = background.
+        mask: ``(V, H, W)`` bool.
+        rgb: ``(V, H, W, 3)`` float32 in ``[0, 1]``.
+        elevation_deg: ``(V,)`` camera elevation above the target (degrees).
+    """
+
+    cameras: Cameras
+    depth: torch.Tensor
+    mask: torch.Tensor
+    rgb: torch.Tensor
+    elevation_deg: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+
+def _pole_positions(sampler_name: str, radius: float, gen: torch.Generator,
+                    near_pole_deg: float) -> torch.Tensor:
+    """Cameras at the pole(s) exactly (look_at's fallback up), ``near_pole_deg`` off them and 30 degrees off."""
+    signs = (1.0, -1.0) if sampler_name == "sphere" else (1.0,)
+    pos = []
+    for s in signs:
+        pos.append(torch.tensor([0.0, 0.0, s * radius], dtype=torch.float64))
+        for off in (near_pole_deg, 30.0):
+            az = torch.rand((), generator=gen, dtype=torch.float64) * 2 * math.pi
+            el = torch.tensor(s * math.radians(90.0 - off), dtype=torch.float64)
+            pos.append(spherical_to_cartesian(az, el, radius))
+    return torch.stack(pos)
+
+
+def consistency_views(
+    mesh,
+    sampler_name: str = "sphere",
+    n: int = 4,
+    resolution: int = 64,
+    radius: float = 3.0,
+    seed: int = 0,
+    *,
+    pole_views: bool = False,
+    near_pole_deg: float = 1.5,
+    fov_deg: float = 40.0,
+    depth_mode: str = "raster_centred",
+    lighting: str = "fixed",
+    renderer=None,
+) -> ConsistencyViews:
+    """Render ``n`` views of ``mesh`` (plus pole views) from a registered pose sampler.
+
+    Args:
+        mesh: a ``trimesh.Trimesh`` / ``Scene`` (ignored when ``renderer`` already holds one
+            and ``mesh`` is ``None``).
+        sampler_name: :func:`~anerf.geometry.poses.make_pose_sampler` name (``"sphere"``,
+            ``"hemisphere"``, ...), about the origin at ``radius``.
+        n: number of sampled views.
+        resolution: square image size.
+        radius: camera distance from the origin.
+        seed: seeds the sampler's ``torch.Generator``.
+        pole_views: append cameras exactly at the pole(s) (``look_at``'s fallback up vector),
+            ``near_pole_deg`` from them, and 30 degrees from them (the upper pole only for
+            samplers other than ``"sphere"``).
+        fov_deg: horizontal field of view.
+        depth_mode: the renderer's depth mode (``"raster_centred"`` or ``"raycast"`` are exact
+            at pixel centres).
+        lighting: renderer lighting (``"fixed"``: world-fixed lights).
+        renderer: an existing :class:`~anerf.data.render.MeshRenderer` of this size to reuse
+            (its ``depth_mode`` and lighting are kept).
+
+    Returns:
+        :class:`ConsistencyViews` of ``n`` (+ pole) views.
+    """
+    from anerf.data.render import MeshRenderer
+
+    gen = torch.Generator().manual_seed(int(seed))
+    c2w = make_pose_sampler(sampler_name, radius=radius).sample(n, gen, dtype=torch.float64)
+    if pole_views:
+        c2w = torch.cat([c2w, poses_looking_at(_pole_positions(sampler_name, radius, gen, near_pole_deg))])
+    cams = Cameras(Intrinsics.from_fov(math.radians(fov_deg), resolution, resolution, dtype=torch.float64), c2w)
+    own = renderer is None
+    r = MeshRenderer(resolution, resolution, depth_mode=depth_mode, lighting=lighting) if own else renderer
+    try:
+        if mesh is not None:
+            r.set_mesh(mesh)
+        out = r.render(cams)
+    finally:
+        if own:
+            r.close()
+    centres = c2w[:, :3, 3]
+    elev = torch.rad2deg(torch.atan2(centres[:, 2], centres[:, :2].norm(dim=-1)))
+    rgb = out.rgb.float() / 255.0 if out.rgba.dtype == torch.uint8 else out.rgb
+    return ConsistencyViews(cameras=cams, depth=out.depth, mask=out.mask, rgb=rgb, elevation_deg=elev)

@@ -31,8 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-depth-rel", type=float, default=1e-3,
                         help="largest allowed median depth error, relative to the scene scale")
     parser.add_argument("--min-visible-fraction", type=float, default=0.0,
-                        help="also fail when fewer points than this are visible (0.05 catches pose-convention "
-                             "errors directly; 0 = off)")
+                        help="also fail when fewer of the testable points than this are visible (0 = off)")
     parser.add_argument("--scene-scale", type=float, default=None,
                         help="scene length scale (default: the json's 'scene_scale' or 'aabb' bounding "
                              "radius, else 1.0 for normalised objects)")

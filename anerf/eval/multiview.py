@@ -20,8 +20,15 @@ pixel block around it:
 * the block is used only when all four pixels are valid (inside B's mask) and do not straddle
   a depth discontinuity (their inverse depths differ by less than ``discontinuity_tol``
   relative), so no background or occluder leaks into the value;
+* the block is used only where B's depth map *resolves* the surface: its 4 x 4 support is
+  valid and the interpolation error bound ``z^2 (|w_uu| + |w_vv|) / 8`` is below
+  ``max_interp_error`` (1e-3 of the scene scale by default). Planes pass at any slope; depth
+  jumps, creases and parts only a few pixels across (chair legs and slats at 64 px) do not, so
+  they are not tested -- at 64 px they gave median depth errors of 3e-3 with *exact* ray-cast
+  depth and exact cameras, a limit of the sampling, not an error of the data;
 * the point is *visible* in B when the sampled depth agrees with ``z_pred`` within the
-  occlusion tolerance ``occlusion_tol * scene_scale``.
+  occlusion tolerance ``occlusion_tol * scene_scale``. ``visible_fraction`` is visible over
+  testable points and ``testable_fraction`` testable over valid A pixels.
 
 For visible points it reports
 
@@ -116,7 +123,7 @@ class ReprojectionResult:
         pixels_a: ``(N, 2)`` the A pixels ``(u, v)`` (integers).
         pixels_b: ``(N, 2)`` where they project in B ``(u, v)`` (sub-pixel).
         batch_index: ``(N,)`` which pair of the batch each point belongs to.
-        valid_per_pair: ``(P,)`` valid A pixels of each pair (the denominator of the visible fraction).
+        valid_per_pair: ``(P,)`` valid A pixels of each pair (the denominator of the testable fraction).
         in_view_per_pair: ``(P,)`` of those, projected in front of B onto a valid, continuous 2 x 2 block.
         scene_scale: the length that relative depth errors and tolerances are measured in
             (NaN for pooled objects of different scales).
@@ -161,8 +168,16 @@ class ReprojectionResult:
 
     @property
     def visible_fraction(self) -> float:
-        """Visible points over valid A pixels (NaN when A had none)."""
-        return self.count / self.num_valid if self.num_valid else float("nan")
+        """Visible points over the testable ones (A pixels landing on a usable block of B; NaN when none).
+
+        Low only when depths disagree beyond the occlusion tolerance -- occlusions, or wrong cameras.
+        """
+        return self.count / self.num_in_view if self.num_in_view else float("nan")
+
+    @property
+    def testable_fraction(self) -> float:
+        """Testable points over valid A pixels: how much of A could be checked at all."""
+        return self.num_in_view / self.num_valid if self.num_valid else float("nan")
 
     # ------------------------------------------------------------------ statistics
     @property
@@ -190,7 +205,8 @@ class ReprojectionResult:
         return {
             "median_px": self.median_px, "p95_px": self.p95_px,
             "median_depth_rel": self.median_depth_rel, "p95_depth_rel": self.p95_depth_rel,
-            "visible_fraction": self.visible_fraction, "count": self.count,
+            "visible_fraction": self.visible_fraction, "testable_fraction": self.testable_fraction,
+            "count": self.count,
             "num_valid": self.num_valid, "num_in_view": self.num_in_view,
             "median_color_diff": self.median_color_diff,
         }
@@ -243,9 +259,9 @@ class Thresholds:
     Attributes:
         max_median_px: largest allowed median reprojection error (pixels).
         max_depth_rel: largest allowed median relative depth error.
-        min_visible_fraction: smallest allowed visible fraction (off by default). A pose-convention
-            error leaves only ~1 % of the points visible, by chance, with small errors; 0.05
-            catches that directly (correct datasets measured 0.25-0.75 with pairs within 90 deg).
+        min_visible_fraction: smallest allowed visible fraction (visible over testable points;
+            0 = off, the default). Occlusions lower it legitimately; wrong cameras fail the depth
+            bound first.
     """
 
     max_median_px: float = 0.05
@@ -300,16 +316,21 @@ def _minmod(x: torch.Tensor) -> torch.Tensor:
 
 def _curvature_features(inv: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """Per pixel of ``(B, H, W)`` inverse depth: ``(B*H*W, 5)`` = ``w_uu, w_vv``, max and min of
-    ``w`` over the 3 x 3 window, and whether that window is all valid (1.0 / 0.0; 0 at the border)."""
+    ``w`` over the 3 x 3 window, and whether that window is all valid (1.0 / 0.0).
+
+    Outside the image counts as valid (the image border is no silhouette); there the second
+    difference across the border is unknown and set to 0 (no curvature correction, no bound)."""
     b, h, w = inv.shape
     ipad = torch.nn.functional.pad(inv[:, None], (1, 1, 1, 1), mode="replicate")[:, 0]
-    vpad = torch.nn.functional.pad(valid[:, None].to(inv.dtype), (1, 1, 1, 1))[:, 0]
+    vpad = torch.nn.functional.pad(valid[:, None].to(inv.dtype), (1, 1, 1, 1), value=1.0)[:, 0]
 
     def win(t: torch.Tensor, dv: int, du: int) -> torch.Tensor:
         return t[:, 1 + dv:1 + dv + h, 1 + du:1 + du + w]
 
     w_uu = win(ipad, 0, -1) - 2 * inv + win(ipad, 0, 1)
     w_vv = win(ipad, -1, 0) - 2 * inv + win(ipad, 1, 0)
+    w_uu[:, :, [0, -1]] = 0.0
+    w_vv[:, [0, -1], :] = 0.0
     hi, lo, ok = inv.clone(), inv.clone(), vpad[:, 1:-1, 1:-1].clone()
     for dv in (-1, 0, 1):
         for du in (-1, 0, 1):
@@ -334,6 +355,7 @@ def reproject_depth(
     occlusion_tol: float = 0.01,
     discontinuity_tol: float = 0.05,
     interpolation: str = "quadratic",
+    max_interp_error: float | None = 1e-3,
 ) -> ReprojectionResult:
     """Reproject view A's depth into view B and measure how well B's depth agrees.
 
@@ -354,6 +376,10 @@ def reproject_depth(
         occlusion_tol: a point is visible in B when ``|z_B - z_pred| <= occlusion_tol * scene_scale``.
         discontinuity_tol: a 2 x 2 block of B is continuous when
             ``max(1/z) / min(1/z) - 1 <= discontinuity_tol``.
+        max_interp_error: skip points where B's depth map does not resolve the surface: the
+            estimated interpolation error ``z^2 (|w_uu| + |w_vv|) / 8`` (second differences of
+            ``w = 1/z`` around the block, which must have a valid 4 x 4 support) exceeds this
+            fraction of ``scene_scale``. ``None`` tests every continuous block.
         interpolation: ``"quadratic"`` (bilinear in ``1/z`` plus the limited curvature term of
             the module docstring) or ``"bilinear"`` (plain bilinear in ``1/z``); both are exact on
             planar facets.
@@ -417,13 +443,23 @@ def reproject_depth(
     continuous = inv.amax(-1) <= inv.amin(-1) * (1.0 + discontinuity_tol)
     usable = in_frame & ok & continuous
     w_sampled = (weights * inv).sum(-1)
+    f = _curvature_features(inv_b, valid_b)[block]  # (N0, 4, 5)
+    # the 4 x 4 pixels around the block are valid and continuous
+    ok_q = (f[..., 4] > 0.5).all(-1) & (f[..., 2].amax(-1) <= f[..., 3].amin(-1) * (1.0 + discontinuity_tol) ** 2)
     if interpolation == "quadratic":
         # w - bilinear = -fu (1 - fu) w_uu / 2 - fv (1 - fv) w_vv / 2 for quadratic w; used only where
-        # the 4 x 4 pixels around the block are valid and continuous, limited by minmod (see module doc)
-        f = _curvature_features(inv_b, valid_b)[block]  # (N0, 4, 5)
-        ok_q = (f[..., 4] > 0.5).all(-1) & (f[..., 2].amax(-1) <= f[..., 3].amin(-1) * (1.0 + discontinuity_tol) ** 2)
+        # ok_q, limited by minmod (see module doc)
         corr = -0.5 * fu * (1 - fu) * _minmod(f[..., 0]) - 0.5 * fv * (1 - fv) * _minmod(f[..., 1])
         w_sampled = w_sampled + torch.where(ok_q, corr, 0.0)
+    if max_interp_error is not None:
+        # Only test where B's depth map resolves the surface: the bilinear error bound
+        # (|w_uu| + |w_vv|) / 8 in inverse depth, times z^2, must be small against the tolerance.
+        # Thin curved parts a few pixels wide (chair legs at 64 px) cannot be checked to 1e-3.
+        w_mean = inv.mean(-1).clamp_min(1e-300)
+        bound = (f[..., 0].abs() + f[..., 1].abs()).amax(-1) / 8.0 / (w_mean * w_mean)
+        # (planes have zero second differences at any slope; jumps and creases have large ones)
+        support = (f[..., 4] > 0.5).all(-1)
+        usable = usable & support & (bound <= max_interp_error * scene_scale)
     z_sampled = 1.0 / torch.where(usable, w_sampled, 1.0)
 
     depth_err = (z_sampled - z_pred).abs()
@@ -736,7 +772,8 @@ def check_dataset(
 
     Returns:
         JSON-able dict with ``median_px, p95_px, median_depth_rel, p95_depth_rel,
-        visible_fraction, count, pairs, objects, passed`` plus ``thresholds``,
+        visible_fraction, count, pairs, objects, passed`` (pooled statistics within the thresholds and
+        every object passing on its own) plus ``failed_objects``, ``thresholds``,
         ``median_color_diff``, ``skipped_objects`` and ``per_object`` summaries. Statistics with
         no points are ``None``.
     """
@@ -769,8 +806,11 @@ def check_dataset(
             colors = False
         results.append(res)
         n_pairs += len(chosen)
+        summary = res.summary()
         per_object.append({"id": obj_id, "pairs": len(chosen), "scene_scale": scale,
-                           **{k: _finite_or_none(v) if isinstance(v, float) else v for k, v in res.summary().items()}})
+                           "passed": th.passed(summary["median_px"], summary["median_depth_rel"], summary["count"],
+                                               summary["visible_fraction"]),
+                           **{k: _finite_or_none(v) if isinstance(v, float) else v for k, v in summary.items()}})
     if results:
         pooled = ReprojectionResult.cat(results)
         if not colors:
@@ -780,7 +820,9 @@ def check_dataset(
         s = {"median_px": float("nan"), "p95_px": float("nan"), "median_depth_rel": float("nan"),
              "p95_depth_rel": float("nan"), "visible_fraction": float("nan"), "count": 0,
              "median_color_diff": None}
-    passed = th.passed(s["median_px"], s["median_depth_rel"], s["count"], s["visible_fraction"])
+    # every checked object must pass on its own: a collection with one broken object is broken
+    failed_objects = [o["id"] for o in per_object if o.get("passed") is False]
+    passed = th.passed(s["median_px"], s["median_depth_rel"], s["count"], s["visible_fraction"]) and not failed_objects
     return {
         "median_px": _finite_or_none(s["median_px"]),
         "p95_px": _finite_or_none(s["p95_px"]),
@@ -795,6 +837,7 @@ def check_dataset(
                        "min_visible_fraction": th.min_visible_fraction},
         "median_color_diff": _finite_or_none(s["median_color_diff"]),
         "skipped_objects": skipped,
+        "failed_objects": failed_objects,
         "per_object": per_object,
     }
 

@@ -115,7 +115,8 @@ def test_plane_is_exact_with_inverse_depth_interpolation(interpolation):
     assert res.count > 0.5 * res.num_valid
     assert res.reprojection_px.max() < 1e-8
     assert res.depth_rel.max() < 1e-10
-    assert res.visible_fraction == res.count / res.num_valid
+    assert res.visible_fraction == 1.0  # every testable point of a plane agrees
+    assert res.testable_fraction == res.num_in_view / res.num_valid
 
     # bilinear interpolation of z itself is not exact on the same plane
     u, v = res.pixels_b[:, 0], res.pixels_b[:, 1]
@@ -224,7 +225,7 @@ def test_corrupted_cameras_fail(kind, name, mesh_by_name):
     assert not Thresholds().passed(bad.median_px, bad.median_depth_rel, bad.count), (
         f"{kind}: median {bad.median_px:.3g} px, depth {bad.median_depth_rel:.3g}")
     if kind == "opengl_pose":
-        assert bad.visible_fraction < 0.05
+        assert bad.count < 0.05 * bad.num_valid  # almost nothing of A lands consistently in B
         assert good.visible_fraction > 0.05
         strict = Thresholds(min_visible_fraction=0.05)
         assert not strict.passed(bad.median_px, bad.median_depth_rel, bad.count, bad.visible_fraction)

@@ -153,3 +153,15 @@ def test_cli_writes_collection_and_exits_nonzero_on_failures(tmp_path):
                           str(tmp_path / "b"), "--views", "2", "--res", "16", "--quiet"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 1 and "broken" in bad.stderr
+
+
+def test_prepared_collection_passes_the_multiview_check(tmp_path, shared_data):
+    """What prepare writes (cameras, depth, masks) is consistent across views to < 0.05 px."""
+    from anerf.eval.multiview import check_dataset
+
+    sources = procedural_sources(2) + [MeshSource("bunny", path=shared_data / "meshes/trimesh/bunny.ply")]
+    prepare_collection(sources, tmp_path, _options(views=8, resolution=64), show_progress=False)
+    report = check_dataset(tmp_path, pairs=6)
+    assert report["passed"] and report["objects"] == 3 and not report["failed_objects"]
+    assert report["median_px"] < 0.05 and report["median_depth_rel"] < 1e-3
+    assert report["count"] > 1000

@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fov", type=float, default=45.0, help="sampler mode: field of view of the frustums (deg)")
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
     parser.add_argument("--mesh", type=Path, help="draw this mesh's vertices")
+    parser.add_argument("--glb", type=Path, help="also write the frustums (and --mesh) as a GLB to view interactively")
     parser.add_argument("--normalise", choices=["none", "sphere", "cube"], default="none",
                         help="normalise --mesh as the preparation tool does")
     parser.add_argument("--center", type=float, nargs=3, default=None,
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    points = None
+    points = mesh = None
     if args.mesh is not None:
         from anerf.data.meshes import load_mesh, normalise_mesh
 
@@ -122,5 +123,9 @@ def run(args: argparse.Namespace) -> int:
             bbox = (points.min(0), points.max(0))
     center = torch.tensor(args.center, dtype=torch.float64) if args.center else closest_point_to_axes(cameras.c2w)
     stats = plot_poses(cameras, args.out, center=tuple(center.tolist()), bbox=bbox, points=points, title=title)
+    if args.glb is not None:
+        from anerf.viz.pose_plot import export_poses_glb
+
+        stats["glb"] = str(export_poses_glb(cameras, args.glb, mesh=mesh))
     print(json.dumps({"out": str(args.out), "center": [round(c, 6) for c in center.tolist()], **stats}))
     return 0

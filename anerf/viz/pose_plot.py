@@ -19,7 +19,7 @@ import torch  # noqa: E402
 from anerf.geometry.cameras import Cameras  # noqa: E402
 from anerf.geometry.poses import pose_angles  # noqa: E402
 
-__all__ = ["frustum_corners", "look_at_error", "plot_poses"]
+__all__ = ["frustum_corners", "frustum_segments", "look_at_error", "plot_poses", "export_poses_glb"]
 
 # (horizontal axis, vertical axis, label) of the three orthographic views (z up world)
 _VIEWS = ((0, 1, "top (x, y)"), (0, 2, "front (x, z)"), (1, 2, "side (y, z)"))
@@ -160,3 +160,34 @@ def plot_poses(
     fig.savefig(out_path, dpi=90)
     plt.close(fig)
     return stats
+
+
+def frustum_segments(cameras: Cameras, depth: float) -> np.ndarray:
+    """Line segments of each camera's frustum and its image-up tick, ``(B * 9, 2, 3)``."""
+    corners = frustum_corners(cameras, depth).double().numpy()  # (B, 4, 3)
+    centers = cameras.centers.double().numpy()
+    ups = (-cameras.c2w[:, :3, 1]).double().numpy()
+    segs = []
+    for c, q, up in zip(centers, corners, ups):
+        segs += [(c, q[m]) for m in range(4)] + [(q[m], q[(m + 1) % 4]) for m in range(4)]
+        top = 0.5 * (q[0] + q[1])
+        segs.append((top, top + up * depth * 0.5))
+    return np.asarray(segs, dtype=np.float64).reshape(-1, 2, 3)
+
+
+def export_poses_glb(cameras: Cameras, out_path: str | Path, mesh=None, frustum_depth: float | None = None) -> Path:
+    """Write the camera frustums (and optionally a ``trimesh`` mesh) as a GLB for interactive viewing."""
+    import trimesh
+
+    cameras = cameras.to(torch.float64)
+    radius = cameras.centers.norm(dim=-1)
+    depth = frustum_depth or (0.15 * float(radius.median()) if len(cameras) else 1.0)
+    scene = trimesh.Scene()
+    if len(cameras):
+        scene.add_geometry(trimesh.load_path(frustum_segments(cameras, depth)), geom_name="cameras")
+    if mesh is not None:
+        scene.add_geometry(mesh, geom_name="mesh")
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_bytes(scene.export(file_type="glb"))
+    return out_path

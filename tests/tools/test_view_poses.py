@@ -50,8 +50,16 @@ def test_every_sampler(tmp_path, capsys, sampler):
 
 def test_mesh_overlay_and_bad_input(tmp_path, capsys, shared_data):
     stats = _run(capsys, ["view-poses", "--sampler", "hemisphere", "--views", "20", "--out", str(tmp_path / "m.png"),
-                          "--mesh", str(shared_data / "meshes/trimesh/teapot.stl"), "--normalise", "sphere"])
+                          "--mesh", str(shared_data / "meshes/trimesh/teapot.stl"), "--normalise", "sphere",
+                          "--glb", str(tmp_path / "m.glb")])
     assert stats["elevation_min_deg"] >= 0
+    import trimesh
+
+    scene = trimesh.load(tmp_path / "m.glb")
+    kinds = sorted(type(g).__name__ for g in scene.geometry.values())
+    assert kinds == ["Path3D", "Trimesh"]
+    path = next(g for g in scene.geometry.values() if type(g).__name__ == "Path3D")
+    assert len(path.vertices) == 20 * 9 * 2  # 4 rays, 4 edges and the up tick per camera
     assert main(["view-poses", str(tmp_path / "nothing_here"), "--out", str(tmp_path / "x.png")]) == 2
     assert main(["view-poses", "--out", str(tmp_path / "x.png")]) == 2
 

@@ -44,19 +44,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scene centre (default: closest point to the optical axes)")
 
 
-def closest_point_to_axes(c2w: torch.Tensor) -> torch.Tensor:
-    """Least-squares point nearest to all optical axes ``(3,)`` (the scene centre cameras look at)."""
-    c2w = c2w.double()
-    d = c2w[:, :3, 2]
-    o = c2w[:, :3, 3]
-    proj = torch.eye(3, dtype=d.dtype) - d[:, :, None] * d[:, None, :]  # (B, 3, 3) onto the normal plane
-    a = proj.sum(0)
-    b = (proj @ o[..., None]).sum(0)[:, 0]
-    if torch.linalg.matrix_rank(a) < 3:  # parallel axes (forward-facing rig): fall back to the mean
-        return o.mean(0)
-    return torch.linalg.solve(a, b)
-
-
 def _load_dataset(path: Path, split: str):
     """``(cameras, title, bbox)`` from any supported dataset path."""
     from anerf.data.parsers import parse_blender, parse_llff
@@ -91,7 +78,7 @@ def _load_dataset(path: Path, split: str):
 def run(args: argparse.Namespace) -> int:
     import math
 
-    from anerf.geometry import Cameras, Intrinsics, make_pose_sampler
+    from anerf.geometry import Cameras, Intrinsics, make_pose_sampler, optical_axes_focus
     from anerf.viz.pose_plot import plot_poses
 
     if (args.dataset is None) == (args.sampler is None):
@@ -121,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         points = np.asarray(mesh.vertices)
         if bbox is None:
             bbox = (points.min(0), points.max(0))
-    center = torch.tensor(args.center, dtype=torch.float64) if args.center else closest_point_to_axes(cameras.c2w)
+    center = (torch.tensor(args.center, dtype=torch.float64) if args.center
+              else optical_axes_focus(cameras.c2w.double()))
     stats = plot_poses(cameras, args.out, center=tuple(center.tolist()), bbox=bbox, points=points, title=title)
     if args.glb is not None:
         from anerf.viz.pose_plot import export_poses_glb

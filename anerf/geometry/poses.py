@@ -56,6 +56,7 @@ __all__ = [
     "orbit_poses",
     "spiral_poses",
     "average_pose",
+    "optical_axes_focus",
     "llff_spiral_path",
 ]
 
@@ -730,6 +731,27 @@ def average_pose(c2w: torch.Tensor) -> torch.Tensor:
     out = torch.eye(4, dtype=c2w.dtype, device=c2w.device)
     out[:3, 0], out[:3, 1], out[:3, 2], out[:3, 3] = right, down, forward, centre
     return out
+
+
+def optical_axes_focus(c2w: torch.Tensor) -> torch.Tensor:
+    """The point closest (least squares) to all cameras' optical axes, ``(3,)``.
+
+    Solves ``sum_i (I - d_i d_i^T) (p - o_i) = 0`` for centres ``o_i`` and unit viewing
+    directions ``d_i``: the scene centre a ring of cameras looks at. When the axes are all
+    parallel (a forward-facing rig with no convergence) the system is singular and the mean
+    camera centre is returned.
+
+    Args:
+        c2w: ``(N, 4, 4)`` camera-to-world poses (OpenCV axes).
+    """
+    d = _normalize(c2w[:, :3, 2])
+    o = c2w[:, :3, 3]
+    proj = torch.eye(3, dtype=c2w.dtype, device=c2w.device) - d[:, :, None] * d[:, None, :]
+    a = proj.sum(0)
+    b = (proj @ o[..., None]).sum(0)[:, 0]
+    if torch.linalg.matrix_rank(a) < 3:
+        return o.mean(0)
+    return torch.linalg.solve(a, b)
 
 
 def llff_spiral_path(c2w: torch.Tensor, bounds: torch.Tensor, n_frames: int | None = None,

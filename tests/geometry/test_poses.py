@@ -426,3 +426,16 @@ def test_bad_function_arguments():
         spiral_poses(4, mode="zigzag")
     with pytest.raises(ValueError, match="n"):
         sample_sphere(-1)
+
+
+def test_optical_axes_focus_recovers_the_target():
+    from anerf.geometry import look_at, optical_axes_focus
+
+    g = torch.Generator().manual_seed(0)
+    target = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64)
+    c2w = look_at(torch.randn(20, 3, generator=g, dtype=torch.float64) * 3, target)
+    torch.testing.assert_close(optical_axes_focus(c2w), target)
+    # parallel axes (no convergence): the mean centre
+    eyes = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]], dtype=torch.float64)
+    parallel = look_at(eyes, eyes + torch.tensor([0.0, 0, 1.0], dtype=torch.float64), up=(0.0, -1.0, 0.0))
+    torch.testing.assert_close(optical_axes_focus(parallel), eyes.mean(0))

@@ -6,23 +6,14 @@ import json
 
 import imageio.v3 as iio
 import pytest
-import torch
 
 from anerf.cli import main
-from anerf.commands.view_poses import closest_point_to_axes
-from anerf.geometry import available_pose_samplers, look_at
+from anerf.geometry import available_pose_samplers
 
 
 def _run(capsys, argv) -> dict:
     assert main(argv) == 0
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-
-
-def test_closest_point_to_axes_recovers_the_target():
-    g = torch.Generator().manual_seed(0)
-    target = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64)
-    c2w = look_at(torch.randn(20, 3, generator=g, dtype=torch.float64) * 3, target)
-    torch.testing.assert_close(closest_point_to_axes(c2w), target)
 
 
 def test_lego_cameras_look_at_the_origin(tmp_path, capsys, shared_data):

@@ -40,7 +40,8 @@ import torch
 from anerf.data.parsers.errors import DatasetError
 from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, _make_intrinsics, read_image_size
 from anerf.geometry.cameras import Cameras
-from anerf.geometry.conventions import check_poses
+from anerf.geometry.conventions import check_poses, invert_pose
+from anerf.geometry.poses import average_pose, optical_axes_focus
 
 __all__ = ["parse_llff", "llff_average_pose", "llff_to_opencv_rotation"]
 
@@ -52,10 +53,7 @@ def _normalize(v: np.ndarray) -> np.ndarray:
 
 
 def _rigid_inverse(m: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = m[:3, :3].T
-    out[:3, 3] = -m[:3, :3].T @ m[:3, 3]
-    return out
+    return invert_pose(torch.from_numpy(np.asarray(m, dtype=np.float64))).numpy()
 
 
 def llff_to_opencv_rotation(rot_drb: np.ndarray) -> np.ndarray:
@@ -64,35 +62,16 @@ def llff_to_opencv_rotation(rot_drb: np.ndarray) -> np.ndarray:
 
 
 def llff_average_pose(c2w: np.ndarray | torch.Tensor) -> np.ndarray:
-    """The "average camera" of ``(N, 4, 4)`` OpenCV camera-to-world poses, ``(4, 4)`` float64.
-
-    Centre: mean of the centres. Forward (z): normalised sum of the viewing axes. Right (x):
-    normalised ``down_sum x forward`` with ``down_sum`` the summed y axes. Down (y): ``forward x right``.
-    The result is a proper rotation (orthonormal, ``det = +1``); for OpenGL poses this is NeRF's
-    ``poses_avg`` with y and z negated.
-    """
-    c2w = np.asarray(c2w.detach().cpu() if isinstance(c2w, torch.Tensor) else c2w, dtype=np.float64)
-    centre = c2w[:, :3, 3].mean(0)
-    forward = _normalize(c2w[:, :3, 2].sum(0))
-    down_sum = c2w[:, :3, 1].sum(0)
-    right = _normalize(np.cross(down_sum, forward))
-    down = np.cross(forward, right)
-    avg = np.eye(4)
-    avg[:3, 0], avg[:3, 1], avg[:3, 2], avg[:3, 3] = right, down, forward, centre
-    return avg
-
-
-def _closest_point_to_lines(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """Least-squares point nearest to the lines ``origins + t dirs``: ``sum (I - d d^T) (p - o) = 0``."""
-    d = _normalize(dirs)
-    proj = np.eye(3)[None] - d[:, :, None] * d[:, None, :]  # (N, 3, 3) projectors orthogonal to each line
-    return np.linalg.solve(proj.sum(0), (proj @ origins[:, :, None]).sum(0))[:, 0]
+    """The "average camera" of ``(N, 4, 4)`` OpenCV poses as ``(4, 4)`` float64 numpy
+    (:func:`anerf.geometry.average_pose`; for OpenGL poses it is NeRF's ``poses_avg`` with y, z negated)."""
+    return average_pose(torch.as_tensor(np.asarray(c2w.detach().cpu() if isinstance(c2w, torch.Tensor) else c2w),
+                                        dtype=torch.float64)).numpy()
 
 
 def _spherify_frame(c2w: np.ndarray) -> tuple[np.ndarray, float]:
     """World frame ``(4, 4)`` and scale of NeRF-style spherification of OpenCV poses ``(N, 4, 4)``."""
     centres = c2w[:, :3, 3]
-    origin = _closest_point_to_lines(centres, c2w[:, :3, 2])
+    origin = optical_axes_focus(torch.from_numpy(c2w)).numpy()
     z = _normalize((centres - origin).mean(0))
     # World x: the mean camera "right" with its z component removed (keeps images roughly upright).
     helper = c2w[:, :3, 0].mean(0)

@@ -8,7 +8,7 @@ import sys
 
 # command name -> (module under anerf.commands, one-line help)
 COMMANDS = {
-    "demo": ("demo", "run the main demo job (currently: sample camera poses and draw the sanity pictures)"),
+    "demo": ("demo", "the main demo: pose-sampler pictures, then procedural chairs rendered and checked"),
     "prepare": ("prepare", "render meshes or procedural chairs into nerfstudio / Blender datasets"),
     "view-poses": ("view_poses", "draw the cameras of a dataset or a pose sampler (frustums, coverage)"),
     "check-multiview": ("check_multiview", "check a prepared dataset's depth and cameras for multiview consistency"),

@@ -1,9 +1,13 @@
-"""The main demo job: sample camera poses with every sampler and draw the sanity pictures.
+"""The main demo job: camera geometry sanity pictures, then a small procedural-chair dataset.
 
-Writes one ``poses_<sampler>.png`` per pose sampler (frustums in three views, azimuth and
-elevation coverage, look-at error) and ``summary.json`` with the statistics, so a newcomer
-can see in a minute that the camera geometry behaves: cameras on their sphere, looking at
-the centre, the hemisphere covered evenly in area.
+1. One ``poses_<sampler>.png`` per pose sampler (frustums in three views, azimuth and
+   elevation coverage, look-at error): cameras on their sphere, looking at the centre, the
+   hemisphere covered evenly in area.
+2. ``chairs/``: a few procedural CAD chairs rendered into a nerfstudio / Blender dataset
+   (RGBA, z-depth, masks), ``chairs.png`` (colour, depth and mask of each chair's first view)
+   and the multiview-consistency check of that dataset.
+
+``summary.json`` holds the statistics of both.
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--views", type=int, default=200, help="poses drawn per sampler")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--radius", type=float, default=2.5, help="camera distance to the object")
+    parser.add_argument("--chairs", type=int, default=4, help="procedural chairs to render (0: skip)")
+    parser.add_argument("--chair-views", type=int, default=12, help="views per chair")
+    parser.add_argument("--res", type=int, default=64, help="chair image size")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,5 +54,42 @@ def run(args: argparse.Namespace) -> int:
         print(f"[demo] {name:10s} {stats['cameras']} cameras, radius {stats['radius_min']:.3f}..{stats['radius_max']:.3f}, "
               f"elevation {stats['elevation_min_deg']:.1f}..{stats['elevation_max_deg']:.1f} deg, "
               f"look-at error max {stats['look_at_error_max']:.2e} -> {args.out / f'poses_{name}.png'}")
+    if args.chairs > 0:
+        summary["chairs"] = _chairs(args)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return 0
+
+
+def _chairs(args: argparse.Namespace) -> dict:
+    """Render procedural chairs into a dataset, picture it, and check its multiview consistency."""
+    import imageio.v3 as iio
+    import numpy as np
+
+    from anerf.data.parsers import parse_blender
+    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from anerf.eval.multiview import check_dataset, load_depth_views
+    from anerf.viz.image_grid import depth_to_gray, image_grid
+
+    out = args.out / "chairs"
+    options = PrepareOptions(views=args.chair_views, resolution=args.res, sampler="hemisphere",
+                             sampler_options={"radius": args.radius}, seed=args.seed)
+    index = prepare_collection(procedural_sources(args.chairs), out, options)
+    tiles = []
+    for obj in index["objects"]:
+        folder = out / obj["path"]
+        scene = parse_blender(folder / "transforms_train.json")
+        rgb = scene.load_image(0, background=(1.0, 1.0, 1.0)).numpy()[..., :3]
+        views = load_depth_views(folder, "train", indices=[0], load_rgb=False)
+        mask = views.mask[0].numpy().astype(np.float32)
+        tiles += [rgb, depth_to_gray(views.depth[0].numpy()), np.repeat(mask[..., None], 3, -1)]
+    if tiles:
+        grid = image_grid(np.stack(tiles), cols=6)
+        iio.imwrite(args.out / "chairs.png", (np.clip(grid, 0, 1) * 255 + 0.5).astype(np.uint8))
+    report = check_dataset(out, pairs=8, seed=args.seed)
+    report.pop("per_object", None)
+    print(f"[demo] chairs: {len(index['objects'])} x {args.chair_views} views at {args.res} px in "
+          f"{index['seconds']:.1f} s -> {out}; picture -> {args.out / 'chairs.png'}")
+    print(f"[demo] multiview check: median {report['median_px']:.2e} px, depth {report['median_depth_rel']:.2e} "
+          f"of the scene scale over {report['count']} points -> {'passed' if report['passed'] else 'FAILED'}")
+    return {"objects": len(index["objects"]), "failed": index["failed"], "seconds": index["seconds"],
+            "multiview": report}

@@ -56,8 +56,11 @@ def test_mesh_overlay_and_bad_input(tmp_path, capsys, shared_data):
 
 
 def test_demo_writes_pictures(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--views", "30"]) == 0
+    assert main(["demo", "--out", str(tmp_path), "--views", "30", "--chairs", "2", "--chair-views", "6"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert set(summary) >= {"sphere", "hemisphere", "grafprior"}
+    assert set(summary) >= {"sphere", "hemisphere", "grafprior", "chairs"}
     assert summary["hemisphere"]["elevation_min_deg"] >= 0
     assert (tmp_path / "poses_sphere.png").is_file()
+    assert summary["chairs"]["objects"] == 2 and summary["chairs"]["multiview"]["passed"]
+    grid = iio.imread(tmp_path / "chairs.png")
+    assert grid.shape[0] == 2 * 64 + 2 and grid.shape[1] == 6 * 64 + 5 * 2  # 2 chairs x (rgb, depth, mask)

@@ -63,4 +63,4 @@ def test_demo_writes_pictures(tmp_path, capsys):
     assert (tmp_path / "poses_sphere.png").is_file()
     assert summary["chairs"]["objects"] == 2 and summary["chairs"]["multiview"]["passed"]
     grid = iio.imread(tmp_path / "chairs.png")
-    assert grid.shape[0] == 2 * 64 + 2 and grid.shape[1] == 6 * 64 + 5 * 2  # 2 chairs x (rgb, depth, mask)
+    assert grid.shape[:2] == (64, 6 * 64 + 5 * 2)  # one row: 2 chairs x (rgb, depth, mask)

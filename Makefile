@@ -16,3 +16,4 @@ test: setup
 
 bench: setup
 	$(PY) bench/bench_render.py
+	$(PY) bench/bench_prepare.py

@@ -1,16 +1,22 @@
 """Shared test fixtures.
 
 PYOPENGL_PLATFORM must be set before anything imports OpenGL (pyrender, trimesh viewers):
-EGL when libEGL loads, otherwise OSMesa.
+EGL when an EGL context can actually render, otherwise OSMesa -- probed in a subprocess by
+:func:`anerf.data.render.ensure_gl_platform` (which does not import OpenGL itself). An
+explicit PYOPENGL_PLATFORM is respected.
 """
 
 from __future__ import annotations
 
-import ctypes.util
 import os
 
 if "PYOPENGL_PLATFORM" not in os.environ:
-    os.environ["PYOPENGL_PLATFORM"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
+    from anerf.data.render.gl_platform import ensure_gl_platform
+
+    try:
+        ensure_gl_platform()
+    except RuntimeError as exc:  # no GL at all: the rendering tests fail with this message
+        print(f"conftest: {exc}")
 
 from pathlib import Path  # noqa: E402
 

@@ -124,8 +124,9 @@ class Chairs3DPriorSampler(PoseSampler):
     """Uniform camera poses from the 3D Chairs prior; registered as ``make_pose_sampler("chairs3d")``.
 
     ``mode="discrete"`` draws one of the ``len(elevations) * n_azimuths`` (62) dataset views
-    uniformly -- i.i.d. with ``replace=True``, or running through random permutations of the
-    views with ``replace=False`` (no repeats while ``n <= 62``, e.g. to prepare a dataset);
+    uniformly -- by default running through random permutations of the views (``replace=False``:
+    no repeats while ``n <= 62``, what a prepared dataset wants; each draw is still uniform), or
+    i.i.d. with ``replace=True``;
     ``"continuous"`` draws the azimuth uniformly in ``[0, 2 pi)`` and the elevation uniformly
     between the lowest and highest prior elevation (the smooth relaxation a 3D-aware GAN's pose
     prior usually wants).
@@ -149,7 +150,7 @@ class Chairs3DPriorSampler(PoseSampler):
 
     def __init__(self, mode: Literal["discrete", "continuous"] = "discrete",
                  elevations: Sequence[float] = (math.radians(20.0), math.radians(30.0)),
-                 n_azimuths: int = 31, azimuth_offset: float = 0.0, replace: bool = True, *,
+                 n_azimuths: int = 31, azimuth_offset: float = 0.0, replace: bool = False, *,
                  prior: Chairs3DCameraPrior | None = None, **common: Any) -> None:
         if prior is not None:
             elevations = [math.radians(e) for e in prior.elevations_deg]

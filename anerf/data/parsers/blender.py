@@ -30,7 +30,7 @@ import torch
 
 from anerf.data.parsers.errors import DatasetError, DatasetWarning
 from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, _make_intrinsics, read_image_size
-from anerf.geometry.cameras import Cameras
+from anerf.geometry.cameras import Cameras, focal_from_fov
 from anerf.geometry.conventions import check_poses, opengl_to_opencv
 
 __all__ = ["parse_blender", "find_transforms_file"]
@@ -96,6 +96,18 @@ def _matrix(value: Any, path: Path, field: str) -> np.ndarray:
     if not np.isfinite(m).all():
         raise DatasetError(path, "matrix contains NaN or inf", field=field)
     return m
+
+
+def _focal(get, i: int, file: Path, focal_key: str, angle_key: str, size: int) -> float | None:
+    """Frame ``i``'s focal length in pixels from ``focal_key`` or the field of view ``angle_key``; None if neither."""
+    if (fl := get(i, focal_key)) is not None:
+        return _number(fl[0], file, fl[1], positive=True)
+    if (ang := get(i, angle_key)) is not None:
+        a = _number(ang[0], file, ang[1], positive=True)
+        if a >= math.pi:
+            raise DatasetError(file, f"field of view {a} rad is not below pi", field=ang[1])
+        return focal_from_fov(a, size)
+    return None
 
 
 def parse_blender(
@@ -209,24 +221,12 @@ def parse_blender(
             raise DatasetError(file, "no 'w'/'h' given and no image on disk to read the size from",
                                field=f"frames[{i}]")
         sizes.append((W, H))
-        if (fl := get(i, "fl_x")) is not None:
-            fx_i = _number(fl[0], file, fl[1], positive=True)
-        elif (ang := get(i, "camera_angle_x")) is not None:
-            a = _number(ang[0], file, ang[1], positive=True)
-            if a >= math.pi:
-                raise DatasetError(file, f"field of view {a} rad is not below pi", field=ang[1])
-            fx_i = (W / 2.0) / math.tan(a / 2.0)
-        else:
+        fx_i = _focal(get, i, file, "fl_x", "camera_angle_x", W)
+        if fx_i is None:
             raise DatasetError(file, "no focal length: expected 'camera_angle_x' or 'fl_x' (file-level or per frame)",
                                field=f"frames[{i}]")
-        if (fl := get(i, "fl_y")) is not None:
-            fy_i = _number(fl[0], file, fl[1], positive=True)
-        elif (ang := get(i, "camera_angle_y")) is not None:
-            a = _number(ang[0], file, ang[1], positive=True)
-            if a >= math.pi:
-                raise DatasetError(file, f"field of view {a} rad is not below pi", field=ang[1])
-            fy_i = (H / 2.0) / math.tan(a / 2.0)
-        else:
+        fy_i = _focal(get, i, file, "fl_y", "camera_angle_y", H)
+        if fy_i is None:
             fy_i = fx_i
         c = get(i, "cx")
         cx_i = _number(c[0], file, c[1]) - 0.5 if c is not None else (W - 1) / 2.0  # nerfstudio: centres at +0.5

@@ -12,6 +12,8 @@ COMMANDS = {
     "prepare": ("prepare", "render meshes or procedural chairs into nerfstudio / Blender datasets"),
     "view-poses": ("view_poses", "draw the cameras of a dataset or a pose sampler (frustums, coverage)"),
     "check-multiview": ("check_multiview", "check a prepared dataset's depth and cameras for multiview consistency"),
+    "fit": ("fit", "fit a radiance field to a dataset (supervised NeRF)"),
+    "render": ("render", "render RGB and depth from a fitted run (orbit or poses)"),
 }
 
 

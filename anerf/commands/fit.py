@@ -1,0 +1,65 @@
+"""Fit a radiance field to a dataset (supervised NeRF, the vanilla-NeRF baseline).
+
+Examples::
+
+    anerf fit data/chair --preset fast --out runs/chair --minutes 10
+    anerf fit ../shared/data/llff_fern --preset fast --out runs/fern --minutes 15
+    anerf fit ../shared/data/nerf_synthetic_lego --preset vanilla --out runs/lego --iters 2000 --downscale 8
+
+A rerun with the same options resumes from ``RUN/checkpoints/latest.pt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", type=Path, help="Blender/nerfstudio folder or transforms json, or an LLFF folder")
+    parser.add_argument("--preset", default="fast", help="fast (CPU-friendly) or vanilla (NeRF paper defaults)")
+    parser.add_argument("--out", type=Path, required=True, help="run folder")
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument("--iters", type=int, help="training iterations (default: the preset's)")
+    budget.add_argument("--minutes", type=float, help="wall-clock training budget")
+    parser.add_argument("--downscale", type=float, default=None, help="divide the Blender image size by this")
+    parser.add_argument("--rays", type=int, default=None, help="rays per batch")
+    parser.add_argument("--eval-every", type=int, default=None)
+    parser.add_argument("--eval-views", type=int, default=None)
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default=None)
+    parser.add_argument("--background", choices=["auto", "white", "black", "random", "none"], default=None)
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def config_from_args(args: argparse.Namespace):
+    from anerf.config import fit_preset
+
+    config = fit_preset(args.preset)
+    if args.minutes is not None:
+        config.minutes = args.minutes
+        config.iters = 10**9
+    if args.iters is not None:
+        config.iters = args.iters
+    for flag, key in (("downscale", "downscale"), ("rays", "rays_per_batch"), ("eval_every", "eval_every"),
+                      ("eval_views", "eval_views"), ("precision", "precision"), ("background", "background"),
+                      ("seed", "seed")):
+        value = getattr(args, flag)
+        if value is not None:
+            setattr(config, key, value)
+    return config
+
+
+def run(args: argparse.Namespace) -> int:
+    from anerf.train.fit import fit
+
+    try:
+        config = config_from_args(args)
+        summary = fit(args.data, args.out, config, progress=not args.quiet)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, dict)} | {"derived": summary["derived"]}))
+    return 0

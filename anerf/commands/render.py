@@ -1,0 +1,70 @@
+"""Render RGB and depth from a fitted run: an orbit, or camera poses from a file.
+
+Examples::
+
+    anerf render runs/chair --orbit --out renders/chair
+    anerf render runs/chair --poses data/chair/transforms_test.json --out renders/chair_test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", type=Path, help="run folder written by anerf fit")
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--orbit", action="store_true", help="an orbit around the scene centre")
+    what.add_argument("--poses", type=Path, help="a transforms_*.json whose cameras to render")
+    parser.add_argument("--frames", type=int, default=36, help="orbit frames")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--checkpoint", choices=["latest", "best"], default="best")
+
+
+def run(args: argparse.Namespace) -> int:
+    import imageio.v3 as iio
+    import numpy as np
+    import torch
+
+    from anerf.config import config_from_dict
+    from anerf.data.parsers import parse_blender
+    from anerf.geometry import Cameras, orbit_poses, pose_angles
+    from anerf.io import atomic_save_image
+    from anerf.train.checkpoints import load_checkpoint
+    from anerf.train.fit import NeRFModel, load_scene_data, render_views
+
+    cfg_path = args.run / "config.json"
+    ckpt = args.run / "checkpoints" / f"{args.checkpoint}.pt"
+    if not ckpt.is_file():
+        ckpt = args.run / "checkpoints" / "latest.pt"
+    if not cfg_path.is_file() or not ckpt.is_file():
+        print(f"error: {args.run} has no config.json / checkpoints (run anerf fit first)", file=sys.stderr)
+        return 2
+    meta = json.loads(cfg_path.read_text())
+    config, derived = config_from_dict(meta["config"]), meta["derived"]
+    data, background = load_scene_data(meta["data"], config.downscale, config.background, max_test_views=1)
+    model = NeRFModel(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
+                      derived["step_size"], unbounded=data.kind == "llff")
+    model.load_state_dict(load_checkpoint(ckpt)["model"])
+    model.eval()
+    intr = data.train.intrinsics[0]
+    if args.orbit:
+        center = tuple(data.scene_center.tolist())
+        _, elev, radius = pose_angles(data.train.c2w.double(), target=center)
+        c2w = orbit_poses(args.frames, radius=float(radius.median()), elevation=float(elev.median()), target=center)
+        cams = Cameras(intr, c2w.float())
+    else:
+        cams = parse_blender(args.poses, downscale=config.downscale).cameras
+    rgb, depth, spr = render_views(model, cams, data, background, config.render_chunk)
+    args.out.mkdir(parents=True, exist_ok=True)
+    frames = (rgb.numpy() * 255 + 0.5).astype(np.uint8)
+    for k in range(len(cams)):
+        atomic_save_image(args.out / f"rgb_{k:03d}.png", frames[k])
+        np.save(args.out / f"depth_{k:03d}.npy", depth[k].numpy().astype(np.float32))
+    if args.orbit:
+        iio.imwrite(args.out / "orbit.gif", list(frames), extension=".gif", duration=80, loop=0)
+    print(json.dumps({"frames": len(cams), "out": str(args.out), "samples_per_ray": spr}))
+    return 0

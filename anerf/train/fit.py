@@ -1,0 +1,402 @@
+"""Supervised NeRF fitting: ``anerf fit DATA --preset fast|vanilla --out RUN``.
+
+Reads Blender / nerfstudio data (NeRF-Synthetic or ours) or LLFF data (NDC rays for
+forward-facing scenes), fits a radiance field by photometric MSE on random rays, evaluates
+test PSNR / SSIM, and writes ``RUN/config.json``, ``RUN/metrics.jsonl``, ``RUN/checkpoints/``
+(atomic ``latest.pt`` / ``best.pt``; a rerun resumes), ``RUN/renders/`` and ``RUN/samples/``.
+
+What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
+
+* bounds: the scene box of the transforms file (``aabb``) or +-1.5 (NeRF-Synthetic, as
+  nerfstudio); per-ray near / far from the box; rays that miss it get background only;
+  LLFF: NDC, ``[0, 1]``;
+* background: white when the images have an alpha channel (composited into the targets),
+  else none;
+* PE bands: the highest band whose period spans two pixel footprints at the nearest object
+  distance (:func:`anerf.models.encoding.auto_num_bands`);
+* view dependence: off when the dataset has depth maps and the colours of the same surface
+  point agree across views (median difference < 1/100), on otherwise;
+* marching step (occupancy mode): ``step_ratio`` x the pixel footprint.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from anerf.config import FitConfig, config_from_dict
+from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
+from anerf.io import atomic_save_image, atomic_write_json
+from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+from anerf.train.checkpoints import latest_checkpoint, load_checkpoint, save_checkpoint
+
+__all__ = ["SceneData", "load_scene_data", "NeRFModel", "fit", "render_views"]
+
+
+@dataclass
+class SceneData:
+    """Training and test views with everything the data decided."""
+
+    kind: str  # "blender" or "llff"
+    train: Cameras
+    test: Cameras
+    train_rgb: torch.Tensor  # (N, H, W, 3) targets (composited over the background when images have alpha)
+    test_rgb: torch.Tensor
+    aabb: torch.Tensor | None  # (2, 3) scene box, None for NDC
+    has_alpha: bool
+    depth_dir: Path | None  # dataset folder holding depth maps (ours), for the view-dependence test
+    scene_center: torch.Tensor
+    scene_radius: float
+    source: Path
+    ndc_intrinsics: Any = None
+
+
+def _first_existing(path: Path, names) -> Path | None:
+    for n in names:
+        if (path / n).is_file():
+            return path / n
+    return None
+
+
+def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = "auto",
+                    max_test_views: int | None = None) -> tuple[SceneData, str]:
+    """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background."""
+    from anerf.data.parsers import parse_blender, parse_llff
+
+    path = Path(path)
+    if path.is_dir() and (path / "poses_bounds.npy").is_file():
+        scene = parse_llff(path)
+        if downscale != 1.0:
+            warnings.warn("downscale is ignored for LLFF data; pick the images_N folder instead", stacklevel=2)
+        train_idx, test_idx = scene.metadata["i_train"], scene.metadata["i_test"]
+        train, test = scene.subset(train_idx), scene.subset(test_idx)
+        rgb_tr = train.load_images()[..., :3]
+        rgb_te = test.load_images()[..., :3]
+        centers = scene.cameras.centers
+        data = SceneData("llff", train.cameras, test.cameras, rgb_tr, rgb_te, None, False, None,
+                         centers.mean(0), float(scene.near.min()) if scene.near is not None else 1.0, path,
+                         ndc_intrinsics=scene.cameras.intrinsics[0])
+        return data, ("none" if background == "auto" else background)
+
+    train_file = path if path.is_file() else _first_existing(path, ["transforms_train.json", "transforms.json"])
+    if train_file is None:
+        raise FileNotFoundError(f"{path}: no transforms_train.json / transforms.json / poses_bounds.npy")
+    folder = train_file.parent
+    test_file = _first_existing(folder, ["transforms_test.json", "transforms_val.json"])
+    kw = {"skip_missing_images": True, "downscale": downscale}
+    train = parse_blender(train_file, **kw)
+    test = parse_blender(test_file, **kw) if test_file is not None and test_file != train_file else train
+    if len(test) == 0:
+        test = train
+    if max_test_views is not None and len(test) > max_test_views:
+        test = test.subset(list(range(max_test_views)))
+    img_tr = train.load_images()
+    img_te = test.load_images()
+    has_alpha = img_tr.shape[-1] == 4
+    if background == "auto":
+        background = "white" if has_alpha else "none"
+    meta = json.loads(train_file.read_text())
+    box = torch.tensor(meta["aabb"], dtype=torch.float32) if "aabb" in meta else torch.tensor(
+        [[-1.5] * 3, [1.5] * 3])
+    center = box.mean(0)
+    radius = float((box[1] - box[0]).norm() / 2)
+    depth_dir = folder if train.metadata.get("has_depth") or any("depth_file_path" in f for f in meta.get("frames", [])) \
+        else None
+    data = SceneData("blender", train.cameras, test.cameras, img_tr, img_te, box, has_alpha, depth_dir, center,
+                     radius, path)
+    return data, background
+
+
+def _targets(images: torch.Tensor, background: str) -> torch.Tensor:
+    """RGB targets ``(N, H, W, 3)``; RGBA composited over a fixed background (random: later, per ray)."""
+    if images.shape[-1] == 3:
+        return images
+    rgb, a = images[..., :3], images[..., 3:]
+    if background == "white":
+        return rgb * a + (1 - a)
+    if background == "black":
+        return rgb * a
+    return torch.cat([rgb * a, a], -1)  # premultiplied + alpha: "random" composites per ray
+
+
+class NeRFModel(torch.nn.Module):
+    """Field(s), occupancy grid and the per-scene ray settings of a supervised fit."""
+
+    def __init__(self, config: FitConfig, pos_bands: int, view_dependent: bool, coord_scale: float,
+                 aabb: torch.Tensor | None, step_size: float, unbounded: bool):
+        super().__init__()
+        from anerf.models.field import RadianceField
+
+        f = config.field
+
+        def make_field():
+            return RadianceField(pos_bands=pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
+                                 skips=tuple(f.skips), color_width=f.color_width, view_dependent=view_dependent,
+                                 density_activation=f.density_activation, coord_scale=coord_scale)
+
+        self.field = make_field()
+        self.fine_field = make_field() if (config.separate_fine_field and config.num_importance > 0) else None
+        self.occupancy = None
+        if config.occupancy.enabled and aabb is not None:
+            from anerf.models.occupancy import OccupancyGrid
+
+            o = config.occupancy
+            self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=o.resolution,
+                                           ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
+        self.settings = RenderSettings(num_samples=config.num_samples, num_importance=config.num_importance,
+                                       occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded)
+        self.precision = config.precision
+
+    def render(self, origins, directions, near, far, background, generator=None, training=True, chunk=None):
+        settings = self.settings if training else RenderSettings(**{**self.settings.__dict__, "perturb": False})
+        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if self.precision == "bf16" else _nullcontext()
+        with ctx:
+            kw = dict(fine_field=self.fine_field, occupancy=self.occupancy, background=background,
+                      generator=generator, training=training)
+            if chunk is None:
+                return render_rays(self.field, origins, directions, near, far, settings, **kw)
+            return render_rays_chunked(self.field, origins, directions, near, far, settings, chunk=chunk, **kw)
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _rays_with_bounds(cams: Cameras, data: SceneData) -> tuple[torch.Tensor, ...]:
+    """``origins, directions, near, far`` ``(N * H * W, ...)`` for all pixels of ``cams``."""
+    rays = rays_from_cameras(cams).flatten()
+    if data.kind == "llff":
+        rb = RayBundle(rays.origins, rays.directions, rays.z_scale)
+        nd = ndc_rays(rb, data.ndc_intrinsics, near=1.0)
+        return nd.origins, nd.directions, nd.near, nd.far
+    near, far, hit = intersect_aabb(rays.origins, rays.directions, data.aabb[0], data.aabb[1], min_near=0.05)
+    return rays.origins, rays.directions, near, far
+
+
+def _view_dependence_from_data(data: SceneData) -> bool:
+    """Off when the dataset's depth maps show the same surface point with the same colour in all views."""
+    if data.depth_dir is None:
+        return True
+    try:
+        from anerf.eval.multiview import check_dataset
+
+        report = check_dataset(data.depth_dir, pairs=8)
+    except Exception:  # noqa: BLE001 - no usable depth: keep view dependence
+        return True
+    diff = report.get("median_color_diff")
+    return diff is None or diff >= 0.01
+
+
+def _derive(config: FitConfig, data: SceneData) -> dict[str, Any]:
+    """Resolve the "auto" values from the data."""
+    from anerf.models.encoding import auto_num_bands, pixel_footprint
+
+    if data.kind == "llff":
+        footprint = 2.0 / max(data.train.width, data.train.height)  # NDC spans [-1, 1]
+        coord_scale = 1.0
+    else:
+        coord_scale = 1.0 / float(data.aabb.abs().max())
+        footprint = pixel_footprint(data.train, data.scene_center, data.scene_radius, coord_scale=coord_scale)
+    pos_bands = config.field.pos_bands
+    if pos_bands == "auto":
+        pos_bands = auto_num_bands(footprint)
+    view_dep = config.field.view_dependent
+    if view_dep == "auto":
+        view_dep = _view_dependence_from_data(data)
+    step = config.occupancy.step_ratio * footprint / coord_scale  # world units
+    return {"pos_bands": int(pos_bands), "view_dependent": bool(view_dep), "coord_scale": coord_scale,
+            "pixel_footprint": footprint, "step_size": step}
+
+
+def _eval_background(background: str) -> str:
+    """Evaluation composites over a fixed colour: white for a random training background."""
+    return "white" if background == "random" else background
+
+
+def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: str, chunk: int
+                 ) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """Render full images ``(B, H, W, 3)`` and expected z-depth ``(B, H, W)``; also samples per ray."""
+    o, d, n, f = _rays_with_bounds(cams, data)
+    bg = _eval_background(background)
+    bg = None if bg == "none" else torch.tensor([1.0, 1.0, 1.0] if bg == "white" else [0.0, 0.0, 0.0])
+    with torch.no_grad():
+        out = model.render(o, d, n, f, bg, training=False, chunk=chunk)
+    b, h, w = len(cams), cams.height, cams.width
+    rgb = out["rgb"].reshape(b, h, w, 3).clamp(0, 1)
+    depth = out["depth"].reshape(b, h, w)
+    return rgb, depth, float(out["samples_evaluated"]) / o.shape[0]
+
+
+def _evaluate(model, data, background, chunk) -> dict[str, float]:
+    from anerf.eval.metrics import psnr, ssim
+
+    rgb, _, spr = render_views(model, data.test, data, background, chunk)
+    target = _targets(data.test_rgb, _eval_background(background))[..., :3]
+    p = psnr(rgb, target).mean().item()
+    s = ssim(rgb, target).mean().item() if min(rgb.shape[1:3]) >= 11 else float("nan")
+    return {"test_psnr": p, "test_ssim": s, "test_samples_per_ray": spr}
+
+
+def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: bool = True,
+        on_log: Callable[[dict], None] | None = None) -> dict[str, Any]:
+    """Fit a radiance field to a dataset; resumes from ``out/checkpoints/latest.pt`` when present.
+
+    Returns the last logged metrics plus the derived settings.
+    """
+    out = Path(out)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "config.json"
+    if cfg_path.is_file():
+        saved = config_from_dict(json.loads(cfg_path.read_text())["config"])
+        if saved.to_dict() != config.to_dict():
+            diff = [k for k in config.to_dict() if config.to_dict()[k] != saved.to_dict().get(k)]
+            raise ValueError(f"{out} holds a run with another config (differs in: {', '.join(diff)}); "
+                             "use the same options to resume, or another --out")
+
+    torch.manual_seed(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    data, background = load_scene_data(data_path, config.downscale, config.background,
+                                       max_test_views=config.eval_views)
+    derived = _derive(config, data)
+    atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
+                                 "background": background})
+    model = NeRFModel(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
+                      derived["step_size"], unbounded=data.kind == "llff")
+    params = list(model.field.parameters()) + (list(model.fine_field.parameters()) if model.fine_field else [])
+    optim = torch.optim.Adam(params, lr=config.lr, eps=1e-15 if config.preset == "fast" else 1e-8)
+
+    # all training rays, once
+    o, d, n, f = _rays_with_bounds(data.train, data)
+    targets = _targets(data.train_rgb, background).reshape(-1, data.train_rgb.shape[-1] if background == "random"
+                                                           and data.has_alpha else 3)
+    step, elapsed, best = 0, 0.0, -math.inf
+    ckpt = latest_checkpoint(out / "checkpoints")
+    if ckpt is not None:
+        state = load_checkpoint(ckpt)
+        model.load_state_dict(state["model"])
+        optim.load_state_dict(state["optim"])
+        gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        step, elapsed, best = state["step"], state["elapsed"], state["best_psnr"]
+
+    def lr_at(s: int) -> float:
+        return config.lr * 0.1 ** (s / config.lr_decay_steps)
+
+    def checkpoint(is_best: bool) -> None:
+        save_checkpoint(out / "checkpoints", {"model": model.state_dict(), "optim": optim.state_dict(),
+                                              "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
+                                              "step": step, "elapsed": elapsed, "best_psnr": best,
+                                              "config": config.to_dict(), "derived": derived}, best=is_best)
+
+    metrics_path = out / "metrics.jsonl"
+    last: dict[str, Any] = {}
+    budget = config.minutes * 60.0 if config.minutes is not None else math.inf
+    bar = tqdm(total=config.iters, initial=step, desc="fit", unit="it", disable=not progress)
+    rays_since, time_since, samples_since = 0, 0.0, 0.0
+    loss_acc, loss_n = 0.0, 0
+    while step < config.iters and elapsed < budget:
+        t0 = time.perf_counter()
+        idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)
+        target = targets[idx]
+        bg = None
+        if background == "white":
+            bg = torch.ones(3)
+        elif background == "black":
+            bg = torch.zeros(3)
+        elif background == "random":
+            bg = torch.rand(len(idx), 3, generator=gen)
+            if target.shape[-1] == 4:  # premultiplied + alpha
+                target = target[:, :3] + (1 - target[:, 3:]) * bg
+        if model.occupancy is not None:
+            scale = derived["step_size"]
+            fld = model.field
+            model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
+                                   update_every=config.occupancy.update_every)
+        for g in optim.param_groups:
+            g["lr"] = lr_at(step)
+        res = model.render(o[idx], d[idx], n[idx], f[idx], bg, generator=gen, training=True)
+        loss = torch.mean((res["rgb"] - target[:, :3]) ** 2)
+        if "rgb_coarse" in res:
+            loss = loss + torch.mean((res["rgb_coarse"] - target[:, :3]) ** 2)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        step += 1
+        dt = time.perf_counter() - t0
+        elapsed += dt
+        rays_since += len(idx)
+        time_since += dt
+        samples_since += float(res["samples_evaluated"])
+        loss_acc += float(loss.detach())
+        loss_n += 1
+        bar.update(1)
+        log_now = step % config.log_every == 0 or step >= config.iters or elapsed >= budget
+        eval_now = step % config.eval_every == 0 or step >= config.iters or elapsed >= budget
+        if log_now or eval_now:
+            rec = {"step": step, "seconds": round(elapsed, 3), "train_loss": loss_acc / max(loss_n, 1),
+                   "train_psnr": float(-10 * math.log10(max(loss_acc / max(loss_n, 1), 1e-12))),
+                   "rays_per_s": rays_since / max(time_since, 1e-9),
+                   "samples_per_ray": samples_since / max(rays_since, 1), "lr": lr_at(step)}
+            if model.occupancy is not None:
+                rec["occupied_fraction"] = model.occupancy.fraction_occupied()
+            if eval_now:
+                rec.update(_evaluate(model, data, background, config.render_chunk))
+            with metrics_path.open("a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+            bar.set_postfix(psnr=f"{rec.get('test_psnr', rec['train_psnr']):.2f}", rays_s=f"{rec['rays_per_s']:.0f}")
+            last = rec
+            if on_log:
+                on_log(rec)
+            rays_since, time_since, samples_since, loss_acc, loss_n = 0, 0.0, 0.0, 0.0, 0
+            if eval_now:
+                is_best = rec["test_psnr"] > best
+                best = max(best, rec["test_psnr"])
+                checkpoint(is_best)
+        elif step % config.checkpoint_every == 0:
+            checkpoint(False)
+    bar.close()
+    if step == 0 or not last:
+        checkpoint(False)
+    _write_renders(model, data, background, config, out)
+    return {**last, "derived": derived, "best_test_psnr": best}
+
+
+def _write_renders(model, data, background, config, out: Path, max_views: int = 4) -> None:
+    """Test-view renders (RGB + depth) and an orbit GIF under ``out/renders`` and ``out/samples``."""
+    import imageio.v3 as iio
+
+    from anerf.geometry import Intrinsics, orbit_poses, pose_angles
+
+    cams = data.test[torch.arange(min(max_views, len(data.test)))]
+    rgb, depth, _ = render_views(model, cams, data, background, config.render_chunk)
+    for k in range(len(cams)):
+        atomic_save_image(out / "renders" / f"test_{k:03d}.png", (rgb[k].numpy() * 255 + 0.5).astype(np.uint8))
+        d = depth[k].numpy()
+        dn = (d - d.min()) / max(float(np.ptp(d)), 1e-9)
+        atomic_save_image(out / "renders" / f"test_{k:03d}_depth.png", (dn * 255 + 0.5).astype(np.uint8))
+    if data.kind == "llff":
+        from anerf.geometry import llff_spiral_path
+
+        path = llff_spiral_path(data.train.c2w.double(), torch.tensor([[1.0, 10.0]], dtype=torch.float64), n_frames=24)
+    else:
+        _, elev, radius = pose_angles(data.train.c2w.double(), target=tuple(data.scene_center.tolist()))
+        path = orbit_poses(24, radius=float(radius.median()), elevation=float(elev.median()),
+                           target=tuple(data.scene_center.tolist()), dtype=torch.float64)
+    intr: Intrinsics = data.train.intrinsics[0]
+    frames, _, _ = render_views(model, Cameras(intr, path.float()), data, background, config.render_chunk)
+    gif = (frames.numpy() * 255 + 0.5).astype(np.uint8)
+    (out / "samples").mkdir(parents=True, exist_ok=True)
+    iio.imwrite(out / "samples" / "orbit.gif", list(gif), extension=".gif", duration=80, loop=0)

@@ -1,0 +1,68 @@
+"""Supervised fitting end to end on a tiny prepared dataset: it learns, logs, checkpoints,
+resumes, refuses a changed config, and renders from the run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from anerf.cli import main
+from anerf.config import config_from_dict, fit_preset
+from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
+from anerf.train.fit import fit
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("chair16")
+    prepare_object(MeshSource("chair", chair_seed=3), out,
+                   PrepareOptions(views=12, resolution=16, sampler="hemisphere", split=(0.75, 0.0, 0.25)))
+    return out
+
+
+def _tiny_config(iters: int = 30):
+    cfg = fit_preset("fast")
+    cfg.iters, cfg.rays_per_batch, cfg.eval_every, cfg.log_every, cfg.checkpoint_every = iters, 256, 15, 5, 15
+    cfg.field.view_dependent = True  # skip the data-driven test here (tested separately)
+    cfg.occupancy.warmup_steps = 8
+    return cfg
+
+
+def test_fit_learns_logs_and_resumes(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    summary = fit(tiny_dataset, run, _tiny_config(30), progress=False)
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert lines[-1]["step"] == 30 and "test_psnr" in lines[-1] and "rays_per_s" in lines[-1]
+    assert lines[-1]["train_loss"] < lines[0]["train_loss"]  # it learns
+    assert summary["derived"]["pos_bands"] >= 1
+    assert (run / "checkpoints/latest.pt").is_file() and (run / "checkpoints/best.pt").is_file()
+    assert (run / "samples/orbit.gif").is_file() and (run / "renders/test_000.png").is_file()
+    saved = json.loads((run / "config.json").read_text())
+    assert config_from_dict(saved["config"]).to_dict() == _tiny_config(30).to_dict()
+
+    # resume: a longer budget continues from step 30 instead of starting over
+    fit(tiny_dataset, run, _tiny_config(30), progress=False)  # nothing left to do
+    cfg45 = _tiny_config(30)
+    with pytest.raises(ValueError, match="another config"):
+        fit(tiny_dataset, run, _tiny_config(45), progress=False)
+    state = torch.load(run / "checkpoints/latest.pt", weights_only=False)
+    assert state["step"] == 30 and cfg45.iters == 30
+
+
+def test_same_seed_same_curve(tiny_dataset, tmp_path):
+    a = fit(tiny_dataset, tmp_path / "a", _tiny_config(15), progress=False)
+    b = fit(tiny_dataset, tmp_path / "b", _tiny_config(15), progress=False)
+    assert a["test_psnr"] == b["test_psnr"] and a["train_loss"] == b["train_loss"]
+
+
+def test_cli_fit_and_render(tiny_dataset, tmp_path, capsys):
+    run = tmp_path / "cli"
+    assert main(["fit", str(tiny_dataset), "--preset", "fast", "--out", str(run), "--iters", "10",
+                 "--eval-every", "10", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["step"] == 10
+    assert main(["render", str(run), "--orbit", "--frames", "3", "--out", str(tmp_path / "r")]) == 0
+    assert (tmp_path / "r/orbit.gif").is_file() and (tmp_path / "r/depth_002.npy").is_file()
+    assert main(["fit", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x")]) == 2

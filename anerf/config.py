@@ -61,6 +61,7 @@ class FitConfig:
     background: str = "auto"  # auto: white when images have alpha, else none; white/black/random
     downscale: float = 1.0
     eval_every: int = 2500
+    eval_at_seconds: tuple[float, ...] = ()  # also evaluate when the training time passes each of these
     eval_views: int = 8
     log_every: int = 100
     checkpoint_every: int = 2500
@@ -104,6 +105,8 @@ def config_from_dict(d: dict[str, Any]) -> FitConfig:
     fld = FieldConfig(**{**d.pop("field", {})})
     fld.skips = tuple(fld.skips)
     occ = OccupancyConfig(**d.pop("occupancy", {}))
+    if "eval_at_seconds" in d:
+        d["eval_at_seconds"] = tuple(d["eval_at_seconds"])
     known = {f.name for f in dataclasses.fields(FitConfig)}
     unknown = set(d) - known
     if unknown:

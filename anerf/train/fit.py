@@ -307,6 +307,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     bar = tqdm(total=config.iters, initial=step, desc="fit", unit="it", disable=not progress)
     rays_since, time_since, samples_since = 0, 0.0, 0.0
     loss_acc, loss_n = 0.0, 0
+    pending_evals = sorted(s for s in config.eval_at_seconds if s > elapsed)
     while step < config.iters and elapsed < budget:
         t0 = time.perf_counter()
         idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)
@@ -344,7 +345,9 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         loss_n += 1
         bar.update(1)
         log_now = step % config.log_every == 0 or step >= config.iters or elapsed >= budget
-        eval_now = step % config.eval_every == 0 or step >= config.iters or elapsed >= budget
+        crossed = [s for s in pending_evals if elapsed >= s]
+        pending_evals = [s for s in pending_evals if elapsed < s]
+        eval_now = step % config.eval_every == 0 or step >= config.iters or elapsed >= budget or bool(crossed)
         if log_now or eval_now:
             rec = {"step": step, "seconds": round(elapsed, 3), "train_loss": loss_acc / max(loss_n, 1),
                    "train_psnr": float(-10 * math.log10(max(loss_acc / max(loss_n, 1), 1e-12))),

@@ -47,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     config, derived = config_from_dict(meta["config"]), meta["derived"]
     data, background = load_scene_data(meta["data"], config.downscale, config.background, max_test_views=1)
     model = NeRFModel(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
-                      derived["step_size"], unbounded=data.kind == "llff")
+                      derived["step_size"], unbounded=data.kind == "llff",
+                      num_samples=derived.get("num_samples"), num_importance=derived.get("num_importance"))
     model.load_state_dict(load_checkpoint(ckpt)["model"])
     model.eval()
     intr = data.train.intrinsics[0]

@@ -16,7 +16,9 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   distance (:func:`anerf.models.encoding.auto_num_bands`);
 * view dependence: off when the dataset has depth maps and the colours of the same surface
   point agree across views (median difference < 1/100), on otherwise;
-* marching step (occupancy mode): ``step_ratio`` x the pixel footprint.
+* marching step (occupancy mode): ``step_ratio`` x the pixel footprint;
+* sampling without a scene box (NDC): the occupancy preset switches to hierarchical sampling
+  (2/3 of the stratified budget coarse, 4/3 fine).
 """
 
 from __future__ import annotations
@@ -132,7 +134,8 @@ class NeRFModel(torch.nn.Module):
     """Field(s), occupancy grid and the per-scene ray settings of a supervised fit."""
 
     def __init__(self, config: FitConfig, pos_bands: int, view_dependent: bool, coord_scale: float,
-                 aabb: torch.Tensor | None, step_size: float, unbounded: bool):
+                 aabb: torch.Tensor | None, step_size: float, unbounded: bool,
+                 num_samples: int | None = None, num_importance: int | None = None):
         super().__init__()
         from anerf.models.field import RadianceField
 
@@ -144,7 +147,9 @@ class NeRFModel(torch.nn.Module):
                                  density_activation=f.density_activation, coord_scale=coord_scale)
 
         self.field = make_field()
-        self.fine_field = make_field() if (config.separate_fine_field and config.num_importance > 0) else None
+        num_samples = config.num_samples if num_samples is None else num_samples
+        num_importance = config.num_importance if num_importance is None else num_importance
+        self.fine_field = make_field() if (config.separate_fine_field and num_importance > 0) else None
         self.occupancy = None
         if config.occupancy.enabled and aabb is not None:
             from anerf.models.occupancy import OccupancyGrid
@@ -152,7 +157,7 @@ class NeRFModel(torch.nn.Module):
             o = config.occupancy
             self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=o.resolution,
                                            ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
-        self.settings = RenderSettings(num_samples=config.num_samples, num_importance=config.num_importance,
+        self.settings = RenderSettings(num_samples=num_samples, num_importance=num_importance,
                                        occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded)
         self.precision = config.precision
 
@@ -217,8 +222,14 @@ def _derive(config: FitConfig, data: SceneData) -> dict[str, Any]:
     if view_dep == "auto":
         view_dep = _view_dependence_from_data(data)
     step = config.occupancy.step_ratio * footprint / coord_scale  # world units
+    num_samples, num_importance = config.num_samples, config.num_importance
+    if config.occupancy.enabled and data.aabb is None and num_importance == 0:
+        # no box to hold a grid (NDC, forward-facing): put the samples where the coarse pass found
+        # density instead -- hierarchical sampling with the same budget of evaluations
+        num_samples, num_importance = max(8, num_samples * 2 // 3), num_samples * 4 // 3
     return {"pos_bands": int(pos_bands), "view_dependent": bool(view_dep), "coord_scale": coord_scale,
-            "pixel_footprint": footprint, "step_size": step}
+            "pixel_footprint": footprint, "step_size": step, "num_samples": num_samples,
+            "num_importance": num_importance}
 
 
 def _eval_background(background: str) -> str:
@@ -274,7 +285,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
                                  "background": background})
     model = NeRFModel(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
-                      derived["step_size"], unbounded=data.kind == "llff")
+                      derived["step_size"], unbounded=data.kind == "llff", num_samples=derived["num_samples"],
+                      num_importance=derived["num_importance"])
     params = list(model.field.parameters()) + (list(model.fine_field.parameters()) if model.fine_field else [])
     optim = torch.optim.Adam(params, lr=config.lr, eps=1e-15 if config.preset == "fast" else 1e-8)
 

@@ -111,3 +111,18 @@ def test_gradients_flow_through_the_occupancy_path():
     assert field.scale.grad is not None and math.isfinite(field.scale.grad.item()) and field.scale.grad != 0
     with pytest.raises(ValueError, match="OccupancyGrid"):
         render_rays(field, o, d, n, f, RenderSettings(occupancy=True))
+
+
+def test_rays_missing_the_box_get_the_background_and_cameras_inside_work():
+    field = SphereField()
+    origins = torch.tensor([[0.0, -3.0, 3.0], [0.0, -3.0, 1.0], [0.0, 0.0, 0.9]])
+    dirs = torch.tensor([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])  # miss, tangent to a face, inside
+    near, far, hit = intersect_aabb(origins, dirs, (-1, -1, -1), (1, 1, 1))
+    assert hit.tolist() == [False, True, True]
+    bg = torch.tensor([0.2, 0.4, 0.6])
+    for settings in (RenderSettings(num_samples=64, perturb=False), RenderSettings(num_samples=16, num_importance=32)):
+        out = render_rays(field, origins, dirs, near, far, settings, background=bg,
+                          generator=torch.Generator().manual_seed(0))
+        assert torch.equal(out["rgb"][0], bg) and out["opacity"][0] == 0  # the miss: background exactly
+        assert torch.isfinite(out["rgb"]).all() and torch.isfinite(out["depth"]).all()
+        assert out["opacity"][2] > 0.99  # starts inside the box, passes through the sphere

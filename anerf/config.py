@@ -66,6 +66,7 @@ class FitConfig:
     log_every: int = 100
     checkpoint_every: int = 2500
     render_chunk: int = 4096
+    final_renders: bool = True  # test-view renders and an orbit GIF when training ends
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:

@@ -93,6 +93,7 @@ def run_one(name: str, data: Path, out: Path, seconds: float, eval_points: list[
     config.eval_at_seconds = tuple(eval_points)
     config.eval_views = 20
     config.checkpoint_every = 10**9
+    config.final_renders = False
     t0 = time.perf_counter()
     summary = fit(data, out, config, progress=False)
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]

@@ -385,7 +385,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     bar.close()
     if step == 0 or not last:
         checkpoint(False)
-    _write_renders(model, data, background, config, out)
+    if config.final_renders:
+        _write_renders(model, data, background, config, out)
     return {**last, "derived": derived, "best_test_psnr": best}
 
 
@@ -411,6 +412,9 @@ def _write_renders(model, data, background, config, out: Path, max_views: int = 
         path = orbit_poses(24, radius=float(radius.median()), elevation=float(elev.median()),
                            target=tuple(data.scene_center.tolist()), dtype=torch.float64)
     intr: Intrinsics = data.train.intrinsics[0]
+    scale = min(1.0, 128 / max(intr.width, intr.height))  # a preview: at most 128 px on the long side
+    if scale < 1.0:
+        intr = intr.scale(scale)  # NDC rays still use the full-resolution reference camera (same mapping)
     frames, _, _ = render_views(model, Cameras(intr, path.float()), data, background, config.render_chunk)
     gif = (frames.numpy() * 255 + 0.5).astype(np.uint8)
     (out / "samples").mkdir(parents=True, exist_ok=True)

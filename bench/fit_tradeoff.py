@@ -262,7 +262,7 @@ def main() -> None:
                      f"{r['samples_per_ray']:.1f} | {r['samples_per_s']:.0f} | {r['test_samples_per_ray']:.1f} | "
                      f"{r['peak_rss_mb']:.0f} | " + " | ".join(ps) + f" | {r['evals'][-1]['test_ssim']:.4f} |")
     if long:
-        lines += ["", f"Fast preset, longer run: " + ", ".join(
+        lines += ["", "Fast preset, longer run: " + ", ".join(
             f"{e['test_psnr']:.2f} dB (SSIM {e['test_ssim']:.4f}) at {e['seconds']:.0f} s" for e in long["evals"])
             + f"; {long['steps']} iterations, {long['rays_per_s']:.0f} rays/s."]
     lines += [

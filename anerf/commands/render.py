@@ -27,7 +27,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import imageio.v3 as iio
     import numpy as np
-    import torch
 
     from anerf.config import config_from_dict
     from anerf.data.parsers import parse_blender
@@ -46,9 +45,7 @@ def run(args: argparse.Namespace) -> int:
     meta = json.loads(cfg_path.read_text())
     config, derived = config_from_dict(meta["config"]), meta["derived"]
     data, background = load_scene_data(meta["data"], config.downscale, config.background, max_test_views=1)
-    model = NeRFModel(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
-                      derived["step_size"], unbounded=data.kind == "llff",
-                      num_samples=derived.get("num_samples"), num_importance=derived.get("num_importance"))
+    model = NeRFModel.from_derived(config, derived, data)
     model.load_state_dict(load_checkpoint(ckpt)["model"])
     model.eval()
     intr = data.train.intrinsics[0]

@@ -52,11 +52,9 @@ class RenderSettings:
     unbounded: bool = False
 
 
-def _expand(z: torch.Tensor | None, shape: tuple[int, ...]) -> torch.Tensor | None:
-    """Per-ray latent ``(R, D)`` -> ``(R, S, D)`` broadcast view."""
-    if z is None:
-        return None
-    return z[:, None, :].expand(*shape, z.shape[-1])
+def _per_ray(z: torch.Tensor | None) -> torch.Tensor | None:
+    """Per-ray ``(R, D)`` -> ``(R, 1, D)``: the field broadcasts it over the samples of each ray."""
+    return None if z is None else z[:, None, :]
 
 
 def _evaluate(field, points, dirs, z_shape, z_app):
@@ -66,9 +64,7 @@ def _evaluate(field, points, dirs, z_shape, z_app):
 
 def _stratified_pass(field, origins, directions, near, far, t, settings, background, z_shape, z_app):
     pts = origins[:, None, :] + t[..., None] * directions[:, None, :]
-    dirs = directions[:, None, :].expand_as(pts)
-    shape = t.shape
-    sigma, rgb = _evaluate(field, pts, dirs, _expand(z_shape, shape), _expand(z_app, shape))
+    sigma, rgb = _evaluate(field, pts, directions[:, None, :], _per_ray(z_shape), _per_ray(z_app))
     deltas = deltas_from_t(t, None if settings.unbounded else far, last=settings.last_delta)
     out = composite(sigma, rgb, t, deltas, background=background)
     out["samples_evaluated"] = torch.tensor(t.numel(), dtype=torch.float64)

@@ -23,6 +23,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -161,23 +162,22 @@ class NeRFModel(torch.nn.Module):
                                        occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded)
         self.precision = config.precision
 
+    @classmethod
+    def from_derived(cls, config: FitConfig, derived: dict[str, Any], data: "SceneData") -> "NeRFModel":
+        """The model of a run from its config and the values derived from the data (``config.json``)."""
+        return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
+                   derived["step_size"], unbounded=data.kind == "llff", num_samples=derived.get("num_samples"),
+                   num_importance=derived.get("num_importance"))
+
     def render(self, origins, directions, near, far, background, generator=None, training=True, chunk=None):
         settings = self.settings if training else RenderSettings(**{**self.settings.__dict__, "perturb": False})
-        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if self.precision == "bf16" else _nullcontext()
+        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if self.precision == "bf16" else contextlib.nullcontext()
         with ctx:
             kw = dict(fine_field=self.fine_field, occupancy=self.occupancy, background=background,
                       generator=generator, training=training)
             if chunk is None:
                 return render_rays(self.field, origins, directions, near, far, settings, **kw)
             return render_rays_chunked(self.field, origins, directions, near, far, settings, chunk=chunk, **kw)
-
-
-class _nullcontext:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def _rays_with_bounds(cams: Cameras, data: SceneData) -> tuple[torch.Tensor, ...]:
@@ -284,9 +284,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     derived = _derive(config, data)
     atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
                                  "background": background})
-    model = NeRFModel(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
-                      derived["step_size"], unbounded=data.kind == "llff", num_samples=derived["num_samples"],
-                      num_importance=derived["num_importance"])
+    model = NeRFModel.from_derived(config, derived, data)
     params = list(model.field.parameters()) + (list(model.fine_field.parameters()) if model.fine_field else [])
     optim = torch.optim.Adam(params, lr=config.lr, eps=1e-15 if config.preset == "fast" else 1e-8)
 

@@ -14,6 +14,8 @@ COMMANDS = {
     "check-multiview": ("check_multiview", "check a prepared dataset's depth and cameras for multiview consistency"),
     "fit": ("fit", "fit a radiance field to a dataset (supervised NeRF)"),
     "render": ("render", "render RGB and depth from a fitted run (orbit or poses)"),
+    "train": ("train", "train a 3D-aware generator (ANeRF) or the 2D-GAN baseline on an image collection"),
+    "sample": ("sample", "sample a trained generator: identity grid, orbits, depth, shape / appearance swaps"),
 }
 
 

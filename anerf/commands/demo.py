@@ -1,13 +1,18 @@
-"""The main demo job: camera geometry sanity pictures, then a small procedural-chair dataset.
+"""The main demo job, with no arguments and no downloads: from CAD chairs to a 3D-aware generator.
 
 1. One ``poses_<sampler>.png`` per pose sampler (frustums in three views, azimuth and
    elevation coverage, look-at error): cameras on their sphere, looking at the centre, the
    hemisphere covered evenly in area.
-2. ``chairs/``: a few procedural CAD chairs rendered into a nerfstudio / Blender dataset
-   (RGBA, z-depth, masks), ``chairs.png`` (colour, depth and mask of each chair's first view)
+2. ``chairs/``: procedural CAD chairs rendered into a nerfstudio / Blender dataset (RGBA,
+   z-depth, masks), ``chairs.png`` (colour, depth and mask of the first chairs' first view)
    and the multiview-consistency check of that dataset.
+3. ``run/``: ANeRF trained on those renders with the ``chairs-tiny`` preset for ``--minutes``
+   (10 by default) on the CPU: ``run/metrics.jsonl`` (losses, time per iteration, the KID to the
+   real images from step 0 on), ``run/samples/``, checkpoints (a rerun resumes).
+4. ``samples/``: the trained generator's identity grid, depth, orbit GIFs and the shape /
+   appearance swap grid, plus real views next to samples at the same poses.
 
-``summary.json`` holds the statistics of both.
+``summary.json`` holds the statistics of all four.
 """
 
 from __future__ import annotations
@@ -25,9 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--views", type=int, default=200, help="poses drawn per sampler")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--radius", type=float, default=2.5, help="camera distance to the object")
-    parser.add_argument("--chairs", type=int, default=4, help="procedural chairs to render (0: skip)")
+    parser.add_argument("--chairs", type=int, default=128, help="procedural chairs to render (0: skip)")
     parser.add_argument("--chair-views", type=int, default=12, help="views per chair")
     parser.add_argument("--res", type=int, default=64, help="chair image size")
+    parser.add_argument("--preset", default="chairs-tiny", help="anerf train preset")
+    parser.add_argument("--minutes", type=float, default=10.0, help="training budget (0: no training)")
+    parser.add_argument("--samples", type=int, default=16, help="identities in the sample pictures")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,8 +65,43 @@ def run(args: argparse.Namespace) -> int:
               f"look-at error max {stats['look_at_error_max']:.2e} -> {args.out / f'poses_{name}.png'}")
     if args.chairs > 0:
         summary["chairs"] = _chairs(args)
+        (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        if args.minutes > 0:
+            summary["train"] = _train_and_sample(args)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return 0
+
+
+def _train_and_sample(args: argparse.Namespace) -> dict:
+    """Train ANeRF on the rendered chairs, then sample it; report the KID curve."""
+    from anerf.config import gan_preset
+    from anerf.data.collections import load_collection
+    from anerf.train.adversarial import load_run, train
+    from anerf.train.samples import write_samples
+
+    config = gan_preset(args.preset)
+    config.minutes = args.minutes
+    config.iters = 10**9
+    config.seed = args.seed
+    run_dir = args.out / "run"
+    print(f"[demo] training ANeRF ({args.preset}, {config.resolution} px) for {args.minutes:g} min -> {run_dir}")
+    result = train(args.out / "chairs", run_dir, config, progress=not args.quiet)
+    records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    curve = [(r["step"], r["kid"]) for r in records if "kid" in r]
+    its = [r["s_per_it"] for r in records if "s_per_it" in r]
+    run, _ = load_run(run_dir)
+    collection = load_collection(args.out / "chairs", config.resolution)
+    written = write_samples(run.G_ema, args.out / "samples", n=args.samples, seed=args.seed,
+                            chunk=config.render_chunk, collection=collection)
+    kid0, kid1 = curve[0][1], curve[-1][1]
+    print(f"[demo] {result['step']} iterations in {result['seconds']:.0f} s "
+          f"({sorted(its)[len(its) // 2]:.3f} s/it median); KID (random-conv features) "
+          f"{kid0:.4f} at step 0 -> {kid1:.4f} at step {curve[-1][0]} (best {result['best_kid']:.4f})")
+    for key in ("identities", "depth", "swap", "orbits", "orbit_strip", "real_poses"):
+        if key in written:
+            print(f"[demo] {key:11s} -> {written[key]}")
+    return {"steps": result["step"], "seconds": result["seconds"], "kid_curve": curve,
+            "median_s_per_it": sorted(its)[len(its) // 2] if its else None, "samples": written}
 
 
 def _chairs(args: argparse.Namespace) -> dict:
@@ -73,9 +117,10 @@ def _chairs(args: argparse.Namespace) -> dict:
     out = args.out / "chairs"
     options = PrepareOptions(views=args.chair_views, resolution=args.res, sampler="hemisphere",
                              sampler_options={"radius": args.radius}, seed=args.seed)
-    index = prepare_collection(procedural_sources(args.chairs), out, options)
+    index = prepare_collection(procedural_sources(args.chairs), out, options, workers=2,
+                               show_progress=not args.quiet)
     tiles = []
-    for obj in index["objects"]:
+    for obj in index["objects"][:6]:
         folder = out / obj["path"]
         scene = parse_blender(folder / "transforms_train.json")
         rgb = scene.load_image(0, background=(1.0, 1.0, 1.0)).numpy()[..., :3]

@@ -224,25 +224,34 @@ class RadianceField(nn.Module):
             h = F.relu(self.trunk[i]([h, *inputs] if i - 1 in self.skips else [h]))
         return h
 
-    def _sigma(self, h: Tensor) -> Tensor:
+    def _sigma(self, h: Tensor, raw_noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
         raw = self.density_head(h).squeeze(-1)
         if raw.dtype in (torch.float16, torch.bfloat16):
             raw = raw.float()  # exp / softplus of a half-precision logit overflows early
         raw = raw + self.density_bias
+        if raw_noise_std > 0:
+            # NeRF / GRAF regulariser: Gaussian noise on the raw density (before the activation)
+            gen_device = generator.device if generator is not None else raw.device
+            noise = torch.randn(raw.shape, generator=generator, device=gen_device, dtype=raw.dtype).to(raw.device)
+            raw = raw + raw_noise_std * noise
         return F.softplus(raw) if self.density_activation == "softplus" else trunc_exp(raw)
 
     # ------------------------------------------------------------------ public
-    def density(self, x: Tensor, z_shape: Tensor | None = None) -> Tensor:
+    def density(self, x: Tensor, z_shape: Tensor | None = None, *, raw_noise_std: float = 0.0,
+                generator: torch.Generator | None = None) -> Tensor:
         """Density only (no colour head).
 
         Args:
             x: ``(..., 3)`` world points.
             z_shape: ``(..., shape_dim)`` broadcastable to ``x.shape[:-1]``, or None when ``shape_dim == 0``.
+            raw_noise_std: std of Gaussian noise added to the raw density before the activation
+                (NeRF's ``raw_noise_std``; GRAF decays it to 0 early in training).
+            generator: randomness of that noise.
 
         Returns:
             ``sigma (...)``, ``>= 0``.
         """
-        return self._sigma(self._trunk(x, z_shape))
+        return self._sigma(self._trunk(x, z_shape), raw_noise_std, generator)
 
     def forward(
         self,
@@ -250,6 +259,9 @@ class RadianceField(nn.Module):
         d: Tensor | None = None,
         z_shape: Tensor | None = None,
         z_app: Tensor | None = None,
+        *,
+        raw_noise_std: float = 0.0,
+        generator: torch.Generator | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Evaluate the field.
 
@@ -260,12 +272,13 @@ class RadianceField(nn.Module):
                 when ``view_dependent=False``.
             z_shape: ``(..., shape_dim)`` broadcastable to ``x.shape[:-1]`` (e.g. ``(B, 1, 1, shape_dim)``).
             z_app: ``(..., appearance_dim)`` broadcastable to ``x.shape[:-1]``.
+            raw_noise_std, generator: density noise, as in :meth:`density`.
 
         Returns:
             ``sigma (...)`` ``>= 0`` and ``rgb (..., 3)`` in ``[0, 1]``.
         """
         h = self._trunk(x, z_shape)
-        sigma = self._sigma(h)
+        sigma = self._sigma(h, raw_noise_std, generator)
         lead = x.shape[:-1]
         parts = [self.feature(h)]
         if self.view_dependent:

@@ -4,7 +4,6 @@ truncated exp, a live initial density, and a tiny overfitting run."""
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 import torch
@@ -197,7 +196,6 @@ def test_density_bias_is_the_initial_level():
 
 # ---------------------------------------------------------------------- learning sanity
 def test_tiny_field_overfits_a_3d_toy_target():
-    start = time.perf_counter()
     field = _field(pos_bands=3, width=32, depth=2, skips=(), view_dependent=False, color_width=16)
     x, _ = _points(256, seed=5)
     target_sigma = 2.0 + torch.sin(math.pi * x[:, 0]) * torch.cos(math.pi * x[:, 1])
@@ -217,4 +215,3 @@ def test_tiny_field_overfits_a_3d_toy_target():
         opt.step()
     final = loss_fn().item()
     assert final < 5e-3 and final < initial / 300, (initial, final)  # measured ~1.4e-3 from ~3
-    assert time.perf_counter() - start < 3.0

@@ -3,6 +3,7 @@
 * :func:`parse_blender` -- Blender / NeRF-Synthetic ``transforms_*.json`` and nerfstudio ``transforms.json``.
 * :func:`parse_llff` -- LLFF ``poses_bounds.npy`` + ``images_N/`` (bd_factor rescale, recentring, spherify).
 * :func:`parse_chairs3d` -- the 3D Chairs renders, poses from file names; :class:`Chairs3DPriorSampler`.
+* :func:`load_image_folder` -- an unposed folder of same-size RGB photos (CelebA style), cropped and resized.
 
 Every parser converts to anerf's conventions at this edge: OpenCV camera axes, camera-to-world
 ``(B, 4, 4)`` poses, pixel centres at integer coordinates. Bad input raises :class:`DatasetError`
@@ -22,6 +23,7 @@ from anerf.data.parsers.chairs3d import (
     parse_chairs3d_filename,
 )
 from anerf.data.parsers.errors import DatasetError, DatasetWarning
+from anerf.data.parsers.image_folder import ImageFolder, list_image_files, load_image_folder
 from anerf.data.parsers.llff import llff_average_pose, llff_to_opencv_rotation, parse_llff
 from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, read_image, read_image_size
 
@@ -33,4 +35,5 @@ __all__ = [
     "parse_chairs3d", "parse_chairs3d_filename", "chairs3d_pose", "chairs3d_camera_prior",
     "Chairs3DCameraPrior", "Chairs3DPriorSampler",
     "CHAIRS3D_IMAGE_SIZE", "CHAIRS3D_FOV_DEG", "CHAIRS3D_DISTANCE",
+    "load_image_folder", "list_image_files", "ImageFolder",
 ]

@@ -1,0 +1,56 @@
+"""Sample a trained generator: identity grid, orbit GIFs, depth, shape / appearance swaps.
+
+Examples::
+
+    anerf sample runs/chairs --n 16 --out samples/chairs
+    anerf sample runs/chairs --n 8 --out samples/chairs --no-orbit --seed 3
+
+Writes ``identities.png``, ``depth.png``, ``swap.png`` (rows share the shape code, columns the
+appearance code), ``orbit_XX.gif`` per identity and ``orbits.gif`` (all identities), and for a
+prepared dataset ``real_poses.png`` (real views next to samples at those poses).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", type=Path, help="run folder written by anerf train")
+    parser.add_argument("--n", type=int, default=16, help="identities")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the latent codes")
+    parser.add_argument("--orbit", dest="orbit", action="store_true", default=True, help="write orbit GIFs")
+    parser.add_argument("--no-orbit", dest="orbit", action="store_false")
+    parser.add_argument("--frames", type=int, default=36, help="frames per orbit")
+    parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
+    parser.add_argument("--raw", action="store_true", help="sample the raw generator instead of its EMA")
+
+
+def run(args: argparse.Namespace) -> int:
+    from anerf.data.parsers import DatasetError
+    from anerf.train.adversarial import load_run
+    from anerf.train.samples import write_samples
+
+    try:
+        r, meta = load_run(args.run, args.checkpoint)
+        collection = None
+        if meta.get("collection", {}).get("kind") == "prepared":
+            from anerf.data.collections import load_collection
+
+            try:
+                collection = load_collection(meta["data"], r.config.resolution, max_images=r.config.max_images)
+            except (DatasetError, FileNotFoundError) as exc:  # data moved: skip the real-pose renders
+                print(f"warning: no real-pose renders ({exc})", file=sys.stderr)
+        G = r.G if args.raw else r.G_ema
+        written = write_samples(G, args.out, n=args.n, seed=args.seed, orbit=args.orbit, frames=args.frames,
+                                chunk=r.config.render_chunk, collection=collection)
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    written["step"] = meta["step"]
+    print(json.dumps({k: v for k, v in written.items() if k != "orbit_per_identity"}))
+    return 0

@@ -1,0 +1,83 @@
+"""Train a 3D-aware generator (ANeRF) or the 2D-GAN baseline adversarially on an image collection.
+
+DATA is a prepared dataset (``anerf prepare``), a 3D Chairs ``rendered_chairs`` folder, or an
+image folder (CelebA style: centre-cropped and resized). Examples::
+
+    anerf train data/chairs --preset chairs-tiny --out runs/chairs --minutes 10
+    anerf train data/rendered_chairs --preset chairs64 --out runs/chairs64 --device cuda
+    anerf train data/celeba --preset celeba64 --out runs/celeba
+    anerf train data/chairs --preset chairs-tiny --model gan2d --out runs/chairs_2d --minutes 10
+
+A rerun with the same options resumes from ``RUN/checkpoints/latest.pt``; Ctrl-C (SIGINT) or
+SIGTERM writes a checkpoint before stopping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", type=Path, help="prepared dataset, rendered_chairs folder, or image folder")
+    parser.add_argument("--preset", default="chairs-tiny", help="chairs-tiny (CPU minutes), chairs64, celeba64")
+    parser.add_argument("--out", type=Path, required=True, help="run folder")
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument("--iters", type=int, help="training iterations (default: the preset's)")
+    budget.add_argument("--minutes", type=float, help="wall-clock training budget")
+    parser.add_argument("--model", choices=["anerf", "gan2d"], default=None, help="3D-aware generator or 2D baseline")
+    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument("--resolution", type=int, default=None, help="training image size")
+    parser.add_argument("--max-images", type=int, default=None, help="use at most this many real images")
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default=None)
+    parser.add_argument("--no-positional-encoding", action="store_true", help="ablation: raw xyz into the field")
+    parser.add_argument("--no-latent", action="store_true", help="ablation: one shared field, no latent code")
+    parser.add_argument("--eval-every", type=int, default=None, help="KID / MMD every N steps (0: never)")
+    parser.add_argument("--features", default="random-conv", help="feature space of the training-time KID")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def config_from_args(args: argparse.Namespace):
+    from anerf.config import gan_preset
+
+    config = gan_preset(args.preset)
+    if args.minutes is not None:
+        config.minutes = args.minutes
+        config.iters = 10**9
+    if args.iters is not None:
+        config.iters = args.iters
+    for flag, key in (("model", "model"), ("batch_size", "batch_size"), ("resolution", "resolution"),
+                      ("max_images", "max_images"), ("precision", "precision"), ("eval_every", "eval_every"),
+                      ("seed", "seed")):
+        value = getattr(args, flag)
+        if value is not None:
+            setattr(config, key, value)
+    if args.resolution is not None and config.patch_size > config.resolution:
+        config.patch_size = config.resolution
+    if args.no_positional_encoding:
+        config.use_positional_encoding = False
+    if args.no_latent:
+        config.use_latent = False
+    if config.model == "gan2d":
+        config.patch_size = config.resolution  # the 2D baseline's discriminator sees whole images
+        config.min_scale = config.max_scale = 1.0
+    return config
+
+
+def run(args: argparse.Namespace) -> int:
+    from anerf.data.parsers import DatasetError
+    from anerf.train.adversarial import train
+
+    try:
+        config = config_from_args(args)
+        summary = train(args.data, args.out, config, progress=not args.quiet, device=args.device,
+                        feature_space=args.features)
+    except (ValueError, FileNotFoundError, DatasetError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, dict)}))
+    return 0

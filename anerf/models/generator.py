@@ -1,0 +1,147 @@
+"""The ANeRF generator ``G = R o F``: latent code + camera -> image (GRAF, Schwarz et al. 2020).
+
+``F`` is a latent-conditioned :class:`~anerf.models.field.RadianceField`: the shape code
+``z_shape`` enters the density trunk, the appearance code ``z_app`` only the colour head, so a
+new ``z_app`` repaints an object without moving a single density value. ``R`` is the volume
+renderer of :mod:`anerf.models.pipeline`, run on rays of pinhole cameras whose poses come from
+the dataset's pose prior (an :class:`anerf.geometry.PoseSampler`).
+
+Images are rendered either whole (every pixel centre) or as GRAF's sparse ``K x K`` patches: a
+grid of rays spread over a random fraction ``s`` of the image with a random shift
+(:func:`anerf.geometry.sample_patch_grid`); the discriminator sees real patches sampled with the
+same kind of grid, so it compares like with like at every scale.
+
+Only the scene box is sampled: rays are clipped to the object box (near / far from
+:func:`anerf.geometry.intersect_aabb`), rays that miss it see the background alone.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+from dataclasses import replace
+
+import torch
+from torch import Tensor, nn
+
+from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
+from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+
+__all__ = ["RadianceGenerator", "ema_update", "copy_for_ema"]
+
+
+class RadianceGenerator(nn.Module):
+    """Latent-conditioned radiance field plus its cameras and renderer.
+
+    Args:
+        field: a :class:`~anerf.models.field.RadianceField` with ``shape_dim`` / ``appearance_dim`` set.
+        intrinsics: pinhole intrinsics of the full output image (batch 1).
+        pose_sampler: the pose prior (camera-to-world poses, OpenCV axes).
+        aabb: ``(2, 3)`` scene box the field lives in (rays are clipped to it).
+        settings: sampling along the rays (stratified / hierarchical; no occupancy grid: it
+            would differ per latent code).
+        background: ``(3,)`` colour behind the object, or ``None`` (black, no compositing).
+    """
+
+    def __init__(self, field: nn.Module, intrinsics: Intrinsics, pose_sampler: PoseSampler, aabb: Tensor,
+                 settings: RenderSettings, background: Tensor | None = None) -> None:
+        super().__init__()
+        if settings.occupancy:
+            raise ValueError("RadianceGenerator: occupancy marching needs one fixed scene; use stratified sampling")
+        self.field = field
+        self.intrinsics = intrinsics
+        self.pose_sampler = pose_sampler
+        self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
+        self.register_buffer("background", None if background is None
+                             else torch.as_tensor(background, dtype=torch.float32).reshape(3).clone())
+        self.settings = settings
+        self.shape_dim = int(getattr(field, "shape_dim", 0))
+        self.appearance_dim = int(getattr(field, "appearance_dim", 0))
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """``(height, width)`` of full images."""
+        return self.intrinsics.height, self.intrinsics.width
+
+    # ------------------------------------------------------------------ sampling
+    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I)."""
+        device = self.aabb.device
+        gen_device = generator.device if generator is not None else device
+        z = torch.randn(n, self.shape_dim + self.appearance_dim, generator=generator, device=gen_device).to(device)
+        return z[:, :self.shape_dim], z[:, self.shape_dim:]
+
+    def sample_poses(self, n: int, generator: torch.Generator | None = None) -> Tensor:
+        """``(n, 4, 4)`` camera-to-world poses from the pose prior."""
+        return self.pose_sampler.sample(n, generator=generator, dtype=torch.float32).to(self.aabb.device)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None, *,
+               raw_noise_std: float = 0.0, generator: torch.Generator | None = None, training: bool = True,
+               chunk: int | None = None) -> dict[str, Tensor]:
+        """Render images or patches.
+
+        Args:
+            z_shape: ``(B, shape_dim)``; z_app: ``(B, appearance_dim)`` (empty dims allowed).
+            c2w: ``(B, 4, 4)`` camera-to-world poses.
+            grid: ``(B, K, K, 2)`` normalised patch coordinates (:func:`anerf.geometry.sample_patch_grid`),
+                or ``None`` for every pixel of the full image.
+            raw_noise_std: density noise (training only).
+            generator: randomness of sample jitter and density noise.
+            training: jittered samples; ``False``: deterministic sample positions.
+            chunk: render at most this many rays at a time (inference; no gradients kept).
+
+        Returns:
+            ``rgb (B, 3, h, w)`` in ``[0, 1]``, ``depth (B, h, w)`` expected camera z-depth (0 where
+            nothing is hit), ``opacity (B, h, w)``, ``samples_evaluated`` (scalar).
+        """
+        b = c2w.shape[0]
+        h, w = self.resolution
+        pixels = None
+        if grid is not None:
+            if grid.dim() != 4 or grid.shape[0] != b or grid.shape[-1] != 2:
+                raise ValueError(f"grid must be (B, K, K, 2) with B = {b}, got {tuple(grid.shape)}")
+            h, w = grid.shape[1], grid.shape[2]
+            pixels = patch_grid_to_pixels(grid, self.intrinsics.width, self.intrinsics.height).reshape(b, -1, 2)
+        rays = rays_from_intrinsics(self.intrinsics.to(c2w.device), c2w, pixels)  # (B, N)
+        n = rays.origins.shape[1]
+        origins, directions = rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3)
+        near, far, _ = intersect_aabb(origins, directions, self.aabb[0], self.aabb[1], min_near=0.0)
+        zs = z_shape[:, None, :].expand(b, n, z_shape.shape[-1]).reshape(b * n, -1) if self.shape_dim else None
+        za = z_app[:, None, :].expand(b, n, z_app.shape[-1]).reshape(b * n, -1) if self.appearance_dim else None
+        field = self.field
+        if raw_noise_std > 0:
+            field = functools.partial(self.field, raw_noise_std=raw_noise_std, generator=generator)
+        settings = self.settings if training else replace(self.settings, perturb=False)
+        kw = dict(background=self.background, z_shape=zs, z_app=za, generator=generator, training=training)
+        if chunk is None:
+            out = render_rays(field, origins, directions, near, far, settings, **kw)
+        else:
+            out = render_rays_chunked(field, origins, directions, near, far, settings, chunk=chunk, **kw)
+        rgb = out["rgb"].reshape(b, h, w, 3).permute(0, 3, 1, 2)
+        opacity = out["opacity"].reshape(b, h, w)
+        depth = (out["depth"] * rays.z_scale.reshape(-1)).reshape(b, h, w)
+        return {"rgb": rgb, "depth": depth, "opacity": opacity, "samples_evaluated": out["samples_evaluated"]}
+
+    def forward(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None,
+                raw_noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
+        """Images ``(B, 3, h, w)`` in ``[-1, 1]`` (the discriminator's range); see :meth:`render`."""
+        out = self.render(z_shape, z_app, c2w, grid, raw_noise_std=raw_noise_std, generator=generator)
+        return out["rgb"] * 2.0 - 1.0
+
+
+def copy_for_ema(model: nn.Module) -> nn.Module:
+    """A frozen deep copy of ``model`` to hold its exponential moving average."""
+    ema = copy.deepcopy(model)
+    for p in ema.parameters():
+        p.requires_grad_(False)
+    return ema
+
+
+@torch.no_grad()
+def ema_update(ema: nn.Module, model: nn.Module, decay: float) -> None:
+    """``ema = decay * ema + (1 - decay) * model`` for parameters; buffers are copied."""
+    for pe, pm in zip(ema.parameters(), model.parameters()):
+        pe.lerp_(pm.detach(), 1.0 - decay)
+    for be, bm in zip(ema.buffers(), model.buffers()):
+        be.copy_(bm)

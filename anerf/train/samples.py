@@ -1,0 +1,138 @@
+"""Pictures of a trained generator (``anerf sample RUN``).
+
+* ``identities.png``: ``n`` identities (latent codes) from one canonical view (median azimuth /
+  elevation / radius of the pose prior);
+* ``depth.png``: their expected z-depth (near dark, far light; background white);
+* ``orbit_XX.gif`` per identity and ``orbits.gif`` (all identities tiled): a full turn at the
+  prior's median elevation -- the test of 3D consistency a 2D GAN cannot pass;
+* ``swap.png``: rows share the shape code ``z_shape``, columns share the appearance code
+  ``z_app`` (the paper's Figure 5);
+* ``real_poses.png`` (prepared datasets): real views next to samples rendered at those poses;
+* ``summary.json``: what was written.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from anerf.io import atomic_save_image, atomic_write_json
+
+__all__ = ["canonical_view", "write_samples"]
+
+
+def canonical_view(G, n_probe: int = 2048) -> tuple[float, float, float, float]:
+    """Median ``(azimuth, elevation, radius)`` of the pose prior and the prior's target z (radians, scene units)."""
+    from anerf.geometry import pose_angles
+
+    sampler = G.pose_sampler
+    c2w = sampler.sample(n_probe, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    az, el, r = pose_angles(c2w, target=sampler.target)
+    # circular median of the azimuth: median of the angle relative to the mean direction
+    mean = torch.atan2(torch.sin(az).mean(), torch.cos(az).mean())
+    rel = torch.remainder(az - mean + torch.pi, 2 * torch.pi) - torch.pi
+    return float(mean + rel.median()), float(el.median()), float(r.median()), float(sampler.target[2])
+
+
+def _to_uint8(x: np.ndarray) -> np.ndarray:
+    return (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def _render(G, zs, za, c2w, chunk: int) -> dict[str, torch.Tensor]:
+    out = []
+    with torch.no_grad():
+        for k in range(0, c2w.shape[0], 16):
+            out.append(G.render(zs[k:k + 16], za[k:k + 16], c2w[k:k + 16], None, training=False, chunk=chunk))
+    rgb = torch.cat([o["rgb"] for o in out]).clamp(0, 1).permute(0, 2, 3, 1)
+    depth = None if out[0]["depth"] is None else torch.cat([o["depth"] for o in out])
+    return {"rgb": rgb, "depth": depth}
+
+
+def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool = True, frames: int = 36,
+                  chunk: int = 16384, collection=None, gif_scale: int = 2) -> dict[str, Any]:
+    """Write the pictures listed in the module docstring for generator ``G`` (usually the EMA one).
+
+    Args:
+        G: a :class:`~anerf.models.generator.RadianceGenerator` (or the 2D baseline: no depth, no orbit).
+        out: output folder.
+        n: identities.
+        seed: seed of the latent codes.
+        orbit: write orbit GIFs.
+        frames: frames per orbit.
+        collection: the training :class:`~anerf.data.collections.ImageCollection` (real-pose renders).
+        gif_scale: nearest-neighbour upscaling of GIF frames (small images are hard to see).
+    """
+    import imageio.v3 as iio
+
+    from anerf.geometry import look_at, orbit_poses
+    from anerf.viz.image_grid import depth_to_gray, image_grid
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    G.eval()
+    gen = torch.Generator().manual_seed(seed)
+    zs, za = G.sample_latents(n, gen)
+    is_3d = hasattr(G, "pose_sampler")
+    written: dict[str, Any] = {"n": n, "seed": seed}
+    cols = int(np.ceil(np.sqrt(n)))
+    if is_3d:
+        az, el, radius, tz = canonical_view(G)
+        target = torch.tensor(G.pose_sampler.target, dtype=torch.float32)
+        from anerf.geometry import spherical_to_cartesian
+
+        eye = spherical_to_cartesian(torch.tensor([az]), torch.tensor([el]), radius).float()[0] + target
+        view = look_at(eye, target, up=torch.tensor(G.pose_sampler.up, dtype=torch.float32))
+        c2w = view.reshape(1, 4, 4).expand(n, 4, 4)
+        written["canonical_view"] = {"azimuth_deg": float(np.degrees(az)), "elevation_deg": float(np.degrees(el)),
+                                     "radius": radius}
+    else:
+        c2w = torch.eye(4).expand(n, 4, 4)
+    res = _render(G, zs, za, c2w, chunk)
+    atomic_save_image(out / "identities.png", _to_uint8(image_grid(res["rgb"].numpy(), cols=cols)))
+    written["identities"] = str(out / "identities.png")
+    if res["depth"] is not None:
+        depth = np.stack([depth_to_gray(d) for d in res["depth"].numpy()])
+        atomic_save_image(out / "depth.png", _to_uint8(image_grid(depth, cols=cols)))
+        written["depth"] = str(out / "depth.png")
+
+    # shape / appearance swap: rows share z_shape, columns share z_app
+    m = min(n, 6)
+    rows = zs[:m].repeat_interleave(m, 0)
+    columns = za[:m].repeat(m, 1)
+    swap = _render(G, rows, columns, c2w[:1].expand(m * m, 4, 4), chunk)
+    atomic_save_image(out / "swap.png", _to_uint8(image_grid(swap["rgb"].numpy(), cols=m)))
+    written["swap"] = str(out / "swap.png")
+
+    if is_3d and orbit:
+        poses = orbit_poses(frames, radius=radius, elevation=el, azimuth_start=az,
+                            target=tuple(G.pose_sampler.target), up=tuple(G.pose_sampler.up)).float()
+        tiles = []
+        for i in range(n):
+            o = _render(G, zs[i:i + 1].expand(frames, -1), za[i:i + 1].expand(frames, -1), poses, chunk)["rgb"]
+            big = o.numpy().repeat(gif_scale, 1).repeat(gif_scale, 2)
+            iio.imwrite(out / f"orbit_{i:02d}.gif", list(_to_uint8(big)), extension=".gif", duration=80, loop=0)
+            tiles.append(o.numpy())
+        tiles_arr = np.stack(tiles, 1)  # (frames, n, H, W, 3)
+        grid_frames = [_to_uint8(image_grid(tiles_arr[f], cols=cols)) for f in range(frames)]
+        iio.imwrite(out / "orbits.gif", grid_frames, extension=".gif", duration=80, loop=0)
+        atomic_save_image(out / "orbit_strip.png", _to_uint8(image_grid(
+            tiles_arr[::max(1, frames // 8)].transpose(1, 0, 2, 3, 4).reshape(-1, *tiles_arr.shape[2:]),
+            cols=len(range(0, frames, max(1, frames // 8))))))
+        written["orbits"] = str(out / "orbits.gif")
+        written["orbit_strip"] = str(out / "orbit_strip.png")
+        written["orbit_per_identity"] = [str(out / f"orbit_{i:02d}.gif") for i in range(n)]
+
+    if is_3d and collection is not None and collection.poses is not None:
+        k = min(n, len(collection))
+        pick = torch.linspace(0, len(collection) - 1, k).round().long()
+        fake = _render(G, zs[:k], za[:k], collection.poses[pick].float(), chunk)["rgb"].numpy()
+        real = collection.images[pick].float().numpy() / 255.0
+        pairs = np.stack([real, fake], 1).reshape(-1, *real.shape[1:])
+        atomic_save_image(out / "real_poses.png", _to_uint8(image_grid(pairs, cols=min(8, 2 * k))))
+        written["real_poses"] = str(out / "real_poses.png")
+    atomic_write_json(out / "summary.json", written)
+    return written

@@ -1,0 +1,115 @@
+"""The adversarial trainer: a tiny run end to end, exact resume, clear errors for bad data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from anerf.config import FieldConfig, GanConfig, gan_config_from_dict, gan_preset
+from anerf.train.adversarial import density_noise_at, load_run, patch_scale_bounds, train
+
+
+def _folder(path, n=6, size=20, seed=0):
+    path.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        img = np.full((size, size, 3), 255, np.uint8)
+        c = rng.integers(0, 200, 3)
+        r = rng.integers(3, 7)
+        img[size // 2 - r:size // 2 + r, size // 2 - r:size // 2 + r] = c
+        Image.fromarray(img).save(path / f"img_{i:03d}.png")
+    return path
+
+
+def _tiny(**kw) -> GanConfig:
+    cfg = GanConfig(preset="test", resolution=16,
+                    field=FieldConfig(pos_bands=2, dir_bands=1, width=16, depth=2, skips=(), color_width=8,
+                                      view_dependent=False),
+                    shape_dim=4, appearance_dim=2, num_samples=6, patch_size=8, min_scale=0.5, scale_anneal=0.2,
+                    density_noise=0.5, density_noise_steps=3, disc_channels=8, disc_max_channels=16, optimizer="adam",
+                    lr_g=1e-3, lr_d=1e-3, r1_weight=1.0, r1_every=2, batch_size=2, ema_decay=0.9, iters=6,
+                    log_every=1, sample_every=3, eval_every=3, eval_samples=6, checkpoint_every=2, render_chunk=512)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+def _records(run):
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_tiny_run_writes_everything_and_resumes_exactly(tmp_path):
+    data = _folder(tmp_path / "imgs")
+    cfg = _tiny()
+    full = train(data, tmp_path / "full", cfg, progress=False, feature_space="pixels")
+    assert full["step"] == 6
+    recs = _records(tmp_path / "full")
+    assert recs[0]["step"] == 0 and "kid" in recs[0]  # distance at step 0, before training
+    steps = [r["step"] for r in recs if "d_loss" in r]
+    assert steps == [1, 2, 3, 4, 5, 6]
+    for key in ("d_loss", "g_loss", "r1", "d_real", "d_fake", "it_per_s", "peak_memory_mb", "seconds"):
+        assert all(np.isfinite(r[key]) for r in recs if "d_loss" in r), key
+    assert (tmp_path / "full" / "samples" / "latest.png").is_file()
+    assert (tmp_path / "full" / "checkpoints" / "latest.pt").is_file()
+    assert (tmp_path / "full" / "checkpoints" / "best.pt").is_file()
+
+    # stop after 4 steps, resume: steps 5 and 6 repeat the uninterrupted run exactly
+    train(data, tmp_path / "split", cfg, progress=False, feature_space="pixels", max_steps=4)
+    train(data, tmp_path / "split", cfg, progress=False, feature_space="pixels")
+    a = {r["step"]: r for r in recs if "d_loss" in r}
+    b = {r["step"]: r for r in _records(tmp_path / "split") if "d_loss" in r}
+    for s in (5, 6):
+        assert b[s]["last_d_loss"] == a[s]["last_d_loss"]
+        assert b[s]["last_g_loss"] == a[s]["last_g_loss"]
+    ra, _ = load_run(tmp_path / "full")
+    rb, _ = load_run(tmp_path / "split")
+    for (n1, p1), (_, p2) in zip(ra.G_ema.state_dict().items(), rb.G_ema.state_dict().items()):
+        assert torch.equal(p1, p2), n1
+
+
+def test_resume_with_other_config_is_refused(tmp_path):
+    data = _folder(tmp_path / "imgs")
+    train(data, tmp_path / "run", _tiny(iters=1, eval_every=0), progress=False)
+    with pytest.raises(ValueError, match="another config"):
+        train(data, tmp_path / "run", _tiny(iters=1, eval_every=0, lr_g=0.5), progress=False)
+
+
+def test_bad_data_gives_clear_errors(tmp_path, capsys):
+    from anerf.cli import main
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["train", str(empty), "--out", str(tmp_path / "r"), "--iters", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "empty" in err and "Traceback" not in err
+    assert main(["train", str(tmp_path / "missing"), "--out", str(tmp_path / "r2"), "--iters", "1", "--quiet"]) == 2
+    assert "missing" in capsys.readouterr().err
+    gray = tmp_path / "gray"
+    gray.mkdir()
+    Image.fromarray(np.zeros((16, 16), np.uint8)).save(gray / "a.png")
+    assert main(["train", str(gray), "--out", str(tmp_path / "r3"), "--iters", "1", "--quiet"]) == 2
+    assert "a.png" in capsys.readouterr().err
+
+
+def test_schedules_follow_graf():
+    cfg = gan_preset("chairs64")
+    assert patch_scale_bounds(cfg, 0) == (1.0, 1.0)
+    s_min, _ = patch_scale_bounds(cfg, 10_000)  # k = 30: exp(-30 * 0.0025)
+    assert s_min == pytest.approx(np.exp(-0.075))
+    assert patch_scale_bounds(cfg, 10**7)[0] == cfg.min_scale
+    assert density_noise_at(cfg, 0) == cfg.density_noise
+    assert density_noise_at(cfg, cfg.density_noise_steps) == 0.0
+
+
+def test_presets_round_trip_and_graf_sizes():
+    for name in ("chairs-tiny", "chairs64", "celeba64"):
+        cfg = gan_preset(name)
+        assert gan_config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    c = gan_preset("chairs64")
+    assert (c.resolution, c.field.width, c.field.depth, c.field.pos_bands, c.field.dir_bands) == (64, 256, 8, 10, 4)
+    assert (c.num_samples, c.patch_size, c.shape_dim, c.appearance_dim) == (64, 32, 128, 128)
+    assert (c.lr_g, c.lr_d, c.r1_weight, c.batch_size, c.ema_decay) == (5e-4, 1e-4, 10.0, 8, 0.999)

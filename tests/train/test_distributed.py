@@ -1,0 +1,66 @@
+"""Two processes (torchrun, gloo on loopback) give the single-process result for the same global batch."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+
+from test_adversarial import _folder, _tiny  # same folder (pytest puts it on sys.path)
+
+from anerf.train.adversarial import load_run, train
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _torchrun(script: str, tmp_path, nproc: int = 2, timeout: float = 240.0) -> None:
+    path = tmp_path / "job.py"
+    path.write_text(script)
+    here = os.path.dirname(os.path.abspath(__file__))
+    root = os.path.dirname(os.path.dirname(here))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([root, here])}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc), "--master_addr",
+           "127.0.0.1", "--master_port", str(_free_port()), str(path)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+
+
+CONFIG = dict(iters=3, perturb=False, density_noise=0.0, batch_size=4, eval_every=0, sample_every=100,
+              checkpoint_every=100)
+
+
+def test_gan_two_ranks_match_one(tmp_path):
+    data = _folder(tmp_path / "imgs", n=8)
+    cfg = _tiny(**CONFIG)
+    torch.set_num_threads(1)
+    train(data, tmp_path / "single", cfg, progress=False)
+    _torchrun(textwrap.dedent(f"""
+        import torch
+        from test_adversarial import _tiny
+        from anerf.train.adversarial import train
+        torch.set_num_threads(1)
+        train({str(data)!r}, {str(tmp_path / 'multi')!r}, _tiny(**{CONFIG!r}), progress=False)
+    """), tmp_path)
+    one = [json.loads(x) for x in (tmp_path / "single" / "metrics.jsonl").read_text().splitlines()]
+    two = [json.loads(x) for x in (tmp_path / "multi" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3]
+    assert all(r["world_size"] == 2 for r in two)
+    for a, b in zip(one, two):
+        for key in ("last_d_loss", "last_g_loss", "r1"):
+            assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-6), key
+    ra, _ = load_run(tmp_path / "single")
+    rb, _ = load_run(tmp_path / "multi")  # written by 2 ranks, loaded in 1
+    for (name, p1), (_, p2) in zip(ra.G.state_dict().items(), rb.G.state_dict().items()):
+        torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
+    for (name, p1), (_, p2) in zip(ra.D.state_dict().items(), rb.D.state_dict().items()):
+        torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)

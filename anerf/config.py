@@ -12,13 +12,19 @@ from dataclasses import asdict, dataclass
 from dataclasses import field as dc_field
 from typing import Any
 
-__all__ = ["FieldConfig", "OccupancyConfig", "FitConfig", "FIT_PRESETS", "fit_preset", "config_from_dict"]
+__all__ = ["FieldConfig", "OccupancyConfig", "GridConfig", "FitConfig", "FIT_PRESETS", "fit_preset", "config_from_dict",
+           "GanConfig", "GAN_PRESETS", "gan_preset", "gan_config_from_dict"]
 
 
 @dataclass
 class FieldConfig:
-    """Radiance-field MLP (see :class:`anerf.models.field.RadianceField`)."""
+    """Radiance-field MLP (see :class:`anerf.models.field.RadianceField`).
 
+    ``kind = "grid"`` builds a :class:`anerf.models.grid_field.GridField` instead (options in
+    :class:`GridConfig`); it reads ``dir_bands``, ``view_dependent`` and ``density_activation`` from here.
+    """
+
+    kind: str = "mlp"  # "mlp" (RadianceField) or "grid" (GridField)
     pos_bands: int | str = 10  # or "auto": highest band the images resolve
     dir_bands: int = 4
     width: int = 256
@@ -43,6 +49,31 @@ class OccupancyConfig:
 
 
 @dataclass
+class GridConfig:
+    """Multi-resolution feature-grid field (``field.kind = "grid"``, :class:`anerf.models.grid_field.GridField`)."""
+
+    num_levels: int = 8
+    features_per_level: int = 2
+    log2_table_size: int = 19  # levels with (N + 1)^3 <= 2^this vertices are dense, finer ones hashed
+    base_resolution: int = 16
+    finest_resolution: int | str = "auto"  # or cells per axis; auto: finest cell = finest_cell_px pixel footprints
+    finest_cell_px: float = 1.0
+    max_resolution: int = 2048  # cap on the auto resolution
+    hidden_width: int = 64
+    geo_feat_dim: int = 15
+    color_width: int = 64
+    step_cells: float = 1.0  # marching step = step_cells * finest cell (replaces occupancy.step_ratio)
+    grid_lr: float = 1e-2  # Adam lr of the feature tables (the decoder uses FitConfig.lr)
+    decoder_weight_decay: float = 0.0
+    tv_weight: float = 0.0  # total variation of the dense levels (random vertices), added to the loss
+    tv_vertices: int = 4096
+    sparsity_weight: float = 0.0  # mean opacity of one step at random box points, added to the loss
+    sparsity_points: int = 4096
+    c2f_steps: int = 0  # coarse-to-fine: levels switch on over this many steps (0: all from the start)
+    c2f_start_levels: int = 4
+
+
+@dataclass
 class FitConfig:
     """Supervised NeRF fitting (``anerf fit``)."""
 
@@ -52,6 +83,7 @@ class FitConfig:
     num_samples: int = 64
     num_importance: int = 128
     occupancy: OccupancyConfig = dc_field(default_factory=OccupancyConfig)
+    grid: GridConfig = dc_field(default_factory=GridConfig)
     rays_per_batch: int = 1024
     lr: float = 5e-4
     lr_decay_steps: int = 250_000  # lr * 0.1 ** (step / lr_decay_steps), as nerf-pytorch
@@ -91,7 +123,21 @@ def _vanilla() -> FitConfig:
     return FitConfig(preset="vanilla")
 
 
-FIT_PRESETS = {"fast": _fast, "vanilla": _vanilla}
+def _grid() -> FitConfig:
+    # Multi-resolution dense / hashed grids + a tiny decoder, packed occupancy marching at one
+    # finest cell per step; grids take a large learning rate.
+    return FitConfig(
+        preset="grid",
+        field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
+        grid=GridConfig(),
+        separate_fine_field=False, num_samples=48, num_importance=0,
+        occupancy=OccupancyConfig(enabled=True, resolution=32, update_every=16, warmup_steps=128),
+        rays_per_batch=1024, lr=5e-3, lr_decay_steps=20_000, iters=20_000, eval_every=500, eval_views=8,
+        log_every=50, checkpoint_every=500, render_chunk=8192,
+    )
+
+
+FIT_PRESETS = {"fast": _fast, "vanilla": _vanilla, "grid": _grid}
 
 
 def fit_preset(name: str) -> FitConfig:
@@ -106,10 +152,112 @@ def config_from_dict(d: dict[str, Any]) -> FitConfig:
     fld = FieldConfig(**{**d.pop("field", {})})
     fld.skips = tuple(fld.skips)
     occ = OccupancyConfig(**d.pop("occupancy", {}))
+    grid = GridConfig(**d.pop("grid", {}))
     if "eval_at_seconds" in d:
         d["eval_at_seconds"] = tuple(d["eval_at_seconds"])
     known = {f.name for f in dataclasses.fields(FitConfig)}
     unknown = set(d) - known
     if unknown:
         raise ValueError(f"config has unknown keys: {sorted(unknown)}")
-    return FitConfig(field=fld, occupancy=occ, **d)
+    return FitConfig(field=fld, occupancy=occ, grid=grid, **d)
+
+
+# --------------------------------------------------------------------------- adversarial training
+@dataclass
+class GanConfig:
+    """Adversarial training of the 3D-aware generator (``anerf train``); GRAF defaults.
+
+    The generator field takes ``[gamma(x), z_shape]`` in its trunk and ``z_app`` in its colour
+    head; the discriminator sees ``patch_size`` x ``patch_size`` patches whose scale is drawn
+    in ``[s_min(step), max_scale]`` with ``s_min = max(min_scale, max_scale * exp(-3 *
+    (step // 1000) * scale_anneal))`` (GRAF's schedule), and the density noise decays linearly
+    to 0 over ``density_noise_steps``.
+    """
+
+    preset: str = "chairs64"
+    model: str = "anerf"  # "anerf" (3D-aware) or "gan2d" (the 2D baseline)
+    resolution: int = 64
+    field: FieldConfig = dc_field(default_factory=lambda: FieldConfig(
+        pos_bands=10, dir_bands=4, width=256, depth=8, skips=(), color_width=128, view_dependent=True))
+    shape_dim: int = 128
+    appearance_dim: int = 128
+    num_samples: int = 64
+    num_importance: int = 0
+    patch_size: int = 32
+    min_scale: float = 0.25
+    max_scale: float = 1.0
+    scale_anneal: float = 0.0025
+    density_noise: float = 1.0
+    density_noise_steps: int = 5000
+    perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
+    disc_channels: int = 64
+    disc_max_channels: int = 512
+    disc_norm: str = "spectral"
+    gan2d_channels: int = 64  # 2D baseline only
+    optimizer: str = "rmsprop"  # or "adam" (betas 0, 0.99)
+    lr_g: float = 5e-4
+    lr_d: float = 1e-4
+    r1_weight: float = 10.0  # loss += r1_weight * E ||grad_x D(x)||^2 (GAN_stability / GRAF convention)
+    r1_every: int = 1  # lazy R1: every k-th D step, weight x k
+    batch_size: int = 8
+    ema_decay: float = 0.999
+    use_positional_encoding: bool = True  # ablation: --no-positional-encoding (raw xyz, 0 bands)
+    use_latent: bool = True  # ablation: --no-latent (one shared field)
+    precision: str = "fp32"
+    iters: int = 200_000
+    minutes: float | None = None
+    log_every: int = 50
+    sample_every: int = 500
+    eval_every: int = 1000  # KID / MMD of EMA samples vs real images
+    eval_samples: int = 256
+    checkpoint_every: int = 500
+    max_images: int | None = None
+    render_chunk: int = 16384
+    seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _chairs64() -> GanConfig:
+    # GRAF's chairs setting: 64 px, 8 x 256, L 10 / 4, 64 samples, 32 x 32 patches, 128 + 128 latent
+    return GanConfig(preset="chairs64")
+
+
+def _chairs_tiny() -> GanConfig:
+    # minutes on 2 CPU cores: 32 px, a small field, few samples; CAD renders are Lambertian
+    # (fixed world lights), so no view dependence
+    return GanConfig(
+        preset="chairs-tiny", resolution=32,
+        field=FieldConfig(pos_bands=5, dir_bands=0, width=64, depth=4, skips=(), color_width=64,
+                          view_dependent=False),
+        shape_dim=32, appearance_dim=16, num_samples=24, patch_size=16, min_scale=0.5,
+        density_noise=0.5, density_noise_steps=500, disc_channels=32, disc_max_channels=256,
+        optimizer="adam", lr_g=1e-3, lr_d=1e-3, r1_weight=1.0, batch_size=16, ema_decay=0.99,
+        log_every=20, sample_every=200, eval_every=250, eval_samples=128, checkpoint_every=200)
+
+
+def _celeba64() -> GanConfig:
+    # GRAF's CelebA setting: 64 px faces, view dependence on, narrow field of view (from the data layout)
+    return GanConfig(preset="celeba64")
+
+
+GAN_PRESETS = {"chairs64": _chairs64, "chairs-tiny": _chairs_tiny, "celeba64": _celeba64}
+
+
+def gan_preset(name: str) -> GanConfig:
+    if name not in GAN_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(GAN_PRESETS)}")
+    return GAN_PRESETS[name]()
+
+
+def gan_config_from_dict(d: dict[str, Any]) -> GanConfig:
+    """Rebuild a :class:`GanConfig` from :meth:`GanConfig.to_dict` output (``config.json``)."""
+    d = dict(d)
+    fld = FieldConfig(**{**d.pop("field", {})})
+    fld.skips = tuple(fld.skips)
+    known = {f.name for f in dataclasses.fields(GanConfig)}
+    unknown = set(d) - known
+    if unknown:
+        raise ValueError(f"config has unknown keys: {sorted(unknown)}")
+    return GanConfig(field=fld, **d)

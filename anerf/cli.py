@@ -15,6 +15,7 @@ COMMANDS = {
     "fit": ("fit", "fit a radiance field to a dataset (supervised NeRF)"),
     "render": ("render", "render RGB and depth from a fitted run (orbit or poses)"),
     "train": ("train", "train a 3D-aware generator (ANeRF) or the 2D-GAN baseline on an image collection"),
+    "eval": ("eval", "evaluate a run: FID / KID / MMD and 3D consistency, or PSNR / SSIM of a fit"),
     "sample": ("sample", "sample a trained generator: identity grid, orbits, depth, shape / appearance swaps"),
 }
 

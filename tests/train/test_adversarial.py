@@ -113,3 +113,38 @@ def test_presets_round_trip_and_graf_sizes():
     assert (c.resolution, c.field.width, c.field.depth, c.field.pos_bands, c.field.dir_bands) == (64, 256, 8, 10, 4)
     assert (c.num_samples, c.patch_size, c.shape_dim, c.appearance_dim) == (64, 32, 128, 128)
     assert (c.lr_g, c.lr_d, c.r1_weight, c.batch_size, c.ema_decay) == (5e-4, 1e-4, 10.0, 8, 0.999)
+
+
+def test_sample_and_eval_commands_on_a_tiny_run(tmp_path, capsys):
+    from anerf.cli import main
+
+    data = _folder(tmp_path / "imgs", n=8)
+    train(data, tmp_path / "run", _tiny(iters=2, eval_every=0), progress=False)
+    assert main(["sample", str(tmp_path / "run"), "--n", "4", "--out", str(tmp_path / "s"), "--frames", "4"]) == 0
+    for name in ("identities.png", "depth.png", "swap.png", "orbits.gif", "orbit_00.gif", "summary.json"):
+        assert (tmp_path / "s" / name).is_file(), name
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "run"), "--n", "8", "--features", "pixels"]) == 0
+    report = json.loads((tmp_path / "run" / "eval_pixels.json").read_text())
+    for key in ("fid", "kid_mean", "kid_std", "mmd", "precision", "recall"):
+        assert np.isfinite(report[key]), key
+    assert report["feature_space"] == "pixels" and report["n_fake"] == 8 and report["n_real"] == 8
+    assert report["consistency"]["delta_deg"] == 15.0
+    # the Inception network without weights: the instructive error, not a download
+    assert main(["eval", str(tmp_path / "run"), "--n", "8", "--features", "inception"]) == 2
+    assert "pt_inception-2015-12-05-6726825d.pth" in capsys.readouterr().err
+
+
+def test_gan2d_baseline_trains_through_the_same_loop(tmp_path):
+    from anerf.commands.train import config_from_args
+    import argparse
+
+    data = _folder(tmp_path / "imgs", n=8)
+    cfg = _tiny(model="gan2d", patch_size=16, min_scale=1.0, max_scale=1.0, gan2d_channels=8, eval_every=2, iters=2)
+    out = train(data, tmp_path / "run", cfg, progress=False, feature_space="pixels")
+    assert out["step"] == 2 and np.isfinite(out["d_loss"]) and np.isfinite(out["kid"])
+    args = argparse.Namespace(preset="chairs-tiny", minutes=None, iters=3, model="gan2d", batch_size=None,
+                              resolution=None, max_images=None, precision=None, eval_every=None, seed=None,
+                              no_positional_encoding=False, no_latent=False)
+    c = config_from_args(args)
+    assert c.patch_size == c.resolution and c.min_scale == c.max_scale == 1.0

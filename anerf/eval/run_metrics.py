@@ -1,0 +1,130 @@
+"""Metrics of a finished run (``anerf eval RUN --real DATA``).
+
+Adversarial runs (``anerf train``): ``n`` samples of the EMA generator at poses drawn from its
+pose prior against ``n`` real images, in one feature space (named in the report, since numbers
+compare only within one): FID, KID (mean and std over subsets), Gaussian MMD, precision /
+recall; plus **3D consistency**: each sample rendered from a pose and from the same pose turned
+by ``delta_deg`` of azimuth about the target, the first view warped into the second with the
+generator's own depth (:func:`anerf.eval.generator_consistency.warp_consistency`), the masked
+photometric error averaged. A 2D generator has no depth: consistency is reported as ``None``.
+
+Supervised runs (``anerf fit``): PSNR / SSIM over the held-out test views, and the same
+generative metrics between the test renders and the real test images.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["evaluate_run", "generator_consistency"]
+
+
+def _features(name: str, weights: str | None):
+    from anerf.eval.features import make_feature_extractor
+
+    return make_feature_extractor(name, weights=weights) if name == "inception" else make_feature_extractor(name)
+
+
+def generator_consistency(G, n: int = 16, delta_deg: float = 15.0, seed: int = 0, chunk: int = 16384
+                          ) -> dict[str, Any] | None:
+    """Mean photometric agreement of ``n`` samples seen from two poses ``delta_deg`` apart (None for 2D)."""
+    from anerf.eval.generator_consistency import warp_consistency
+    from anerf.geometry import Cameras, look_at, pose_angles, spherical_to_cartesian
+
+    if not hasattr(G, "pose_sampler"):
+        return None
+    gen = torch.Generator().manual_seed(seed)
+    zs, za = G.sample_latents(n, gen)
+    c2w = G.sample_poses(n, gen)
+    target = torch.tensor(G.pose_sampler.target, dtype=c2w.dtype)
+    az, el, r = pose_angles(c2w, target=tuple(G.pose_sampler.target))
+    eye = spherical_to_cartesian(az + math.radians(delta_deg), el, r) + target
+    c2w_b = look_at(eye, target.expand_as(eye), up=torch.tensor(G.pose_sampler.up, dtype=c2w.dtype))
+    with torch.no_grad():
+        a = G.render(zs, za, c2w, None, training=False, chunk=chunk)
+        b = G.render(zs, za, c2w_b, None, training=False, chunk=chunk)
+    rep = warp_consistency(a["rgb"].permute(0, 2, 3, 1), a["depth"], Cameras(G.intrinsics, c2w),
+                           b["rgb"].permute(0, 2, 3, 1), b["depth"], Cameras(G.intrinsics, c2w_b),
+                           opacity_a=a["opacity"], opacity_b=b["opacity"])
+    keys = ("l1", "mse", "psnr", "valid_fraction", "num_valid", "num_foreground", "median_depth_rel")
+    return {"delta_deg": delta_deg, "samples": n, **{k: float(rep[k]) for k in keys}}
+
+
+def _gan_metrics(run: Path, real: str | Path, features: str, n: int, weights: str | None, seed: int,
+                 checkpoint: str) -> dict[str, Any]:
+    from anerf.data.collections import load_collection
+    from anerf.eval.gan_metrics import generation_metrics
+    from anerf.train.adversarial import load_run
+
+    r, meta = load_run(run, checkpoint)
+    G = r.G_ema.eval()
+    collection = load_collection(real, r.config.resolution)
+    gen = torch.Generator().manual_seed(seed)
+    n_real = min(n, len(collection))
+    real_imgs = (collection.batch(torch.randperm(len(collection), generator=gen)[:n_real]) + 1.0) * 0.5
+    fakes = []
+    with torch.no_grad():
+        for start in range(0, n, 16):
+            b = min(16, n - start)
+            zs, za = G.sample_latents(b, gen)
+            fakes.append(G.render(zs, za, G.sample_poses(b, gen), None, training=False,
+                                  chunk=r.config.render_chunk)["rgb"].clamp(0, 1))
+    fx = _features(features, weights)
+    res = generation_metrics(fx(real_imgs), fx(torch.cat(fakes)), feature_space=features,
+                             kid_subset_size=min(1000, n_real, n), generator=torch.Generator().manual_seed(seed))
+    res["consistency"] = generator_consistency(G, n=min(n, 16), seed=seed, chunk=r.config.render_chunk)
+    res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
+                "resolution": r.config.resolution})
+    return res
+
+
+def _fit_metrics(run: Path, features: str, n: int, weights: str | None, seed: int, checkpoint: str
+                 ) -> dict[str, Any]:
+    from anerf.config import config_from_dict
+    from anerf.eval.gan_metrics import generation_metrics
+    from anerf.eval.metrics import psnr, ssim
+    from anerf.train.checkpoints import load_checkpoint
+    from anerf.train.fit import NeRFModel, _eval_background, _targets, load_scene_data, render_views
+
+    meta = json.loads((run / "config.json").read_text())
+    config, derived = config_from_dict(meta["config"]), meta["derived"]
+    data, background = load_scene_data(meta["data"], config.downscale, config.background, max_test_views=n)
+    model = NeRFModel.from_derived(config, derived, data)
+    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
+    state = load_checkpoint(ckpt if ckpt.is_file() else run / "checkpoints" / "latest.pt")
+    model.load_state_dict(state["model"])
+    model.eval()
+    rgb, _, spr = render_views(model, data.test, data, background, config.render_chunk)
+    target = _targets(data.test_rgb, _eval_background(background))[..., :3]
+    res: dict[str, Any] = {"run": str(run), "kind": "fit", "step": state["step"], "test_views": len(data.test),
+                           "psnr": float(psnr(rgb, target).mean()), "samples_per_ray": spr}
+    if min(rgb.shape[1:3]) >= 11:
+        res["ssim"] = float(ssim(rgb, target).mean())
+    if len(data.test) >= 4:
+        fx = _features(features, weights)
+        res.update(generation_metrics(fx(target.permute(0, 3, 1, 2)), fx(rgb.permute(0, 3, 1, 2)),
+                                      feature_space=features, kid_subset_size=len(data.test),
+                                      generator=torch.Generator().manual_seed(seed)))
+    return res
+
+
+def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: str = "random-conv", n: int = 256,
+                 inception_weights: str | None = None, seed: int = 0, checkpoint: str = "latest") -> dict[str, Any]:
+    """Evaluate a run folder of ``anerf train`` (needs ``real``) or ``anerf fit`` (its own test views)."""
+    run = Path(run)
+    cfg = run / "config.json"
+    if not cfg.is_file():
+        raise FileNotFoundError(f"{run}: no config.json (not a run folder)")
+    kind = json.loads(cfg.read_text()).get("kind", "fit")
+    if n < 4:
+        raise ValueError(f"--n must be at least 4 (the metrics need several samples), got {n}")
+    if kind == "gan":
+        if real is None:
+            real = json.loads(cfg.read_text())["data"]
+        return _gan_metrics(run, real, features, n, inception_weights, seed, checkpoint)
+    return _fit_metrics(run, features, n, inception_weights, seed, checkpoint)

@@ -54,10 +54,10 @@ class GridConfig:
 
     num_levels: int = 8
     features_per_level: int = 2
-    log2_table_size: int = 19  # levels with (N + 1)^3 <= 2^this vertices are dense, finer ones hashed
+    log2_table_size: int = 20  # levels with (N + 1)^3 <= 2^this vertices are dense, finer ones hashed
     base_resolution: int = 16
     finest_resolution: int | str = "auto"  # or cells per axis; auto: finest cell = finest_cell_px pixel footprints
-    finest_cell_px: float = 1.0
+    finest_cell_px: float = 2.0
     max_resolution: int = 2048  # cap on the auto resolution
     hidden_width: int = 64
     geo_feat_dim: int = 15
@@ -203,6 +203,7 @@ class GanConfig:
     ema_decay: float = 0.999
     use_positional_encoding: bool = True  # ablation: --no-positional-encoding (raw xyz, 0 bands)
     use_latent: bool = True  # ablation: --no-latent (one shared field)
+    adversarial: bool = True  # ablation: --no-adversarial (MSE to real views at their poses; posed data only)
     precision: str = "fp32"
     iters: int = 200_000
     minutes: float | None = None

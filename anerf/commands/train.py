@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=["fp32", "bf16"], default=None)
     parser.add_argument("--no-positional-encoding", action="store_true", help="ablation: raw xyz into the field")
     parser.add_argument("--no-latent", action="store_true", help="ablation: one shared field, no latent code")
+    parser.add_argument("--no-adversarial", action="store_true",
+                        help="ablation (posed data): no discriminator, MSE to real views rendered at their poses")
     parser.add_argument("--eval-every", type=int, default=None, help="KID / MMD every N steps (0: never)")
     parser.add_argument("--features", default="random-conv", help="feature space of the training-time KID")
     parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
@@ -62,6 +64,8 @@ def config_from_args(args: argparse.Namespace):
         config.use_positional_encoding = False
     if args.no_latent:
         config.use_latent = False
+    if getattr(args, "no_adversarial", False):
+        config.adversarial = False
     if config.model == "gan2d":
         config.patch_size = config.resolution  # the 2D baseline's discriminator sees whole images
         config.min_scale = config.max_scale = 1.0

@@ -43,8 +43,10 @@ __all__ = ["build_generator", "build_discriminator", "train", "load_run", "patch
 
 # ----------------------------------------------------------------------------- schedules
 def patch_scale_bounds(config: GanConfig, step: int) -> tuple[float, float]:
-    """``(s_min, s_max)`` of the patch scale at ``step`` (GRAF: ``s_min`` decays from ``max_scale``)."""
-    k = (step // 1000) * 3
+    """``(s_min, s_max)`` of the patch scale at ``step``: GRAF's ``s_min = max_scale * exp(-k * anneal)``
+    with ``k = 3 step / 1000`` (GRAF steps ``k`` every 1000 iterations; continuous here, the same curve),
+    floored at ``min_scale``."""
+    k = 3.0 * step / 1000.0
     s_min = max(config.min_scale, config.max_scale * math.exp(-k * config.scale_anneal))
     return min(s_min, config.max_scale), config.max_scale
 
@@ -420,43 +422,72 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         grid = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)
         return zs[mine], za[mine], poses[mine], grid[mine]
 
+    def adversarial_step(s_min, s_max, noise):
+        """One D step and one G step (Algorithm 1); returns the losses and the D logits."""
+        # ---- D step
+        idx = torch.randint(0, len(collection), (b,), generator=gen)[mine]
+        grid_real = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)[mine]
+        real = sample_image_patches(collection.batch(idx).to(device), grid_real)
+        zs, za, poses, grid_fake = batch_latents()
+        with torch.no_grad(), autocast:
+            fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
+        do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
+        real.requires_grad_(do_r1)
+        D.requires_grad_(True)
+        d_real = D(real)
+        d_fake = D(fake)
+        loss_d = d_loss_nonsaturating(d_real, d_fake)
+        r1 = torch.zeros((), device=device)
+        if do_r1:
+            r1 = r1_penalty(d_real, real)
+            loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
+        opt_d.zero_grad(set_to_none=True)
+        loss_d.backward()
+        dd.average_gradients(D, info)
+        opt_d.step()
+        # ---- G step
+        zs, za, poses, grid_fake = batch_latents()
+        D.requires_grad_(False)
+        with autocast:
+            fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
+        g_logits = D(fake)
+        loss_g = g_loss_nonsaturating(g_logits)
+        opt_g.zero_grad(set_to_none=True)
+        loss_g.backward()
+        dd.average_gradients(G, info)
+        opt_g.step()
+        return loss_g, loss_d, r1, d_real, d_fake
+
+    def reconstruction_step(s_min, s_max, noise):
+        """Ablation without a discriminator: random codes at real views' poses, MSE to those views."""
+        idx = torch.randint(0, len(collection), (b,), generator=gen)[mine]
+        grid = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)[mine]
+        real = sample_image_patches(collection.batch(idx).to(device), grid)
+        zs, za, _, _ = batch_latents()
+        with autocast:
+            fake = G(zs, za, collection.poses[idx].to(device), grid, raw_noise_std=noise, generator=render_gen).float()
+        loss = torch.mean((fake - real) ** 2)
+        opt_g.zero_grad(set_to_none=True)
+        loss.backward()
+        dd.average_gradients(G, info)
+        opt_g.step()
+        return loss
+
+    if not config.adversarial and collection.poses is None:
+        raise ValueError(f"{data_path}: --no-adversarial needs posed data (a prepared dataset or 3D Chairs); "
+                         f"this is a {collection.kind} collection without camera poses")
+
     with _stop_on_signals(stop):
         while not should_stop():
             t0 = time.perf_counter()
             s_min, s_max = patch_scale_bounds(config, step)
             noise = density_noise_at(config, step)
-            # ---- D step
-            idx = torch.randint(0, len(collection), (b,), generator=gen)[mine]
-            grid_real = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)[mine]
-            real = sample_image_patches(collection.batch(idx).to(device), grid_real)
-            zs, za, poses, grid_fake = batch_latents()
-            with torch.no_grad(), autocast:
-                fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
-            do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
-            real.requires_grad_(do_r1)
-            D.requires_grad_(True)
-            d_real = D(real)
-            d_fake = D(fake)
-            loss_d = d_loss_nonsaturating(d_real, d_fake)
-            r1 = torch.zeros((), device=device)
-            if do_r1:
-                r1 = r1_penalty(d_real, real)
-                loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
-            opt_d.zero_grad(set_to_none=True)
-            loss_d.backward()
-            dd.average_gradients(D, info)
-            opt_d.step()
-            # ---- G step
-            zs, za, poses, grid_fake = batch_latents()
-            D.requires_grad_(False)
-            with autocast:
-                fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
-            g_logits = D(fake)
-            loss_g = g_loss_nonsaturating(g_logits)
-            opt_g.zero_grad(set_to_none=True)
-            loss_g.backward()
-            dd.average_gradients(G, info)
-            opt_g.step()
+            if config.adversarial:
+                loss_g, loss_d, r1, d_real, d_fake = adversarial_step(s_min, s_max, noise)
+            else:
+                loss_g = reconstruction_step(s_min, s_max, noise)
+                loss_d = r1 = torch.zeros((), device=device)
+                d_real = d_fake = torch.zeros(1, device=device)
             ema_update(G_ema, G, config.ema_decay)
             step += 1
             steps_this_call += 1

@@ -148,3 +148,14 @@ def test_gan2d_baseline_trains_through_the_same_loop(tmp_path):
                               no_positional_encoding=False, no_latent=False)
     c = config_from_args(args)
     assert c.patch_size == c.resolution and c.min_scale == c.max_scale == 1.0
+
+
+def test_ablations_run_and_no_adversarial_needs_poses(tmp_path):
+    data = _folder(tmp_path / "imgs", n=4)
+    with pytest.raises(ValueError, match="posed data"):
+        train(data, tmp_path / "noadv", _tiny(adversarial=False, iters=1, eval_every=0), progress=False)
+    out = train(data, tmp_path / "nope", _tiny(use_positional_encoding=False, use_latent=False, iters=2,
+                                                eval_every=0), progress=False)
+    assert out["derived"]["pos_bands"] == 0 and np.isfinite(out["g_loss"])
+    r, _ = load_run(tmp_path / "nope")
+    assert r.G.field.shape_dim == 0 and r.G.field.appearance_dim == 0

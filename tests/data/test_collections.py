@@ -1,0 +1,82 @@
+"""Image collections for adversarial training: layouts, what the data decides, and the no-adversarial ablation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from anerf.data.collections import detect_layout, load_collection
+from anerf.data.parsers import DatasetError
+from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+
+
+@pytest.fixture(scope="module")
+def chairs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("chairs")
+    options = PrepareOptions(views=5, resolution=32, sampler="hemisphere", sampler_options={"radius": 2.5}, seed=0)
+    prepare_collection(procedural_sources(3), out, options, show_progress=False)
+    return out
+
+
+def test_prepared_collection_carries_its_pose_prior_fov_and_poses(chairs):
+    assert detect_layout(chairs) == "prepared"
+    col = load_collection(chairs, 16)
+    n_train = len(col)
+    assert col.images.shape == (n_train, 16, 16, 3) and col.images.dtype == torch.uint8
+    assert col.pose_prior["name"] == "hemisphere" and col.pose_prior["options"]["radius"] == 2.5
+    assert col.background == [1.0, 1.0, 1.0]  # RGBA renders -> composited over white
+    assert col.poses.shape == (n_train, 4, 4)
+    # every real camera sits on the prior's sphere and looks at its centre
+    centres = col.poses[:, :3, 3]
+    torch.testing.assert_close(centres.norm(dim=-1), torch.full((n_train,), 2.5), atol=1e-4, rtol=0)
+    # the fov survives the resize (Blender rule on the original 32 px cameras)
+    import json
+
+    manifest = json.loads(next(chairs.glob("*/manifest.json")).read_text())
+    assert col.fov_x == pytest.approx(math.radians(manifest["fov_deg"]), abs=1e-4)
+    x = col.batch(torch.tensor([0, 1]))
+    assert x.shape == (2, 3, 16, 16) and x.min() >= -1 and x.max() <= 1
+
+
+def test_no_adversarial_ablation_trains_on_posed_data(chairs, tmp_path):
+    from anerf.config import FieldConfig, GanConfig
+    from anerf.train.adversarial import train
+
+    cfg = GanConfig(preset="test", resolution=16, field=FieldConfig(pos_bands=2, dir_bands=1, width=16, depth=2,
+                                                                     skips=(), color_width=8, view_dependent=False),
+                    shape_dim=2, appearance_dim=2, num_samples=6, patch_size=8, adversarial=False, batch_size=2,
+                    iters=3, eval_every=0, log_every=1, sample_every=10, checkpoint_every=10, render_chunk=512)
+    out = train(chairs, tmp_path / "run", cfg, progress=False)
+    assert out["step"] == 3 and np.isfinite(out["g_loss"]) and out["d_loss"] == 0.0
+
+
+def test_image_folder_background_from_borders(tmp_path):
+    folder = tmp_path / "faces"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        img = rng.integers(0, 255, (24, 24, 3)).astype(np.uint8)
+        Image.fromarray(img).save(folder / f"{i}.png")
+    col = load_collection(folder, 8)
+    assert col.kind == "image_folder" and col.background is None and col.poses is None
+    assert col.pose_prior["name"] == "gaussian"
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    for i in range(3):
+        img = np.full((24, 24, 3), 200, np.uint8)
+        img[8:16, 8:16] = rng.integers(0, 255, (8, 8, 3))
+        Image.fromarray(img).save(plain / f"{i}.png")
+    assert load_collection(plain, 8).background == pytest.approx([200 / 255] * 3, abs=2e-3)
+
+
+def test_bad_layouts_name_the_path(tmp_path):
+    with pytest.raises(DatasetError, match="does not exist"):
+        load_collection(tmp_path / "nope", 16)
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    with pytest.raises(DatasetError, match="expected a folder"):
+        load_collection(f, 16)

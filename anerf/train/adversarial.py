@@ -118,6 +118,7 @@ def build_generator(config: GanConfig, collection, derived: dict[str, Any] | Non
         return Gan2dGenerator(config)
     if config.model != "anerf":
         raise ValueError(f"unknown model {config.model!r}; choose 'anerf' or 'gan2d'")
+    import anerf.data.parsers  # noqa: F401 - registers the data-defined pose samplers ("chairs3d")
     from anerf.geometry import make_pose_sampler
     from anerf.models.field import RadianceField
     from anerf.models.generator import RadianceGenerator

@@ -124,15 +124,16 @@ def _vanilla() -> FitConfig:
 
 
 def _grid() -> FitConfig:
-    # Multi-resolution dense / hashed grids + a tiny decoder, packed occupancy marching at one
-    # finest cell per step; grids take a large learning rate.
+    # Multi-resolution grids (dense up to 100^3 vertices, hashed above) + a tiny decoder, packed
+    # occupancy marching at one finest cell (2 pixel footprints) per step; 2048 rays per step
+    # amortise the per-step cost of the tables; levels switch on over the first 300 steps.
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
-        grid=GridConfig(),
+        grid=GridConfig(c2f_steps=300, c2f_start_levels=4),
         separate_fine_field=False, num_samples=48, num_importance=0,
-        occupancy=OccupancyConfig(enabled=True, resolution=32, update_every=16, warmup_steps=128),
-        rays_per_batch=1024, lr=5e-3, lr_decay_steps=20_000, iters=20_000, eval_every=500, eval_views=8,
+        occupancy=OccupancyConfig(enabled=True, resolution=32, update_every=8, warmup_steps=128),
+        rays_per_batch=2048, lr=5e-3, lr_decay_steps=20_000, iters=20_000, eval_every=500, eval_views=8,
         log_every=50, checkpoint_every=500, render_chunk=8192,
     )
 
@@ -194,7 +195,8 @@ class GanConfig:
     disc_max_channels: int = 512
     disc_norm: str = "spectral"
     gan2d_channels: int = 64  # 2D baseline only
-    optimizer: str = "rmsprop"  # or "adam" (betas 0, 0.99)
+    optimizer: str = "rmsprop"  # or "adam"
+    adam_betas: tuple[float, float] = (0.0, 0.99)
     lr_g: float = 5e-4
     lr_d: float = 1e-4
     r1_weight: float = 10.0  # loss += r1_weight * E ||grad_x D(x)||^2 (GAN_stability / GRAF convention)
@@ -257,6 +259,8 @@ def gan_config_from_dict(d: dict[str, Any]) -> GanConfig:
     d = dict(d)
     fld = FieldConfig(**{**d.pop("field", {})})
     fld.skips = tuple(fld.skips)
+    if "adam_betas" in d:
+        d["adam_betas"] = tuple(d["adam_betas"])
     known = {f.name for f in dataclasses.fields(GanConfig)}
     unknown = set(d) - known
     if unknown:

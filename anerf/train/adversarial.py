@@ -165,7 +165,7 @@ def _optimizer(config: GanConfig, params, lr: float) -> torch.optim.Optimizer:
     if config.optimizer == "rmsprop":
         return torch.optim.RMSprop(params, lr=lr, alpha=0.99, eps=1e-8)
     if config.optimizer == "adam":
-        return torch.optim.Adam(params, lr=lr, betas=(0.0, 0.99), eps=1e-8)
+        return torch.optim.Adam(params, lr=lr, betas=tuple(config.adam_betas), eps=1e-8)
     raise ValueError(f"unknown optimizer {config.optimizer!r}; choose 'rmsprop' or 'adam'")
 
 

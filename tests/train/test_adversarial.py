@@ -159,3 +159,22 @@ def test_ablations_run_and_no_adversarial_needs_poses(tmp_path):
     assert out["derived"]["pos_bands"] == 0 and np.isfinite(out["g_loss"])
     r, _ = load_run(tmp_path / "nope")
     assert r.G.field.shape_dim == 0 and r.G.field.appearance_dim == 0
+
+
+def test_sigterm_checkpoints_and_stops(tmp_path):
+    import os
+    import signal
+
+    from anerf.train.checkpoints import load_checkpoint
+
+    data = _folder(tmp_path / "imgs", n=4)
+
+    def on_log(rec):
+        if rec.get("step") == 2:
+            os.kill(os.getpid(), signal.SIGTERM)  # as `kill` or a cluster scheduler would
+
+    out = train(data, tmp_path / "run", _tiny(iters=1000, eval_every=0, checkpoint_every=10**6), progress=False,
+                on_log=on_log)
+    assert out["interrupted"] and out["step"] == 2
+    assert load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")["step"] == 2
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the previous handler is restored

@@ -190,6 +190,7 @@ class GanConfig:
     scale_anneal: float = 0.0025
     density_noise: float = 1.0
     density_noise_steps: int = 5000
+    pe_warmup_steps: int = 0  # coarse-to-fine positional encoding (BARF window) over this many steps
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512

@@ -104,7 +104,8 @@ def gan_experiments(args: argparse.Namespace, work: Path) -> list[dict]:
 
     chairs = work / "chairs"
     prepare_collection(procedural_sources(128), chairs,
-                       PrepareOptions(views=12, resolution=64, sampler="hemisphere", sampler_options={"radius": 2.5}),
+                       PrepareOptions(views=12, resolution=64, sampler="chairs3d",
+                                      sampler_options={"radius": 2.5, "mode": "continuous"}),
                        workers=2, show_progress=False)
     from anerf.data.collections import load_collection
 

@@ -115,8 +115,9 @@ def _chairs(args: argparse.Namespace) -> dict:
     from anerf.viz.image_grid import depth_to_gray, image_grid
 
     out = args.out / "chairs"
-    options = PrepareOptions(views=args.chair_views, resolution=args.res, sampler="hemisphere",
-                             sampler_options={"radius": args.radius}, seed=args.seed)
+    # the 3D Chairs viewpoint prior (elevation 20-30 degrees, any azimuth), continuous
+    options = PrepareOptions(views=args.chair_views, resolution=args.res, sampler="chairs3d",
+                             sampler_options={"radius": args.radius, "mode": "continuous"}, seed=args.seed)
     index = prepare_collection(procedural_sources(args.chairs), out, options, workers=2,
                                show_progress=not args.quiet)
     tiles = []

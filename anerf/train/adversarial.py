@@ -51,6 +51,17 @@ def patch_scale_bounds(config: GanConfig, step: int) -> tuple[float, float]:
     return min(s_min, config.max_scale), config.max_scale
 
 
+def pe_progress_at(config: GanConfig, step: int) -> float:
+    """Coarse-to-fine progress of the positional encoding (1: every band)."""
+    return 1.0 if config.pe_warmup_steps <= 0 else min(1.0, step / config.pe_warmup_steps)
+
+
+def _set_pe_progress(G: nn.Module, progress: float) -> None:
+    field = getattr(G, "field", None)
+    if field is not None and hasattr(field, "set_progress"):
+        field.set_progress(progress)
+
+
 def density_noise_at(config: GanConfig, step: int) -> float:
     """Density noise std, decaying linearly to 0 over ``density_noise_steps``."""
     if config.density_noise <= 0 or config.density_noise_steps <= 0:
@@ -239,6 +250,8 @@ def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[
     r.G_ema.load_state_dict(state["G_ema"])
     r.D.load_state_dict(state["D"])
     saved["step"] = state["step"]
+    for g in (r.G, r.G_ema):
+        _set_pe_progress(g, pe_progress_at(config, state["step"]))
     return r, saved
 
 
@@ -483,6 +496,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             t0 = time.perf_counter()
             s_min, s_max = patch_scale_bounds(config, step)
             noise = density_noise_at(config, step)
+            for g in (G, G_ema):
+                _set_pe_progress(g, pe_progress_at(config, step))
             if config.adversarial:
                 loss_g, loss_d, r1, d_real, d_fake = adversarial_step(s_min, s_max, noise)
             else:
@@ -505,7 +520,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             bar.update(1)
             finished = step >= config.iters or elapsed >= budget or stop["stop"] or (
                 max_steps is not None and steps_this_call >= max_steps)
-            eval_now = config.eval_every > 0 and (step % config.eval_every == 0 or finished)
+            # an interrupted run checkpoints at once (a scheduler's grace period is short); no final eval
+            eval_now = config.eval_every > 0 and (step % config.eval_every == 0 or finished) and not stop["stop"]
             if step % config.log_every == 0 or eval_now or finished:
                 rec = {"step": step, "seconds": round(elapsed, 3), **{kk: v / n_acc for kk, v in acc.items()},
                        "it_per_s": n_acc / max(t_acc, 1e-9), "s_per_it": t_acc / n_acc, "patch_scale_min": s_min,

@@ -229,16 +229,20 @@ def _chairs64() -> GanConfig:
 
 
 def _chairs_tiny() -> GanConfig:
-    # minutes on 2 CPU cores: 32 px, a small field, few samples; CAD renders are Lambertian
-    # (fixed world lights), so no view dependence
+    # Minutes on 2 CPU cores: 32 px, a 4 x 64 field, 24 samples, 16 x 16 patches whose scale
+    # reaches [0.5, 1] within ~250 steps (every pixel row gets seen; GRAF's slow anneal would keep
+    # the D on a fixed every-other-pixel lattice for the whole run). CAD renders are Lambertian
+    # (fixed world lights), so no view dependence. The discriminator is DCGAN-like without
+    # spectral norm (with it, this small D barely separated real from fake), Adam (0.5, 0.999),
+    # a light R1; measured on the procedural chairs, see the closing note of issue 5.
     return GanConfig(
         preset="chairs-tiny", resolution=32,
         field=FieldConfig(pos_bands=5, dir_bands=0, width=64, depth=4, skips=(), color_width=64,
                           view_dependent=False),
-        shape_dim=32, appearance_dim=16, num_samples=24, patch_size=16, min_scale=0.5,
-        density_noise=0.5, density_noise_steps=500, disc_channels=32, disc_max_channels=256,
-        optimizer="adam", lr_g=1e-3, lr_d=1e-3, r1_weight=1.0, batch_size=16, ema_decay=0.99,
-        log_every=20, sample_every=200, eval_every=250, eval_samples=128, checkpoint_every=200)
+        shape_dim=32, appearance_dim=16, num_samples=24, patch_size=16, min_scale=0.5, scale_anneal=1.0,
+        density_noise=0.5, density_noise_steps=500, disc_channels=64, disc_max_channels=256, disc_norm="none",
+        optimizer="adam", adam_betas=(0.5, 0.999), lr_g=4e-4, lr_d=1e-3, r1_weight=0.1, batch_size=16,
+        ema_decay=0.99, log_every=20, sample_every=200, eval_every=250, eval_samples=128, checkpoint_every=200)
 
 
 def _celeba64() -> GanConfig:

@@ -419,7 +419,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     steps_this_call = 0
     b, k = config.batch_size, config.patch_size
     mine = dd.rank_slice(b, info)
-    bar = tqdm(total=config.iters, initial=step, desc="train", unit="it", disable=not (progress and main))
+    # a time budget: show the iterations and their rate, not an ETA for the placeholder iteration cap
+    total = None if config.minutes is not None and config.iters >= 10**8 else config.iters
+    bar = tqdm(total=total, initial=step, desc="train", unit="it", disable=not (progress and main))
 
     def should_stop() -> bool:
         flag = step >= config.iters or elapsed >= budget or stop["stop"] or (

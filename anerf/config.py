@@ -234,9 +234,9 @@ def _chairs_tiny() -> GanConfig:
     # the D on a fixed every-other-pixel lattice for the whole run). CAD renders are Lambertian
     # (fixed world lights), so no view dependence. The discriminator is DCGAN-like without
     # spectral norm (with it, this small D barely separated real from fake), Adam (0.5, 0.999),
-    # a light R1, and a coarse-to-fine positional encoding over the first 1000 steps (solid, smooth
-    # shapes first instead of speckled fog); measured on the procedural chairs, see the closing note
-    # of issue 5.
+    # a light R1, and a coarse-to-fine positional encoding over the first 2500 steps (solid, smooth
+    # shapes first instead of speckled fog; a 10-minute CPU run ends about half way); measured on
+    # the procedural chairs, see the closing note of issue 5.
     return GanConfig(
         preset="chairs-tiny", resolution=32,
         field=FieldConfig(pos_bands=5, dir_bands=0, width=64, depth=4, skips=(), color_width=64,
@@ -244,7 +244,7 @@ def _chairs_tiny() -> GanConfig:
         shape_dim=32, appearance_dim=16, num_samples=24, patch_size=16, min_scale=0.5, scale_anneal=1.0,
         density_noise=0.5, density_noise_steps=500, disc_channels=64, disc_max_channels=256, disc_norm="none",
         optimizer="adam", adam_betas=(0.5, 0.999), lr_g=4e-4, lr_d=1e-3, r1_weight=0.1, batch_size=16,
-        pe_warmup_steps=1000, ema_decay=0.99, log_every=20, sample_every=200, eval_every=250, eval_samples=128,
+        pe_warmup_steps=2500, ema_decay=0.99, log_every=20, sample_every=200, eval_every=250, eval_samples=128,
         checkpoint_every=200)
 
 

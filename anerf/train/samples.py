@@ -48,7 +48,13 @@ def _render(G, zs, za, c2w, chunk: int) -> dict[str, torch.Tensor]:
         for k in range(0, c2w.shape[0], 16):
             out.append(G.render(zs[k:k + 16], za[k:k + 16], c2w[k:k + 16], None, training=False, chunk=chunk))
     rgb = torch.cat([o["rgb"] for o in out]).clamp(0, 1).permute(0, 2, 3, 1)
-    depth = None if out[0]["depth"] is None else torch.cat([o["depth"] for o in out])
+    depth = None
+    if out[0]["depth"] is not None:
+        # the depth of the surface: expected depth / opacity where the pixel is mostly opaque
+        # (faint fog elsewhere would otherwise paint the whole background)
+        d = torch.cat([o["depth"] for o in out])
+        a = torch.cat([o["opacity"] for o in out])
+        depth = torch.where(a > 0.5, d / a.clamp_min(1e-6), torch.zeros_like(d))
     return {"rgb": rgb, "depth": depth}
 
 

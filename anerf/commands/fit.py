@@ -3,6 +3,7 @@
 Examples::
 
     anerf fit data/chair --preset fast --out runs/chair --minutes 10
+    anerf fit data/chair --preset grid --out runs/chair_grid --minutes 1
     anerf fit ../shared/data/llff_fern --preset fast --out runs/fern --minutes 15
     anerf fit ../shared/data/nerf_synthetic_lego --preset vanilla --out runs/lego --iters 2000 --downscale 8
 
@@ -19,7 +20,9 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="Blender/nerfstudio folder or transforms json, or an LLFF folder")
-    parser.add_argument("--preset", default="fast", help="fast (CPU-friendly) or vanilla (NeRF paper defaults)")
+    parser.add_argument("--preset", default="fast",
+                        help="fast (CPU-friendly MLP), grid (multi-resolution feature grids + tiny decoder, packed "
+                             "occupancy marching; bounded scenes only) or vanilla (NeRF paper defaults)")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument("--iters", type=int, help="training iterations (default: the preset's)")
@@ -31,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", choices=["fp32", "bf16"], default=None)
     parser.add_argument("--background", choices=["auto", "white", "black", "random", "none"], default=None)
     parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--adversarial-weight", type=float, default=None,
+                        help="weight of a patch-GAN loss on rendered vs real patches (0: plain NeRF)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -45,7 +50,7 @@ def config_from_args(args: argparse.Namespace):
         config.iters = args.iters
     for flag, key in (("downscale", "downscale"), ("rays", "rays_per_batch"), ("eval_every", "eval_every"),
                       ("eval_views", "eval_views"), ("precision", "precision"), ("background", "background"),
-                      ("seed", "seed")):
+                      ("seed", "seed"), ("adversarial_weight", "adversarial_weight")):
         value = getattr(args, flag)
         if value is not None:
             setattr(config, key, value)

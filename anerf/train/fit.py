@@ -18,7 +18,10 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   point agree across views (median difference < 1/100), on otherwise;
 * marching step (occupancy mode): ``step_ratio`` x the pixel footprint;
 * sampling without a scene box (NDC): the occupancy preset switches to hierarchical sampling
-  (2/3 of the stratified budget coarse, 4/3 fine).
+  (2/3 of the stratified budget coarse, 4/3 fine);
+* grid field (``field.kind = "grid"``, the ``grid`` preset): the finest grid resolution makes
+  one cell ``grid.finest_cell_px`` pixel footprints across, and the marching step is
+  ``grid.step_cells`` finest cells; samples are packed (:mod:`anerf.models.packed`).
 """
 
 from __future__ import annotations
@@ -136,13 +139,32 @@ class NeRFModel(torch.nn.Module):
 
     def __init__(self, config: FitConfig, pos_bands: int, view_dependent: bool, coord_scale: float,
                  aabb: torch.Tensor | None, step_size: float, unbounded: bool,
-                 num_samples: int | None = None, num_importance: int | None = None):
+                 num_samples: int | None = None, num_importance: int | None = None,
+                 grid_resolution: int | None = None):
         super().__init__()
         from anerf.models.field import RadianceField
 
         f = config.field
+        self.kind = f.kind
+        if f.kind not in ("mlp", "grid"):
+            raise ValueError(f"config field.kind must be 'mlp' or 'grid', got {f.kind!r}")
+        if f.kind == "grid" and (aabb is None or not config.occupancy.enabled):
+            raise ValueError("field.kind 'grid' needs a scene box (Blender-style data, not LLFF / NDC) and "
+                             "occupancy.enabled")
 
         def make_field():
+            if f.kind == "grid":
+                from anerf.models.grid_field import GridField
+
+                g = config.grid
+                return GridField(aabb[0].tolist(), aabb[1].tolist(), num_levels=g.num_levels,
+                                 features_per_level=g.features_per_level, log2_table_size=g.log2_table_size,
+                                 base_resolution=min(g.base_resolution, grid_resolution),
+                                 finest_resolution=grid_resolution, hidden_width=g.hidden_width,
+                                 geo_feat_dim=g.geo_feat_dim, color_width=g.color_width, dir_bands=f.dir_bands,
+                                 view_dependent=view_dependent, density_activation=f.density_activation,
+                                 decoder_precision=config.precision,
+                                 start_levels=min(g.c2f_start_levels, g.num_levels) if g.c2f_steps > 0 else None)
             return RadianceField(pos_bands=pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
                                  skips=tuple(f.skips), color_width=f.color_width, view_dependent=view_dependent,
                                  density_activation=f.density_activation, coord_scale=coord_scale)
@@ -159,15 +181,44 @@ class NeRFModel(torch.nn.Module):
             self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=o.resolution,
                                            ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
         self.settings = RenderSettings(num_samples=num_samples, num_importance=num_importance,
-                                       occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded)
-        self.precision = config.precision
+                                       occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
+                                       packed=f.kind == "grid")
+        # the grid field casts its decoder itself (grid lookups and compositing stay fp32)
+        self.precision = config.precision if f.kind == "mlp" else "fp32"
 
     @classmethod
     def from_derived(cls, config: FitConfig, derived: dict[str, Any], data: "SceneData") -> "NeRFModel":
         """The model of a run from its config and the values derived from the data (``config.json``)."""
         return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], data.aabb,
                    derived["step_size"], unbounded=data.kind == "llff", num_samples=derived.get("num_samples"),
-                   num_importance=derived.get("num_importance"))
+                   num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"))
+
+    def param_groups(self, config: FitConfig) -> list[dict[str, Any]]:
+        """Adam parameter groups: one group for an MLP run (at ``config.lr``); for a grid run the
+        tables (``grid.grid_lr``, no weight decay) and the decoder (``config.lr``), each with its
+        ``base_lr`` that the schedule scales."""
+        if self.kind == "grid":
+            g = config.grid
+            return [{"params": self.field.grid_parameters(), "lr": g.grid_lr, "base_lr": g.grid_lr, "weight_decay": 0.0},
+                    {"params": self.field.decoder_parameters(), "lr": config.lr, "base_lr": config.lr,
+                     "weight_decay": g.decoder_weight_decay}]
+        params = list(self.field.parameters()) + (list(self.fine_field.parameters()) if self.fine_field else [])
+        return [{"params": params, "lr": config.lr}]  # no base_lr key: MLP checkpoints stay as they were
+
+    def regularization(self, config: FitConfig, generator: torch.Generator) -> torch.Tensor | None:
+        """Grid regularisers (total variation, sparsity) for the loss, or ``None`` when all are off."""
+        if self.kind != "grid":
+            return None
+        g = config.grid
+        terms = []
+        if g.tv_weight > 0:
+            terms.append(g.tv_weight * self.field.encoding.total_variation(g.tv_vertices, generator=generator))
+        if g.sparsity_weight > 0:
+            lo, hi = self.field.encoding.aabb_min, self.field.encoding.aabb_max
+            pts = lo + (hi - lo) * torch.rand(g.sparsity_points, 3, generator=generator).to(lo.device)
+            # opacity of one marching step: pushes empty space to exactly empty, saturates on surfaces
+            terms.append(g.sparsity_weight * (-torch.expm1(-self.field.density(pts) * self.settings.step_size)).mean())
+        return sum(terms) if terms else None
 
     def render(self, origins, directions, near, far, background, generator=None, training=True, chunk=None):
         settings = self.settings if training else RenderSettings(**{**self.settings.__dict__, "perturb": False})
@@ -188,6 +239,16 @@ def _rays_with_bounds(cams: Cameras, data: SceneData) -> tuple[torch.Tensor, ...
         nd = ndc_rays(rb, data.ndc_intrinsics, near=1.0)
         return nd.origins, nd.directions, nd.near, nd.far
     near, far, hit = intersect_aabb(rays.origins, rays.directions, data.aabb[0], data.aabb[1], min_near=0.05)
+    return rays.origins, rays.directions, near, far
+
+
+def _rays_at_pixels(cams: Cameras, pixels: torch.Tensor, data: SceneData) -> tuple[torch.Tensor, ...]:
+    """``origins, directions, near, far`` ``(B * P, ...)`` through ``pixels (B, P, 2)`` of ``cams``."""
+    rays = rays_from_cameras(cams, pixels).flatten()
+    if data.kind == "llff":
+        nd = ndc_rays(RayBundle(rays.origins, rays.directions, rays.z_scale), data.ndc_intrinsics, near=1.0)
+        return nd.origins, nd.directions, nd.near, nd.far
+    near, far, _ = intersect_aabb(rays.origins, rays.directions, data.aabb[0], data.aabb[1], min_near=0.05)
     return rays.origins, rays.directions, near, far
 
 
@@ -222,6 +283,16 @@ def _derive(config: FitConfig, data: SceneData) -> dict[str, Any]:
     if view_dep == "auto":
         view_dep = _view_dependence_from_data(data)
     step = config.occupancy.step_ratio * footprint / coord_scale  # world units
+    grid_resolution = None
+    if config.field.kind == "grid" and data.aabb is not None:
+        g = config.grid
+        extent = float((data.aabb[1] - data.aabb[0]).max())
+        grid_resolution = g.finest_resolution
+        if grid_resolution == "auto":
+            cell = g.finest_cell_px * footprint / coord_scale
+            grid_resolution = min(max(math.ceil(extent / cell - 1e-6), g.base_resolution), g.max_resolution)
+        grid_resolution = int(grid_resolution)
+        step = g.step_cells * extent / grid_resolution
     num_samples, num_importance = config.num_samples, config.num_importance
     if config.occupancy.enabled and data.aabb is None and num_importance == 0:
         # no box to hold a grid (NDC, forward-facing): put the samples where the coarse pass found
@@ -229,7 +300,7 @@ def _derive(config: FitConfig, data: SceneData) -> dict[str, Any]:
         num_samples, num_importance = max(8, num_samples * 2 // 3), num_samples * 4 // 3
     return {"pos_bands": int(pos_bands), "view_dependent": bool(view_dep), "coord_scale": coord_scale,
             "pixel_footprint": footprint, "step_size": step, "num_samples": num_samples,
-            "num_importance": num_importance}
+            "num_importance": num_importance, **({"grid_resolution": grid_resolution} if grid_resolution else {})}
 
 
 def _eval_background(background: str) -> str:
@@ -285,31 +356,46 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
                                  "background": background})
     model = NeRFModel.from_derived(config, derived, data)
-    params = list(model.field.parameters()) + (list(model.fine_field.parameters()) if model.fine_field else [])
-    optim = torch.optim.Adam(params, lr=config.lr, eps=1e-15 if config.preset == "fast" else 1e-8)
+    groups = model.param_groups(config)
+    if model.kind == "grid":
+        # fused Adam: one kernel over the (large) feature tables instead of several passes
+        optim = torch.optim.Adam(groups, eps=1e-15, fused=True)
+    else:
+        optim = torch.optim.Adam(groups, lr=config.lr, eps=1e-15 if config.preset == "fast" else 1e-8)
 
     # all training rays, once
     o, d, n, f = _rays_with_bounds(data.train, data)
     targets = _targets(data.train_rgb, background).reshape(-1, data.train_rgb.shape[-1] if background == "random"
                                                            and data.has_alpha else 3)
+    adversary = None
+    if config.adversarial_weight > 0:
+        from anerf.train.patch_adversary import PatchAdversary
+
+        adversary = PatchAdversary(config.adversarial_weight, _targets(data.train_rgb, _eval_background(background))[..., :3],
+                                   data.train, lambda cams, px: _rays_at_pixels(cams, px, data),
+                                   patch_size=config.adversarial_patch, batch=config.adversarial_batch)
     step, elapsed, best = 0, 0.0, -math.inf
     ckpt = latest_checkpoint(out / "checkpoints")
     if ckpt is not None:
         state = load_checkpoint(ckpt)
         model.load_state_dict(state["model"])
         optim.load_state_dict(state["optim"])
+        if adversary is not None:
+            adversary.load_state_dict(state["adversary"])
         gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         step, elapsed, best = state["step"], state["elapsed"], state["best_psnr"]
 
-    def lr_at(s: int) -> float:
-        return config.lr * 0.1 ** (s / config.lr_decay_steps)
+    def lr_at(s: int, base: float | None = None) -> float:
+        return (config.lr if base is None else base) * 0.1 ** (s / config.lr_decay_steps)
 
     def checkpoint(is_best: bool) -> None:
         save_checkpoint(out / "checkpoints", {"model": model.state_dict(), "optim": optim.state_dict(),
                                               "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                                               "step": step, "elapsed": elapsed, "best_psnr": best,
-                                              "config": config.to_dict(), "derived": derived}, best=is_best)
+                                              "config": config.to_dict(), "derived": derived,
+                                              "adversary": None if adversary is None else adversary.state_dict()},
+                        best=is_best)
 
     metrics_path = out / "metrics.jsonl"
     last: dict[str, Any] = {}
@@ -337,21 +423,35 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
             model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
                                    update_every=config.occupancy.update_every)
         for g in optim.param_groups:
-            g["lr"] = lr_at(step)
+            g["lr"] = lr_at(step, g.get("base_lr"))
+        if model.kind == "grid" and config.grid.c2f_steps > 0:
+            model.field.set_progress(min(1.0, step / config.grid.c2f_steps))
         res = model.render(o[idx], d[idx], n[idx], f[idx], bg, generator=gen, training=True)
         loss = torch.mean((res["rgb"] - target[:, :3]) ** 2)
         if "rgb_coarse" in res:
             loss = loss + torch.mean((res["rgb_coarse"] - target[:, :3]) ** 2)
+        photometric = loss
+        reg = model.regularization(config, gen)
+        if reg is not None:
+            loss = loss + reg
+        if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
+            patch = adversary.sample(gen)
+            bg_patch = None if background == "none" else bg if bg is not None and bg.dim() == 1 else torch.ones(3)
+            patch_rgb = model.render(patch["origins"], patch["directions"], patch["near"], patch["far"], bg_patch,
+                                     generator=gen, training=True)["rgb"]
+            loss = loss + adversary.generator_loss(patch_rgb)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
+        if adversary is not None:
+            adversary.discriminator_step(patch["real"], patch_rgb)
         step += 1
         dt = time.perf_counter() - t0
         elapsed += dt
         rays_since += len(idx)
         time_since += dt
         samples_since += float(res["samples_evaluated"])
-        loss_acc += float(loss.detach())
+        loss_acc += float(photometric.detach())
         loss_n += 1
         bar.update(1)
         log_now = step % config.log_every == 0 or step >= config.iters or elapsed >= budget

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -66,3 +67,17 @@ def test_cli_fit_and_render(tiny_dataset, tmp_path, capsys):
     assert main(["render", str(run), "--orbit", "--frames", "3", "--out", str(tmp_path / "r")]) == 0
     assert (tmp_path / "r/orbit.gif").is_file() and (tmp_path / "r/depth_002.npy").is_file()
     assert main(["fit", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_adversarially_regularised_fit_trains_and_checkpoints_its_discriminator(tiny_dataset, tmp_path):
+    cfg = _tiny_config(6)
+    cfg.adversarial_weight, cfg.adversarial_patch, cfg.final_renders = 0.05, 8, False
+    run = tmp_path / "adv"
+    summary = fit(tiny_dataset, run, cfg, progress=False)
+    assert np.isfinite(summary["test_psnr"])
+    state = torch.load(run / "checkpoints/latest.pt", weights_only=False)
+    assert state["adversary"] is not None and "D" in state["adversary"]
+    # a stopped adversarial fit resumes with its discriminator
+    cfg2 = _tiny_config(6)
+    cfg2.adversarial_weight, cfg2.adversarial_patch, cfg2.final_renders = 0.05, 8, False
+    fit(tiny_dataset, run, cfg2, progress=False)

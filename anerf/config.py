@@ -99,6 +99,7 @@ class FitConfig:
     checkpoint_every: int = 2500
     render_chunk: int = 4096
     final_renders: bool = True  # test-view renders and an orbit GIF when training ends
+    perturb: bool = True  # jittered samples along rays while training (False: deterministic, e.g. tests)
     adversarial_weight: float = 0.0  # > 0: GAN loss of rendered vs real patches (the paper's Figure 6)
     adversarial_patch: int = 16
     adversarial_batch: int = 2

@@ -65,13 +65,17 @@ def _apply(config, overrides: dict) -> None:
         setattr(obj, parts[-1], value)
 
 
-def make_dataset(folder: Path) -> Path:
+def make_dataset(folder: Path, resolution: int = 64, train_views: int = 100, test_views: int = 20) -> Path:
+    """The benchmark chair (seed 3, hemisphere cameras) at ``resolution`` px; 64 px, 100 + 20 views by default."""
     from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
 
-    out = folder / "chair64"
+    views = train_views + test_views
+    default = (resolution, train_views, test_views) == (64, 100, 20)
+    out = folder / ("chair64" if default else f"chair{resolution}_{train_views}v")
     if not (out / "manifest.json").is_file():
         prepare_object(MeshSource("chair", chair_seed=3), out,
-                       PrepareOptions(views=120, resolution=64, sampler="hemisphere", split=(100 / 120, 0.0, 20 / 120)))
+                       PrepareOptions(views=views, resolution=resolution, sampler="hemisphere",
+                                      split=(train_views / views, 0.0, test_views / views)))
     return out
 
 

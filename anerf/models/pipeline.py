@@ -8,7 +8,9 @@ Three ways to place samples along a ray (nerfstudio's sampler / field / renderer
 * or **occupancy marching**: uniform steps of ``step_size`` through the scene box where an
   :class:`~anerf.models.occupancy.OccupancyGrid` says "occupied"; the field is evaluated only
   at those samples (the dense ``(R, S)`` tensors carry a skip mask), and at inference rays stop
-  once their transmittance drops below ``early_stop_eps`` (early ray termination).
+  once their transmittance drops below ``early_stop_eps`` (early ray termination). With
+  ``packed=True`` the same samples travel flat with their ray indices
+  (:mod:`anerf.models.packed`): nothing is padded to the longest ray.
 
 Latent codes (for the generator) are per ray, ``(R, D)``, and follow the samples they belong to.
 """
@@ -19,6 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
+from anerf.models.packed import render_rays_packed
 from anerf.models.renderer import composite, deltas_from_t
 from anerf.models.sampling import sample_edges, sample_pdf, stratified_samples
 
@@ -39,6 +42,8 @@ class RenderSettings:
         segment: samples per segment between early-termination checks.
         last_delta: length of the last interval for unbounded rays (NDC); bounded rays end at far.
         unbounded: treat ``far`` as infinity (NDC, LLFF): the last interval is ``last_delta``.
+        packed: occupancy mode only: packed samples (flat + ray indices,
+            :func:`~anerf.models.packed.render_rays_packed`) instead of padded ``(R, S)`` tensors.
     """
 
     num_samples: int = 64
@@ -50,6 +55,7 @@ class RenderSettings:
     segment: int = 32
     last_delta: float = 1e10
     unbounded: bool = False
+    packed: bool = False
 
 
 def _per_ray(z: torch.Tensor | None) -> torch.Tensor | None:
@@ -139,10 +145,16 @@ def render_rays(
         ``rgb (R, 3)``, ``depth (R,)`` (expected t), ``depth_median (R,)``, ``opacity (R,)``,
         ``weights``, ``samples_evaluated`` (scalar, total field evaluations); with a fine pass also
         ``rgb_coarse`` / ``opacity_coarse`` (the coarse pass is supervised too, as in NeRF).
+        Packed occupancy marching (``settings.packed``) returns ``weights`` packed ``(N,)`` with
+        ``ray_indices (N,)`` and ``t (N,)``.
     """
     if settings.occupancy:
         if occupancy is None:
             raise ValueError("settings.occupancy needs an OccupancyGrid")
+        if settings.packed:
+            return render_rays_packed(field, origins, directions, near, far, settings, occupancy=occupancy,
+                                      background=background, z_shape=z_shape, z_app=z_app, generator=generator,
+                                      training=training)
         return _occupancy_pass(field, origins, directions, near, far, settings, occupancy, background, z_shape,
                                z_app, generator, training)
     t = stratified_samples(near, far, settings.num_samples, perturb=settings.perturb, generator=generator)

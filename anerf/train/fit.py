@@ -181,7 +181,7 @@ class NeRFModel(torch.nn.Module):
             self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=o.resolution,
                                            ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
         self.settings = RenderSettings(num_samples=num_samples, num_importance=num_importance,
-                                       occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
+                                       perturb=config.perturb, occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
                                        packed=f.kind == "grid")
         # the grid field casts its decoder itself (grid lookups and compositing stay fp32)
         self.precision = config.precision if f.kind == "mlp" else "fp32"
@@ -333,11 +333,20 @@ def _evaluate(model, data, background, chunk) -> dict[str, float]:
 
 
 def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: bool = True,
-        on_log: Callable[[dict], None] | None = None) -> dict[str, Any]:
+        on_log: Callable[[dict], None] | None = None, dist_info=None) -> dict[str, Any]:
     """Fit a radiance field to a dataset; resumes from ``out/checkpoints/latest.pt`` when present.
+
+    Under ``torchrun`` (or with ``dist_info``) every rank draws the same global ray batch and
+    fits its slice; gradients are averaged, only rank 0 logs, evaluates and checkpoints (see
+    :mod:`anerf.train.distributed`).
 
     Returns the last logged metrics plus the derived settings.
     """
+    from anerf.train import distributed as dd
+
+    info = dist_info if dist_info is not None else dd.init_distributed("cpu")
+    main = info.is_main
+    mine = dd.rank_slice(config.rays_per_batch, info)
     out = Path(out)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     cfg_path = out / "config.json"
@@ -353,9 +362,11 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     data, background = load_scene_data(data_path, config.downscale, config.background,
                                        max_test_views=config.eval_views)
     derived = _derive(config, data)
-    atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
-                                 "background": background})
+    if main:
+        atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
+                                     "background": background})
     model = NeRFModel.from_derived(config, derived, data)
+    dd.broadcast_module(model, info)
     groups = model.param_groups(config)
     if model.kind == "grid":
         # fused Adam: one kernel over the (large) feature tables instead of several passes
@@ -368,6 +379,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     targets = _targets(data.train_rgb, background).reshape(-1, data.train_rgb.shape[-1] if background == "random"
                                                            and data.has_alpha else 3)
     adversary = None
+    if config.adversarial_weight > 0 and info.enabled:
+        raise ValueError("--adversarial-weight is single-process for now (its discriminator is not synchronised)")
     if config.adversarial_weight > 0:
         from anerf.train.patch_adversary import PatchAdversary
 
@@ -390,6 +403,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         return (config.lr if base is None else base) * 0.1 ** (s / config.lr_decay_steps)
 
     def checkpoint(is_best: bool) -> None:
+        if not main:
+            return
         save_checkpoint(out / "checkpoints", {"model": model.state_dict(), "optim": optim.state_dict(),
                                               "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                                               "step": step, "elapsed": elapsed, "best_psnr": best,
@@ -400,13 +415,23 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     metrics_path = out / "metrics.jsonl"
     last: dict[str, Any] = {}
     budget = config.minutes * 60.0 if config.minutes is not None else math.inf
-    bar = tqdm(total=config.iters, initial=step, desc="fit", unit="it", disable=not progress)
+    total = None if config.minutes is not None and config.iters >= 10**8 else config.iters
+    bar = tqdm(total=total, initial=step, desc="fit", unit="it", disable=not (progress and main))
+
+    def keep_going() -> bool:
+        flag = step < config.iters and elapsed < budget
+        if info.enabled:  # rank 0's clock decides, so every rank stops at the same step
+            t = torch.tensor([float(flag)])
+            torch.distributed.broadcast(t, src=0)
+            flag = bool(t.item())
+        return flag
+
     rays_since, time_since, samples_since = 0, 0.0, 0.0
     loss_acc, loss_n = 0.0, 0
     pending_evals = sorted(s for s in config.eval_at_seconds if s > elapsed)
-    while step < config.iters and elapsed < budget:
+    while keep_going():
         t0 = time.perf_counter()
-        idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)
+        idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)[mine]  # this rank's slice
         target = targets[idx]
         bg = None
         if background == "white":
@@ -414,7 +439,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         elif background == "black":
             bg = torch.zeros(3)
         elif background == "random":
-            bg = torch.rand(len(idx), 3, generator=gen)
+            bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine]
             if target.shape[-1] == 4:  # premultiplied + alpha
                 target = target[:, :3] + (1 - target[:, 3:]) * bg
         if model.occupancy is not None:
@@ -442,6 +467,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
             loss = loss + adversary.generator_loss(patch_rgb)
         optim.zero_grad(set_to_none=True)
         loss.backward()
+        dd.average_gradients(model, info)
         optim.step()
         if adversary is not None:
             adversary.discriminator_step(patch["real"], patch_rgb)
@@ -465,16 +491,18 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                    "samples_per_ray": samples_since / max(rays_since, 1), "lr": lr_at(step)}
             if model.occupancy is not None:
                 rec["occupied_fraction"] = model.occupancy.fraction_occupied()
-            if eval_now:
+            rec["world_size"] = info.world_size
+            if eval_now and main:
                 rec.update(_evaluate(model, data, background, config.render_chunk))
-            with metrics_path.open("a") as fh:
-                fh.write(json.dumps(rec) + "\n")
+            if main:
+                with metrics_path.open("a") as fh:
+                    fh.write(json.dumps(rec) + "\n")
             bar.set_postfix(psnr=f"{rec.get('test_psnr', rec['train_psnr']):.2f}", rays_s=f"{rec['rays_per_s']:.0f}")
             last = rec
             if on_log:
                 on_log(rec)
             rays_since, time_since, samples_since, loss_acc, loss_n = 0, 0.0, 0.0, 0.0, 0
-            if eval_now:
+            if eval_now and main:
                 is_best = rec["test_psnr"] > best
                 best = max(best, rec["test_psnr"])
                 checkpoint(is_best)
@@ -483,7 +511,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     bar.close()
     if step == 0 or not last:
         checkpoint(False)
-    if config.final_renders:
+    if config.final_renders and main:
         _write_renders(model, data, background, config, out)
     return {**last, "derived": derived, "best_test_psnr": best}
 

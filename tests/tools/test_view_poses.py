@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import imageio.v3 as iio
 import pytest
@@ -56,7 +57,9 @@ def test_mesh_overlay_and_bad_input(tmp_path, capsys, shared_data):
 
 
 def test_demo_writes_pictures(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--views", "30", "--chairs", "2", "--chair-views", "6"]) == 0
+    # a few seconds of training: the whole path (prepare, train, sample) runs; quality is the demo's job
+    assert main(["demo", "--out", str(tmp_path), "--views", "30", "--chairs", "2", "--chair-views", "6",
+                 "--minutes", "0.05", "--samples", "2", "--quiet"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary) >= {"sphere", "hemisphere", "grafprior", "chairs"}
     assert summary["hemisphere"]["elevation_min_deg"] >= 0
@@ -64,3 +67,7 @@ def test_demo_writes_pictures(tmp_path, capsys):
     assert summary["chairs"]["objects"] == 2 and summary["chairs"]["multiview"]["passed"]
     grid = iio.imread(tmp_path / "chairs.png")
     assert grid.shape[:2] == (64, 6 * 64 + 5 * 2)  # one row: 2 chairs x (rgb, depth, mask)
+    train = summary["train"]
+    assert train["steps"] >= 1 and train["kid_curve"][0][0] == 0
+    for key in ("identities", "depth", "swap", "orbits"):
+        assert (tmp_path / "samples" / Path(train["samples"][key]).name).is_file(), key

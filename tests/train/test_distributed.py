@@ -64,3 +64,46 @@ def test_gan_two_ranks_match_one(tmp_path):
         torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
     for (name, p1), (_, p2) in zip(ra.D.state_dict().items(), rb.D.state_dict().items()):
         torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_fit_two_ranks_match_one(tmp_path):
+    from anerf.config import fit_preset
+    from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
+    from anerf.train.fit import fit
+
+    data = tmp_path / "chair"
+    prepare_object(MeshSource("chair", chair_seed=3), data,
+                   PrepareOptions(views=8, resolution=16, sampler="hemisphere", split=(0.75, 0.0, 0.25)))
+
+    def config():
+        cfg = fit_preset("fast")
+        cfg.iters, cfg.rays_per_batch, cfg.eval_every, cfg.log_every = 4, 128, 4, 1
+        cfg.perturb, cfg.final_renders, cfg.field.view_dependent = False, False, True
+        cfg.occupancy.warmup_steps = 2
+        return cfg
+
+    torch.set_num_threads(1)
+    fit(data, tmp_path / "single", config(), progress=False)
+    _torchrun(textwrap.dedent(f"""
+        import torch
+        from anerf.config import fit_preset
+        from anerf.train.fit import fit
+        torch.set_num_threads(1)
+        cfg = fit_preset("fast")
+        cfg.iters, cfg.rays_per_batch, cfg.eval_every, cfg.log_every = 4, 128, 4, 1
+        cfg.perturb, cfg.final_renders, cfg.field.view_dependent = False, False, True
+        cfg.occupancy.warmup_steps = 2
+        fit({str(data)!r}, {str(tmp_path / 'multi')!r}, cfg, progress=False)
+    """), tmp_path)
+    one = [json.loads(x) for x in (tmp_path / "single" / "metrics.jsonl").read_text().splitlines()]
+    two = [json.loads(x) for x in (tmp_path / "multi" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3, 4]
+    assert two[-1]["world_size"] == 2
+    assert two[-1]["test_psnr"] == pytest.approx(one[-1]["test_psnr"], abs=1e-3)
+    a = torch.load(tmp_path / "single" / "checkpoints" / "latest.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "multi" / "checkpoints" / "latest.pt", weights_only=False)["model"]
+    for name in a:
+        if a[name].is_floating_point():
+            torch.testing.assert_close(b[name], a[name], rtol=1e-4, atol=1e-5, msg=name)
+        else:
+            assert torch.equal(a[name], b[name]), name

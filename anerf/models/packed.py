@@ -1,0 +1,337 @@
+"""Packed occupancy marching and compositing: flat samples + ray indices instead of ``(R, S)`` tensors.
+
+A batch of ``R`` rays carries ``N`` samples in total, stored flat and grouped by ray (nerfacc's
+"packed" layout)::
+
+    ray_indices (N,) int64, non-decreasing: the ray of each sample
+    t, deltas   (N,)   position along the ray and interval length
+    steps       (N,) int64: the sample's step index k along its ray (t = t0 + (k + u) step_size)
+
+Only samples in occupied cells reach the field, and nothing is padded to the longest ray: the
+march's temporary candidates follow each ray's own stretch through the box, the field and the
+compositing only the ``N`` kept samples (not ``R`` times the longest ray).
+
+Compositing (the rules of :mod:`anerf.models.renderer`): ``alpha = -expm1(-sigma delta)``;
+``T_i = exp(-sum_{j<i in ray} sigma_j delta_j)`` from a **segmented exclusive** cumulative sum,
+computed by a Hillis-Steele scan over the flat tensor (``ceil(log2 S_max)`` shifted adds masked to
+stay inside each ray) -- never a global cumsum minus the ray's start (``cumsum - x``), which loses
+every digit once earlier rays have piled up optical depth and gives ``inf - inf`` at huge sigma.
+All sums are of non-negative terms, so values and gradients stay finite at ``sigma = 0`` and
+``sigma -> 1e10``. Accumulation is float32 at least (autocast off, like :func:`composite`).
+
+Marching reproduces :meth:`OccupancyGrid.march` sample for sample (same ``t``, same random offset
+``u`` drawn from the same generator), so a packed render equals the padded one on the same field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from anerf.geometry.bounds import intersect_aabb
+from anerf.models.occupancy import OccupancyGrid, _rand
+from anerf.models.renderer import _OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
+
+__all__ = ["PackedSamples", "composite_packed", "march_packed", "render_rays_packed", "segment_cumsum"]
+
+
+@dataclass
+class PackedSamples:
+    """Samples of ``num_rays`` rays, flat and grouped by ray (layout in the module docstring)."""
+
+    ray_indices: Tensor  # (N,) int64, non-decreasing
+    t: Tensor  # (N,)
+    deltas: Tensor  # (N,)
+    steps: Tensor  # (N,) int64
+    num_rays: int
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def select(self, keep: Tensor) -> "PackedSamples":
+        """The samples where ``keep (N,)`` bool is True (order kept, so still grouped by ray)."""
+        return PackedSamples(self.ray_indices[keep], self.t[keep], self.deltas[keep], self.steps[keep], self.num_rays)
+
+    def counts(self) -> Tensor:
+        """Samples per ray ``(R,)`` int64."""
+        return torch.bincount(self.ray_indices, minlength=self.num_rays)
+
+
+@torch.no_grad()
+def march_packed(
+    occupancy: OccupancyGrid,
+    origins: Tensor,
+    directions: Tensor,
+    near: Tensor,
+    far: Tensor,
+    step_size: float,
+    max_samples: int | None = None,
+    stratified: bool = False,
+    generator: torch.Generator | None = None,
+) -> PackedSamples:
+    """Uniform steps through the occupied cells of ``occupancy``, packed.
+
+    Exactly the samples :meth:`OccupancyGrid.march` keeps (its docstring has the rule: per ray
+    ``t_k = t0 + (k + u) * step_size`` on ``[t0, t1] = [max(near, t_enter), min(far, t_exit)]``,
+    ``k < S``, kept when ``t_k <= t1`` and the cell of the point is occupied), without building the
+    ``(R, S)`` tensors: each ray gets only its own ``~(t1 - t0) / step_size`` candidates.
+
+    Args:
+        occupancy: the grid (its box bounds the march).
+        origins, directions: ``(R, 3)``.
+        near, far: ``(R,)``.
+        step_size: marching step (units of ``t``).
+        max_samples: optional cap on the steps per ray (as ``march``).
+        stratified: one random offset ``u ~ U[0, 1)`` per ray (drawn like ``march``) instead of 0.5.
+        generator: randomness for ``stratified``.
+
+    Returns:
+        :class:`PackedSamples` with ``deltas = step_size`` (every kept sample stands for one step).
+    """
+    if not step_size > 0:
+        raise ValueError(f"step_size must be positive, got {step_size}")
+    if max_samples is not None and max_samples < 1:
+        raise ValueError(f"max_samples must be >= 1, got {max_samples}")
+    if origins.shape[-1:] != (3,) or directions.shape != origins.shape or origins.dim() != 2:
+        raise ValueError(f"origins and directions must be (R, 3), got {tuple(origins.shape)}, {tuple(directions.shape)}")
+    o, d = origins, directions
+    r = o.shape[0]
+    near = near.reshape(-1).to(o.dtype)
+    far = far.reshape(-1).to(o.dtype)
+    if near.shape[0] != r or far.shape[0] != r:
+        raise ValueError(f"near and far must be (R,) = ({r},), got {tuple(near.shape)}, {tuple(far.shape)}")
+    t_enter, t_exit, hit = intersect_aabb(o, d, occupancy.aabb_min.to(o.dtype), occupancy.aabb_max.to(o.dtype))
+    t0 = torch.maximum(near, t_enter)
+    t1 = torch.minimum(far, t_exit)
+    hit = hit & (t1 > t0)
+    t0 = torch.where(hit, t0, near)
+    extent = torch.where(hit, t1 - t0, torch.zeros_like(t0))
+    # march's global column count S; a ray never has more than S steps
+    num = max(1, int(torch.ceil(extent.max() / step_size).item())) if r else 1
+    if max_samples is not None:
+        num = min(num, int(max_samples))
+    if stratified:
+        u = _rand((r, 1), generator, o.device).to(o.dtype)[:, 0]
+    else:
+        u = torch.full((r,), 0.5, dtype=o.dtype, device=o.device)
+
+    # candidates per ray: an upper bound (t_k <= t1 is re-checked below with march's own arithmetic)
+    cand = torch.where(hit, torch.ceil(extent / step_size).long() + 1, torch.zeros_like(t0, dtype=torch.long))
+    cand = cand.clamp(0, num)
+    total = int(cand.sum().item())
+    ray_idx = torch.repeat_interleave(torch.arange(r, device=o.device), cand, output_size=total)
+    starts = torch.cumsum(cand, 0) - cand
+    k = torch.arange(total, device=o.device) - starts[ray_idx]
+    t = t0[ray_idx] + (k.to(o.dtype) + u[ray_idx]) * step_size
+    keep = t <= t1[ray_idx]
+    points = o[ray_idx] + t[:, None] * d[ray_idx]
+    keep &= occupancy.occupied(points)
+    ray_idx, t, k = ray_idx[keep], t[keep], k[keep]
+    return PackedSamples(ray_idx, t, torch.full_like(t, step_size), k, r)
+
+
+def _positions(ray_indices: Tensor, num_rays: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Per sample its position inside its ray ``(N,)``; per ray the first sample and the count ``(R,)``."""
+    counts = torch.bincount(ray_indices, minlength=num_rays)
+    starts = torch.cumsum(counts, 0) - counts
+    pos = torch.arange(ray_indices.shape[0], device=ray_indices.device) - starts[ray_indices]
+    return pos, starts, counts
+
+
+def segment_cumsum(values: Tensor, ray_indices: Tensor, num_rays: int | None = None,
+                   exclusive: bool = False) -> Tensor:
+    """Cumulative sum of ``values (N,)`` restarted at every ray (samples grouped by ray).
+
+    Hillis-Steele scan: for ``s = 1, 2, 4, ...`` each element adds the element ``s`` before it when
+    that one belongs to the same ray; ``ceil(log2 S_max)`` rounds of ``O(N)`` with no subtraction
+    (module docstring). Differentiable. ``exclusive`` shifts by one inside each ray (first: 0).
+
+    Args:
+        values: ``(N,)``.
+        ray_indices: ``(N,)`` int64, non-decreasing.
+        num_rays: ``R`` (default ``max + 1``).
+        exclusive: exclusive instead of inclusive sums.
+
+    Returns:
+        ``(N,)``, same dtype as ``values``.
+    """
+    if values.shape != ray_indices.shape or values.dim() != 1:
+        raise ValueError(f"values and ray_indices must be (N,), got {tuple(values.shape)}, {tuple(ray_indices.shape)}")
+    n = values.shape[0]
+    if n == 0:
+        return values.clone()
+    if num_rays is None:
+        num_rays = int(ray_indices.max().item()) + 1
+    pos, _, counts = _positions(ray_indices, num_rays)
+    out = values
+    if exclusive:
+        # shift right by one inside each ray: the value of the previous sample, 0 at the first
+        prev = torch.cat([values.new_zeros(1), values[:-1]])
+        out = torch.where(pos > 0, prev, torch.zeros_like(values))
+    longest = int(counts.max().item())
+    shift = 1
+    while shift < longest:
+        shifted = torch.cat([out.new_zeros(shift), out[:-shift]]) if shift < n else torch.zeros_like(out)
+        out = out + torch.where(pos >= shift, shifted, torch.zeros_like(out))
+        shift *= 2
+    return out
+
+
+def composite_packed(
+    sigma: Tensor,
+    rgb: Tensor,
+    t: Tensor,
+    deltas: Tensor,
+    ray_indices: Tensor,
+    num_rays: int,
+    background: Tensor | None = None,
+) -> dict[str, Tensor]:
+    """Alpha-composite packed samples (the equations of :func:`~anerf.models.renderer.composite`).
+
+    Args:
+        sigma: ``(N,)`` densities ``>= 0``.
+        rgb: ``(N, 3)`` colours.
+        t, deltas: ``(N,)`` positions and interval lengths.
+        ray_indices: ``(N,)`` int64, non-decreasing (samples of a ray contiguous, in order of ``t``).
+        num_rays: ``R``; rays without samples get opacity 0 and the background.
+        background: ``(3,)`` or ``(R, 3)``, or ``None`` (premultiplied colour).
+
+    Returns:
+        Per ray (``(R, ...)``, float32 or float64 for float64 inputs): ``rgb``, ``depth`` (expected
+        t, 0 where opacity <= 1e-10), ``depth_sum``, ``depth_median`` (first t where the cumulative
+        weight reaches half the ray's total weight, as ``composite``), ``opacity``; per sample
+        (``(N,)``): ``weights``, ``transmittance``.
+    """
+    n = t.shape[0]
+    if sigma.shape != (n,) or deltas.shape != (n,) or ray_indices.shape != (n,) or t.dim() != 1:
+        raise ValueError(f"sigma {tuple(sigma.shape)}, t {tuple(t.shape)}, deltas {tuple(deltas.shape)} and "
+                         f"ray_indices {tuple(ray_indices.shape)} must all be (N,)")
+    if rgb.shape != (n, 3):
+        raise ValueError(f"rgb must be ({n}, 3), got {tuple(rgb.shape)}")
+    dtype = torch.promote_types(torch.promote_types(sigma.dtype, rgb.dtype), torch.float32)
+    dtype = torch.promote_types(dtype, torch.promote_types(t.dtype, deltas.dtype))
+    device = t.device
+    with torch.autocast(device_type=device.type, enabled=False):
+        sigma, rgb, t, deltas = sigma.to(dtype), rgb.to(dtype), t.to(dtype), deltas.to(dtype)
+        optical_depth = sigma * deltas
+        alpha = -torch.expm1(-optical_depth)
+        transmittance = torch.exp(-segment_cumsum(optical_depth, ray_indices, num_rays, exclusive=True))
+        weights = transmittance * alpha
+
+        zeros = torch.zeros(num_rays, dtype=dtype, device=device)
+        opacity = zeros.index_add(0, ray_indices, weights)
+        color = torch.zeros(num_rays, 3, dtype=dtype, device=device).index_add(0, ray_indices, weights[:, None] * rgb)
+        if background is not None:
+            background = torch.as_tensor(background, device=device).to(dtype)
+            color = color + (1.0 - opacity)[:, None] * background
+        depth_sum = zeros.index_add(0, ray_indices, weights * t)
+        hit = opacity > _OPACITY_EPS
+        depth = torch.where(hit, depth_sum / opacity.clamp_min(_OPACITY_EPS), torch.zeros_like(depth_sum))
+
+        # median: first sample whose cumulative weight reaches half of the ray's last cumulative
+        # weight (the same scan's last value, so rounding cannot put it out of reach)
+        median = torch.zeros(num_rays, dtype=dtype, device=device)
+        if n:
+            cum = segment_cumsum(weights.detach(), ray_indices, num_rays)
+            _, starts, counts = _positions(ray_indices, num_rays)
+            last = (starts + counts - 1).clamp_min(0)
+            half = 0.5 * cum[last]
+            reached = cum >= half[ray_indices]
+            flat = torch.arange(n, device=device)
+            first = torch.full((num_rays,), n, dtype=torch.long, device=device)
+            first = first.scatter_reduce(0, ray_indices[reached], flat[reached], reduce="amin")
+            has = first < n
+            median = torch.where(has, t[first.clamp_max(n - 1)], median)
+        depth_median = torch.where(hit, median, torch.zeros_like(median))
+    return {"rgb": color, "depth": depth, "depth_sum": depth_sum, "depth_median": depth_median,
+            "opacity": opacity, "weights": weights, "transmittance": transmittance}
+
+
+def _evaluate(field, samples: PackedSamples, origins, directions, z_shape, z_app) -> tuple[Tensor, Tensor]:
+    ray = samples.ray_indices
+    pts = origins[ray] + samples.t[:, None].to(origins.dtype) * directions[ray]
+    sigma, rgb = field(pts, directions[ray], z_shape=None if z_shape is None else z_shape[ray],
+                       z_app=None if z_app is None else z_app[ray])
+    return sigma.float().reshape(-1), rgb.float().reshape(-1, 3)
+
+
+def render_rays_packed(
+    field,
+    origins: Tensor,
+    directions: Tensor,
+    near: Tensor,
+    far: Tensor,
+    settings,
+    *,
+    occupancy: OccupancyGrid,
+    background: Tensor | None = None,
+    z_shape: Tensor | None = None,
+    z_app: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    training: bool = True,
+) -> dict[str, Tensor]:
+    """Occupancy marching with packed samples (``settings.packed``; see :func:`render_rays`).
+
+    Training (or ``early_stop_eps <= 0``): one march, one field call on every kept sample, one
+    packed composite (differentiable in the field's outputs). Inference: the steps are taken
+    ``settings.segment`` at a time and a ray stops once its transmittance is below
+    ``early_stop_eps`` (the rule of the padded pass, so the same samples are evaluated); the
+    evaluated samples are composited together at the end.
+
+    Args:
+        field: ``(x (N, 3), d (N, 3), z_shape=, z_app=) -> (sigma (N,), rgb (N, 3))``.
+        origins, directions: ``(R, 3)``; near, far: ``(R,)``.
+        settings: a :class:`~anerf.models.pipeline.RenderSettings` (step_size, perturb,
+            early_stop_eps, segment are used).
+        occupancy: the :class:`OccupancyGrid`.
+        background: ``(3,)`` / ``(R, 3)`` or ``None``; z_shape, z_app: ``(R, D)`` or ``None``.
+        generator: randomness of the per-ray offset (``settings.perturb``).
+        training: early termination only when False.
+
+    Returns:
+        ``rgb (R, 3)``, ``depth (R,)``, ``depth_median (R,)``, ``depth_sum (R,)``, ``opacity (R,)``;
+        packed ``weights (N,)``, ``ray_indices (N,)``, ``t (N,)``; ``samples_evaluated`` (float64
+        scalar: field evaluations, ``N``).
+    """
+    if occupancy is None:
+        raise ValueError("packed rendering needs an OccupancyGrid (settings.occupancy)")
+    r = origins.shape[0]
+    samples = march_packed(occupancy, origins, directions, near, far, settings.step_size,
+                           stratified=settings.perturb, generator=generator)
+    early = not training and settings.early_stop_eps > 0
+    if not early:
+        sigma, rgb = _evaluate(field, samples, origins, directions, z_shape, z_app)
+        used = samples
+    else:
+        segment = max(1, int(settings.segment))
+        log_eps = float(torch.log(torch.tensor(settings.early_stop_eps)))
+        log_t = torch.zeros(r, dtype=torch.float32, device=origins.device)
+        last_step = int(samples.steps.max().item()) if len(samples) else -1
+        parts: list[tuple[PackedSamples, Tensor, Tensor]] = []
+        for start in range(0, last_step + 1, segment):
+            in_seg = (samples.steps >= start) & (samples.steps < start + segment)
+            todo = samples.select(in_seg & (log_t > log_eps)[samples.ray_indices])
+            if len(todo) == 0:
+                continue
+            sg, cl = _evaluate(field, todo, origins, directions, z_shape, z_app)
+            parts.append((todo, sg, cl))
+            log_t = log_t - torch.zeros_like(log_t).index_add(0, todo.ray_indices, (sg * todo.deltas).detach())
+        if parts:
+            ray = torch.cat([p[0].ray_indices for p in parts])
+            order = torch.argsort(ray, stable=True)  # segments came in step order: stable keeps t sorted per ray
+            used = PackedSamples(ray[order], torch.cat([p[0].t for p in parts])[order],
+                                 torch.cat([p[0].deltas for p in parts])[order],
+                                 torch.cat([p[0].steps for p in parts])[order], r)
+            sigma = torch.cat([p[1] for p in parts])[order]
+            rgb = torch.cat([p[2] for p in parts])[order]
+        else:
+            used = samples.select(torch.zeros(len(samples), dtype=torch.bool, device=origins.device))
+            sigma = torch.zeros(0, device=origins.device)
+            rgb = torch.zeros(0, 3, device=origins.device)
+    out = composite_packed(sigma, rgb, used.t, used.deltas, used.ray_indices, r, background=background)
+    out["ray_indices"] = used.ray_indices
+    out["t"] = used.t
+    out["samples_evaluated"] = torch.tensor(float(len(used)), dtype=torch.float64)
+    return out

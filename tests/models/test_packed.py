@@ -1,0 +1,239 @@
+"""Packed marching and compositing (anerf.models.packed) against the padded reference: the
+segmented scan, the compositing equations, extremes, the marched samples, and whole renders
+(same image within 1e-5, fewer field evaluations than padded tensors hold)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from anerf.geometry import intersect_aabb
+from anerf.models.grid_field import GridField
+from anerf.models.occupancy import OccupancyGrid
+from anerf.models.packed import composite_packed, march_packed, render_rays_packed, segment_cumsum
+from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+from anerf.models.renderer import composite
+
+KEYS = ("rgb", "depth", "depth_sum", "depth_median", "opacity")
+
+
+def _gen(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+def _ragged(counts: list[int], seed: int = 0, dtype=torch.float64):
+    """Random packed samples with the given per-ray counts (t increasing per ray) and their slots ``pos``."""
+    g = _gen(seed)
+    ray = torch.repeat_interleave(torch.arange(len(counts)), torch.tensor(counts))
+    pos = torch.cat([torch.arange(c) for c in counts])
+    n = ray.shape[0]
+    sigma = torch.rand(n, generator=g, dtype=dtype) * 5
+    rgb = torch.rand(n, 3, generator=g, dtype=dtype)
+    deltas = torch.rand(n, generator=g, dtype=dtype) * 0.2 + 0.01
+    t = torch.zeros(n, dtype=dtype)
+    for i in range(len(counts)):
+        sel = ray == i
+        t[sel] = 1.0 + torch.cumsum(deltas[sel], 0)
+    return ray, pos, len(counts), sigma, rgb, t, deltas
+
+
+def _pad(v: torch.Tensor, ray: torch.Tensor, pos: torch.Tensor, r: int, s: int) -> torch.Tensor:
+    """Packed ``(N, ...)`` -> padded ``(R, S, ...)`` with zeros in the absent slots (differentiable)."""
+    return torch.zeros((r, s, *v.shape[1:]), dtype=v.dtype).index_put((ray, pos), v)
+
+
+# ---------------------------------------------------------------- segmented scan
+
+
+@pytest.mark.parametrize("exclusive", [False, True])
+def test_segment_cumsum_matches_per_ray_cumsum(exclusive):
+    counts = [0, 1, 5, 0, 3, 70, 2, 129, 0]  # empty rays, singletons, > 64 and > 128 (8 scan rounds)
+    ray, _, r, sigma, *_ = _ragged(counts)
+    got = segment_cumsum(sigma, ray, r, exclusive=exclusive)
+    ref = []
+    for i in range(r):
+        v = sigma[ray == i]
+        c = torch.cumsum(v, 0)
+        ref.append(torch.cat([v.new_zeros(1), c[:-1]])[:len(v)] if exclusive else c)
+    torch.testing.assert_close(got, torch.cat(ref), rtol=1e-12, atol=0)
+    assert segment_cumsum(sigma[:0], ray[:0], r).shape == (0,)
+
+
+def test_segment_cumsum_has_no_cross_ray_cancellation():
+    # 1e30 of optical depth in ray 0 must not swamp ray 1 (a global cumsum minus the ray start would)
+    values = torch.tensor([1e30, 1e30, 1e-3, 2e-3, 4e-3])
+    ray = torch.tensor([0, 0, 1, 1, 1])
+    out = segment_cumsum(values, ray, 2, exclusive=True)
+    torch.testing.assert_close(out, torch.tensor([0.0, 1e30, 0.0, 1e-3, 3e-3]), rtol=1e-6, atol=0)
+
+
+# ---------------------------------------------------------------- compositing
+
+
+@pytest.mark.parametrize("background", [None, "fixed", "per_ray"])
+def test_composite_packed_equals_padded_composite(background):
+    counts = [4, 0, 7, 1, 12, 3]
+    ray, pos, r, sigma, rgb, t, deltas = _ragged(counts, seed=1)
+    s = max(counts)
+    bg = {None: None, "fixed": torch.tensor([1.0, 0.5, 0.0], dtype=torch.float64),
+          "per_ray": torch.rand(r, 3, generator=_gen(2), dtype=torch.float64)}[background]
+    sigma.requires_grad_(True)
+    rgb.requires_grad_(True)
+    ours = composite_packed(sigma, rgb, t, deltas, ray, r, background=bg)
+    mask = ~_pad(torch.ones_like(t, dtype=torch.bool), ray, pos, r, s)
+    # absent slots: t keeps increasing past the ray's samples (sorted), delta 0 and masked out
+    t_pad = _pad(t, ray, pos, r, s) + mask * (10.0 + torch.arange(s, dtype=torch.float64))
+    ref = composite(_pad(sigma, ray, pos, r, s), _pad(rgb, ray, pos, r, s), t_pad, _pad(deltas, ray, pos, r, s),
+                    background=bg, mask=mask)
+    for k in KEYS:
+        torch.testing.assert_close(ours[k], ref[k], rtol=1e-12, atol=1e-12, msg=k)
+    torch.testing.assert_close(ours["weights"], ref["weights"][~mask], rtol=1e-12, atol=1e-12)
+    # gradients through the packed path equal the padded ones
+    w = torch.rand(r, 3, generator=_gen(3), dtype=torch.float64)
+    g_ours = torch.autograd.grad((ours["rgb"] * w).sum() + ours["depth"].sum(), (sigma, rgb))
+    g_ref = torch.autograd.grad((ref["rgb"] * w).sum() + ref["depth"].sum(), (sigma, rgb))
+    for a, b in zip(g_ours, g_ref):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    assert float(ours["opacity"][1].detach()) == 0.0 and float(ours["depth"][1].detach()) == 0.0  # the empty ray
+
+
+def test_composite_packed_analytic_slab_and_extremes():
+    # one ray, constant sigma over n steps of delta: opacity 1 - exp(-sigma n delta)
+    n, delta, s = 50, 0.02, 3.0
+    ray = torch.zeros(n, dtype=torch.long)
+    t = (torch.arange(n) + 0.5) * delta
+    out = composite_packed(torch.full((n,), s), torch.full((n, 3), 0.25), t, torch.full((n,), delta), ray, 1)
+    torch.testing.assert_close(out["opacity"], torch.tensor([1 - torch.exp(torch.tensor(-s * n * delta)).item()]))
+    torch.testing.assert_close(out["rgb"], 0.25 * out["opacity"][:, None].expand(1, 3))
+    # sigma 0, 1e10 and 1e30 with tiny and huge deltas: everything finite, gradients too
+    sigma = torch.tensor([0.0, 1e10, 1e30, 5.0, 0.0, 1e-3], requires_grad=True)
+    deltas = torch.tensor([1e-30, 1e10, 1.0, 1e-30, 1e10, 0.1])
+    ray = torch.tensor([0, 0, 0, 1, 1, 2])
+    out = composite_packed(sigma, torch.rand(6, 3, generator=_gen(4)), torch.arange(6.0), deltas, ray, 3,
+                           background=torch.ones(3))
+    assert all(bool(torch.isfinite(out[k]).all()) for k in KEYS)
+    out["rgb"].sum().backward()
+    assert bool(torch.isfinite(sigma.grad).all())
+    assert float(out["opacity"][0].detach()) == pytest.approx(1.0)
+    assert float(out["depth_median"][0].detach()) == 1.0  # the first sample that carries half the weight
+
+
+# ---------------------------------------------------------------- marching and rendering
+
+
+class BlobField(torch.nn.Module):
+    """Smooth analytic density (a Gaussian blob) and position-dependent colour; counts evaluations."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def density(self, x, z_shape=None):
+        return 40.0 * torch.exp(-((x - torch.tensor([0.1, 0.0, -0.1])) ** 2).sum(-1) / (2 * 0.25**2))
+
+    def forward(self, x, d=None, z_shape=None, z_app=None):
+        self.calls += x.reshape(-1, 3).shape[0]
+        return self.density(x), torch.sigmoid(3 * x + (0 if d is None else d))
+
+
+def _rays(n: int = 300, seed: int = 0):
+    g = _gen(seed)
+    target = (torch.rand(n, 3, generator=g) - 0.5) * 1.6
+    origins = torch.tensor([0.3, -3.0, 0.8]).expand(n, 3).clone()
+    dirs = torch.nn.functional.normalize(target - origins, dim=-1)
+    dirs[:5] = torch.tensor([0.0, 1.0, 0.0]) * -1  # some rays point away and miss the box
+    near, far, _ = intersect_aabb(origins, dirs, (-1, -1, -1), (1, 1, 1), min_near=0.0)
+    return origins, dirs, near, far
+
+
+def _grid(field, step):
+    grid = OccupancyGrid(resolution=24, warmup_steps=10)
+    for s in range(0, 64, 16):
+        grid.update(lambda x: field.density(x) * step, s, generator=_gen(s))
+    assert 0.02 < grid.fraction_occupied() < 0.5
+    return grid
+
+
+@pytest.mark.parametrize("stratified", [False, True])
+def test_march_packed_gives_the_samples_march_keeps(stratified):
+    o, d, n, f = _rays()
+    field, step = BlobField(), 0.02
+    grid = _grid(field, step)
+    t, skip = grid.march(o, d, n, f, step, stratified=stratified, generator=_gen(9))
+    packed = march_packed(grid, o, d, n, f, step, stratified=stratified, generator=_gen(9))
+    ray, col = (~skip).nonzero(as_tuple=True)
+    assert torch.equal(packed.ray_indices, ray) and torch.equal(packed.steps, col)
+    assert torch.equal(packed.t, t[ray, col])
+    assert bool((packed.deltas == step).all()) and packed.num_rays == o.shape[0]
+    assert len(packed) < skip.numel() / 3  # far fewer than the padded (R, S) slots
+
+
+@pytest.mark.parametrize("training,perturb", [(True, True), (True, False), (False, False)])
+def test_packed_render_equals_padded_render_with_fewer_evaluations(training, perturb):
+    o, d, n, f = _rays()
+    field, step = BlobField(), 0.02
+    grid = _grid(field, step)
+    bg = torch.tensor([1.0, 1.0, 1.0])
+    outs = {}
+    for packed in (False, True):
+        settings = RenderSettings(occupancy=True, step_size=step, perturb=perturb, packed=packed, segment=8,
+                                  early_stop_eps=1e-3)
+        field.calls = 0
+        outs[packed] = render_rays(field, o, d, n, f, settings, occupancy=grid, background=bg,
+                                   generator=_gen(5), training=training)
+        outs[packed]["calls"] = field.calls
+    padded, packed = outs[False], outs[True]
+    for k in ("rgb", "depth", "depth_median", "opacity"):
+        torch.testing.assert_close(packed[k], padded[k], rtol=1e-5, atol=1e-5, msg=k)
+    assert float(packed["samples_evaluated"]) == float(padded["samples_evaluated"]) == packed["calls"]
+    t, _ = grid.march(o, d, n, f, step)
+    assert packed["calls"] < t.numel() / 3  # the padded tensors would hold 3x more slots
+    assert bool((packed["opacity"][:5] == 0).all()) and torch.equal(packed["rgb"][:5], bg.expand(5, 3))
+    if not training:  # early termination evaluated fewer samples than a full march
+        full = render_rays(field, o, d, n, f, RenderSettings(occupancy=True, step_size=step, perturb=False,
+                                                             packed=True), occupancy=grid, background=bg,
+                           training=True)
+        assert float(packed["samples_evaluated"]) < float(full["samples_evaluated"])
+        assert float((packed["rgb"] - full["rgb"]).abs().max()) < 2e-3
+
+
+def test_packed_gradients_equal_padded_on_a_grid_field():
+    o, d, n, f = _rays(120)
+    torch.manual_seed(0)
+    field = GridField(num_levels=3, base_resolution=4, finest_resolution=16, log2_table_size=12, hidden_width=16,
+                      color_width=16, generator=_gen(1))
+    with torch.no_grad():
+        for tb in field.grid_parameters():
+            tb.normal_(0, 0.5, generator=_gen(2))
+    grid = OccupancyGrid(resolution=16)
+    grid.binaries.fill_(True)
+    grads = {}
+    for packed in (False, True):
+        field.zero_grad()
+        out = render_rays(field, o, d, n, f, RenderSettings(occupancy=True, step_size=0.05, perturb=False, packed=packed),
+                          occupancy=grid, background=torch.ones(3), training=True)
+        out["rgb"].square().sum().backward()
+        grads[packed] = [p.grad.clone() for p in field.parameters()]
+    for a, b in zip(grads[False], grads[True]):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6)
+
+
+def test_chunked_and_empty_batches():
+    o, d, n, f = _rays(64)
+    field, step = BlobField(), 0.02
+    grid = _grid(field, step)
+    s = RenderSettings(occupancy=True, step_size=step, perturb=False, packed=True)
+    whole = render_rays(field, o, d, n, f, s, occupancy=grid, training=False)
+    chunked = render_rays_chunked(field, o, d, n, f, s, chunk=10, occupancy=grid, training=False)
+    for k in ("rgb", "depth", "depth_median", "opacity"):
+        torch.testing.assert_close(chunked[k], whole[k], rtol=1e-6, atol=1e-6)
+    assert float(chunked["samples_evaluated"]) == float(whole["samples_evaluated"])
+    # nothing occupied: background only, zero samples, and a differentiable (zero) loss
+    grid.binaries.fill_(False)
+    torch.manual_seed(0)
+    gf = GridField(num_levels=2, base_resolution=4, finest_resolution=8, log2_table_size=10, hidden_width=8,
+                   color_width=8)
+    out = render_rays_packed(gf, o, d, n, f, s, occupancy=grid, background=torch.ones(3), training=True)
+    assert float(out["samples_evaluated"]) == 0.0 and torch.equal(out["rgb"], torch.ones(64, 3))
+    with pytest.raises(ValueError, match="OccupancyGrid"):
+        render_rays_packed(field, o, d, n, f, s, occupancy=None)

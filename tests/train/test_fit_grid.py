@@ -1,0 +1,107 @@
+"""The grid preset end to end on a tiny dataset: derived resolution and step, it learns, renders
+from the run (``anerf render``), and an interrupted + resumed fit equals the uninterrupted one."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from anerf.cli import main
+from anerf.config import config_from_dict, fit_preset
+from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
+from anerf.models.grid_field import GridField
+from anerf.train.fit import NeRFModel, fit, load_scene_data
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("chair16_grid")
+    prepare_object(MeshSource("chair", chair_seed=3), out,
+                   PrepareOptions(views=12, resolution=16, sampler="hemisphere", split=(0.75, 0.0, 0.25)))
+    return out
+
+
+def _tiny_config(iters: int = 30):
+    cfg = fit_preset("grid")
+    cfg.iters, cfg.rays_per_batch, cfg.eval_every, cfg.log_every, cfg.checkpoint_every = iters, 256, 15, 5, 15
+    cfg.field.view_dependent = True  # skip the data-driven test; exercises the direction head
+    cfg.occupancy.warmup_steps = 8
+    cfg.grid.num_levels, cfg.grid.base_resolution = 4, 4
+    # every optional part on, so resuming has to restore all of it
+    cfg.grid.c2f_steps, cfg.grid.c2f_start_levels = 20, 2
+    cfg.grid.tv_weight, cfg.grid.sparsity_weight, cfg.grid.tv_vertices, cfg.grid.sparsity_points = 1e-3, 1e-3, 256, 256
+    cfg.final_renders = False
+    return cfg
+
+
+def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
+    from anerf.train.fit import _derive
+
+    cfg = _tiny_config()
+    data, _ = load_scene_data(tiny_dataset, max_test_views=1)
+    derived = _derive(cfg, data)
+    extent = float((data.aabb[1] - data.aabb[0]).max())
+    footprint = derived["pixel_footprint"] / derived["coord_scale"]
+    res = derived["grid_resolution"]
+    # the finest cell spans finest_cell_px footprints (rounded up to whole cells)
+    assert extent / res <= cfg.grid.finest_cell_px * footprint < extent / (res - 1)
+    assert derived["step_size"] == pytest.approx(cfg.grid.step_cells * extent / res)
+    model = NeRFModel.from_derived(cfg, derived, data)
+    assert isinstance(model.field, GridField) and model.settings.packed and model.occupancy is not None
+    assert model.field.encoding.resolutions[-1] == res
+    groups = model.param_groups(cfg)
+    assert groups[0]["lr"] == cfg.grid.grid_lr and groups[0]["weight_decay"] == 0.0
+    n_grid = sum(p.numel() for p in groups[0]["params"])
+    assert n_grid == sum(t.numel() for t in model.field.encoding.tables)
+    cfg.field.kind = "tree"
+    with pytest.raises(ValueError, match="field.kind"):
+        NeRFModel.from_derived(cfg, derived, data)
+
+
+def test_grid_fit_learns_and_renders(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    cfg = _tiny_config(30)
+    cfg.final_renders = True
+    fit(tiny_dataset, run, cfg, progress=False)
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert lines[-1]["step"] == 30 and lines[-1]["train_loss"] < lines[0]["train_loss"]
+    assert lines[-1]["samples_per_ray"] < 64
+    assert config_from_dict(json.loads((run / "config.json").read_text())["config"]).to_dict() == cfg.to_dict()
+    assert (run / "renders/test_000.png").is_file() and (run / "samples/orbit.gif").is_file()
+    out = tmp_path / "r"
+    assert main(["render", str(run), "--orbit", "--frames", "2", "--out", str(out)]) == 0
+    assert (out / "rgb_001.png").is_file() and (out / "depth_001.npy").is_file()
+
+
+def test_interrupted_grid_fit_resumes_to_the_uninterrupted_result(tiny_dataset, tmp_path):
+    full = fit(tiny_dataset, tmp_path / "full", _tiny_config(30), progress=False)
+
+    class Interrupt(Exception):
+        pass
+
+    def stop_at_20(rec):
+        if rec["step"] == 20:  # after the checkpoint of step 15, before the one of step 30
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        fit(tiny_dataset, tmp_path / "cut", _tiny_config(30), progress=False, on_log=stop_at_20)
+    assert torch.load(tmp_path / "cut/checkpoints/latest.pt", weights_only=False)["step"] == 15
+    resumed = fit(tiny_dataset, tmp_path / "cut", _tiny_config(30), progress=False)
+    assert resumed["test_psnr"] == full["test_psnr"] and resumed["train_loss"] == full["train_loss"]
+    a = torch.load(tmp_path / "full/checkpoints/latest.pt", weights_only=False)
+    b = torch.load(tmp_path / "cut/checkpoints/latest.pt", weights_only=False)
+    assert a["step"] == b["step"] == 30
+    assert a["model"].keys() == b["model"].keys()
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert float(a["model"]["field.encoding.progress"]) == 1.0  # c2f finished and saved
+
+
+def test_cli_grid_preset(tiny_dataset, tmp_path, capsys):
+    run = tmp_path / "cli"
+    assert main(["fit", str(tiny_dataset), "--preset", "grid", "--out", str(run), "--iters", "5",
+                 "--eval-every", "5", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["step"] == 5 and "grid_resolution" in out["derived"]

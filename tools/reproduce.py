@@ -47,7 +47,9 @@ GAN_RUNS = {  # name -> (what, extra anerf-train arguments)
     "no-pe": ("ANeRF without positional encoding", ["--no-positional-encoding"]),
     "no-latent": ("ANeRF without latent conditioning", ["--no-latent"]),
     "no-adversarial": ("ANeRF without adversarial training", ["--no-adversarial"]),
+    "anerf-bf16": ("ANeRF (chairs-tiny), bf16 autocast of the field", ["--precision", "bf16"]),
 }
+PRECISION_RUNS = ("anerf", "anerf-bf16")  # the precision trade, same budget (issue: --precision defaults)
 MSE_TARGET = 6e-3
 
 
@@ -219,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--inception-weights", default=None, help="pt_inception-2015-12-05-6726825d.pth for Inception FID")
     p.add_argument("--eval-n", type=int, default=256, help="samples per generative evaluation")
     p.add_argument("--adversarial-weight", type=float, default=0.01, help="weight of the GAN loss in NeRF fitting")
-    p.add_argument("--nerf-eval-every", type=int, default=100, help="test evaluation interval of the NeRF runs")
+    p.add_argument("--nerf-eval-every", type=int, default=50, help="test evaluation interval of the NeRF runs")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads per run")
     p.add_argument("--only", nargs="*", default=None, help="subset of runs: " + " ".join([*GAN_RUNS, "nerf"]))
     args = p.parse_args(argv)
@@ -233,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         "; Inception FID with the given weights" if args.inception_weights else "")
     parts = [f"# Reproduction of the paper's tables at CPU scale\n\n{_header(args, features)}"]
     main_rows = [r for r in gan_rows if r["name"] in ("anerf", "gan2d")]
-    abl_rows = [r for r in gan_rows if r["name"] not in ("gan2d",)]
+    abl_rows = [r for r in gan_rows if r["name"] not in ("gan2d", "anerf-bf16")]
+    prec_rows = [r for r in gan_rows if r["name"] in PRECISION_RUNS]
     cols_metrics = [("name", "run", "s"), ("steps", "iterations", "d"), ("fid", "FID", ".3f"),
                     ("kid", "KID", ".4f"), ("kid_std", "KID std", ".4f"), ("mmd", "MMD", ".4f"),
                     ("precision", "precision", ".3f"), ("recall", "recall", ".3f"),
@@ -250,6 +253,12 @@ def main(argv: list[str] | None = None) -> int:
     if abl_rows:
         parts.append("## Table 3 analogue: ablations of ANeRF\n\n"
                      + _write_table(args.out / "table3.csv", abl_rows, [("what", "variant", "s"), *cols_metrics[1:]]))
+    if len(prec_rows) == 2:
+        parts.append("## Precision: fp32 vs bf16 autocast of the field, same budget\n\n" + _write_table(
+            args.out / "precision.csv", prec_rows,
+            [("what", "run", "s"), ("steps", "iterations", "d"), ("s_per_it", "s / iteration (median)", ".3f"),
+             ("peak_mb", "peak memory (MB)", ".0f"), ("fid", "FID", ".3f"), ("kid", "KID", ".4f"),
+             ("kid_std", "KID std", ".4f"), ("consistency_psnr", "3D consistency PSNR (dB)", ".2f")]))
     if nerf_rows:
         parts.append("## Figure 6 analogue: NeRF with and without adversarial regularisation\n\n" + _write_table(
             args.out / "figure6.csv", nerf_rows,

@@ -136,6 +136,7 @@ def _chairs(args: argparse.Namespace) -> dict:
     print(f"[demo] chairs: {len(index['objects'])} x {args.chair_views} views at {args.res} px in "
           f"{index['seconds']:.1f} s -> {out}; picture -> {args.out / 'chairs.png'}")
     print(f"[demo] multiview check: median {report['median_px']:.2e} px, depth {report['median_depth_rel']:.2e} "
-          f"of the scene scale over {report['count']} points -> {'passed' if report['passed'] else 'FAILED'}")
+          f"of the scene scale over {report['count']} points -> {'passed' if report['passed'] else 'FAILED'}"
+          + (f" ({len(report['untestable_objects'])} object(s) too thin to test)" if report["untestable_objects"] else ""))
     return {"objects": len(index["objects"]), "failed": index["failed"], "seconds": index["seconds"],
             "multiview": report}

@@ -774,7 +774,9 @@ def check_dataset(
         JSON-able dict with ``median_px, p95_px, median_depth_rel, p95_depth_rel,
         visible_fraction, count, pairs, objects, passed`` (pooled statistics within the thresholds and
         every object passing on its own) plus ``failed_objects``, ``thresholds``,
-        ``median_color_diff``, ``skipped_objects`` and ``per_object`` summaries. Statistics with
+        ``median_color_diff``, ``skipped_objects``, ``untestable_objects`` (foreground, but no point
+        testable: too thin for the discontinuity test; neither passed nor failed) and ``per_object``
+        summaries. Statistics with
         no points are ``None``.
     """
     th = Thresholds.coerce(thresholds)
@@ -807,9 +809,16 @@ def check_dataset(
         results.append(res)
         n_pairs += len(chosen)
         summary = res.summary()
-        per_object.append({"id": obj_id, "pairs": len(chosen), "scene_scale": scale,
-                           "passed": th.passed(summary["median_px"], summary["median_depth_rel"], summary["count"],
-                                               summary["visible_fraction"]),
+        # Foreground in view A but no A pixel lands on a continuous 2 x 2 block of B: the object is
+        # thinner than the discontinuity test resolves (a stool of 1-pixel legs at 64 px). Nothing
+        # about its cameras can be checked, so it neither passes nor fails. Empty depth maps
+        # (num_valid 0) and points all rejected as occluded (count 0 of num_in_view > 0, the mark of
+        # wrong cameras) still fail.
+        untestable = res.num_valid > 0 and res.num_in_view == 0
+        verdict = None if untestable else th.passed(summary["median_px"], summary["median_depth_rel"],
+                                                    summary["count"], summary["visible_fraction"])
+        per_object.append({"id": obj_id, "pairs": len(chosen), "scene_scale": scale, "passed": verdict,
+                           "untestable": untestable,
                            **{k: _finite_or_none(v) if isinstance(v, float) else v for k, v in summary.items()}})
     if results:
         pooled = ReprojectionResult.cat(results)
@@ -822,6 +831,7 @@ def check_dataset(
              "median_color_diff": None}
     # every checked object must pass on its own: a collection with one broken object is broken
     failed_objects = [o["id"] for o in per_object if o.get("passed") is False]
+    untestable_objects = [o["id"] for o in per_object if o.get("untestable")]
     passed = th.passed(s["median_px"], s["median_depth_rel"], s["count"], s["visible_fraction"]) and not failed_objects
     return {
         "median_px": _finite_or_none(s["median_px"]),
@@ -838,6 +848,7 @@ def check_dataset(
         "median_color_diff": _finite_or_none(s["median_color_diff"]),
         "skipped_objects": skipped,
         "failed_objects": failed_objects,
+        "untestable_objects": untestable_objects,
         "per_object": per_object,
     }
 

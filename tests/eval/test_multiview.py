@@ -345,3 +345,31 @@ def test_tool_wrapper(tmp_path, chair_views):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert REQUIRED_KEYS <= out.keys() and out["median_color_diff"] is None
+
+
+def test_too_thin_objects_are_untestable_not_failed(tmp_path, chair_views):
+    """Foreground only on a checkerboard (no continuous 2 x 2 block anywhere: as thin as the
+    discontinuity test can see) cannot be checked: reported, neither passing nor failing. Empty
+    depth maps still fail the collection."""
+    v, u = torch.meshgrid(torch.arange(64), torch.arange(64), indexing="ij")
+    board = ((u + v) % 2 == 0)[None]
+    thin = ConsistencyViews(chair_views.cameras, chair_views.depth * board, chair_views.mask & board,
+                            chair_views.rgb, chair_views.elevation_deg)
+    empty = ConsistencyViews(chair_views.cameras, torch.zeros_like(chair_views.depth),
+                             torch.zeros_like(chair_views.mask), chair_views.rgb, chair_views.elevation_deg)
+    for name, views in (("good", chair_views), ("thin", thin), ("empty", empty)):
+        _write_dataset(tmp_path / "objs" / name, views)
+
+    def collection(names):
+        (tmp_path / "index.json").write_text(json.dumps({"objects": [
+            {"id": n, "path": f"objs/{n}", "status": "ok"} for n in names]}))
+        return check_dataset(tmp_path, pairs=5, seed=1)
+
+    out = collection(["good", "thin"])
+    assert out["passed"] and out["untestable_objects"] == ["thin"] and out["failed_objects"] == []
+    thin_summary = out["per_object"][1]
+    assert thin_summary["passed"] is None and thin_summary["num_valid"] > 0 and thin_summary["num_in_view"] == 0
+    out = collection(["good", "empty"])
+    assert not out["passed"] and out["failed_objects"] == ["empty"] and out["untestable_objects"] == []
+    out = collection(["thin"])  # nothing testable at all: no evidence, no pass
+    assert not out["passed"] and out["count"] == 0

@@ -90,6 +90,7 @@ class FitConfig:
     iters: int = 200_000
     minutes: float | None = None  # wall-clock training budget (overrides iters when reached first)
     precision: str = "fp32"  # or "bf16" (autocast of the field; compositing stays fp32)
+    compile: bool = False  # torch.compile of the field (bench/results/precision.md: slower on this CPU)
     background: str = "auto"  # auto: white when images have alpha, else none; white/black/random
     downscale: float = 1.0
     eval_every: int = 2500
@@ -214,7 +215,8 @@ class GanConfig:
     use_positional_encoding: bool = True  # ablation: --no-positional-encoding (raw xyz, 0 bands)
     use_latent: bool = True  # ablation: --no-latent (one shared field)
     adversarial: bool = True  # ablation: --no-adversarial (MSE to real views at their poses; posed data only)
-    precision: str = "fp32"
+    precision: str = "fp32"  # or "bf16": autocast of G's field (bench: reproduce/README.md, precision table)
+    compile: bool = False  # torch.compile of G's field
     iters: int = 200_000
     minutes: float | None = None
     log_every: int = 50

@@ -6,10 +6,10 @@ Measures, in one process and interleaved (so machine noise hits every variant al
 median time of
 
 * one **adversarial training iteration** of the ``chairs-tiny`` generator (fake render for the
-  D step, D step with R1, G step through D), and of the GRAF-sized ``chairs64`` generator's
-  G forward + backward on one batch of patches;
+  D step, D step with R1, G step through D);
 * one **supervised fitting step** of the ``fast`` field (1024 rays x 48 stratified samples,
-  forward + backward + Adam) and of the ``vanilla`` 8 x 256 field;
+  forward + backward + Adam), of the ``vanilla`` 8 x 256 field, and of the ``grid`` preset's
+  feature-grid field on one batch of packed samples (bf16 there = its decoder precision);
 
 with bf16 autocast of the field (compositing, losses and the optimiser stay fp32) and with
 ``torch.compile`` of the field. It also reports the largest deviation of the bf16 / compiled
@@ -165,6 +165,48 @@ def fit_step(kind: str, reps: int) -> dict:
             "max_abs_rgb_diff": dev}
 
 
+def grid_step(resolution: int, reps: int) -> dict:
+    """One grid-preset training step at the field level: ``GridField`` (the preset's 8 levels x 2
+    features, finest ``resolution`` cells, 64-wide decoder) on the packed samples of one batch
+    (2048 rays x ~8 samples = 16384 points), forward + backward + fused Adam. ``bf16`` is the
+    field's own ``decoder_precision`` (grid lookups and interpolation stay fp32)."""
+    from anerf.config import GridConfig
+    from anerf.models.grid_field import GridField
+
+    g = GridConfig()
+    torch.manual_seed(0)
+    field = GridField([-1.0] * 3, [1.0] * 3, num_levels=g.num_levels, features_per_level=g.features_per_level,
+                      log2_table_size=g.log2_table_size, base_resolution=g.base_resolution,
+                      finest_resolution=resolution, hidden_width=g.hidden_width, geo_feat_dim=g.geo_feat_dim,
+                      color_width=g.color_width, dir_bands=2, view_dependent=False, density_activation="trunc_exp")
+    opt = torch.optim.Adam(field.parameters(), lr=1e-2, eps=1e-15, fused=True)
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(16384, 3, generator=gen) * 2 - 1
+    target = torch.rand(16384, 3, generator=gen)
+    variants = {"fp32": (field, "fp32"), "bf16": (field, "bf16"), "compile": (torch.compile(field, dynamic=False), "fp32")}
+
+    def run(name):
+        f, precision = variants[name]
+        field.decoder_precision = precision
+        sigma, rgb = f(x)
+        return sigma, rgb
+
+    def step(name):
+        sigma, rgb = run(name)
+        loss = ((rgb - target) ** 2).mean() + 1e-3 * sigma.mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    times = _interleaved(step, list(variants), reps)
+    with torch.no_grad():
+        res = {n: run(n)[1].float() for n in variants}
+    field.decoder_precision = "fp32"
+    dev = {n: float((res[n] - res["fp32"]).abs().max()) for n in variants}
+    return {"what": f"fit step, grid field ({resolution}^3 finest, 16384 packed samples)", "times": times,
+            "max_abs_rgb_diff": dev}
+
+
 def _interleaved(step, names: list[str], reps: int) -> dict[str, list[float]]:
     for n in names:  # warm-up (and compilation)
         t = time.perf_counter()
@@ -191,7 +233,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     results = []
     for fn, arg, reps in ((gan_iteration, "chairs-tiny", args.reps), (fit_step, "fast", args.reps),
-                          (fit_step, "vanilla", max(3, args.reps // 3))):
+                          (fit_step, "vanilla", max(3, args.reps // 3)), (grid_step, 128, args.reps)):
         print(f"[precision] {fn.__name__} {arg}", flush=True)
         results.append(fn(arg, reps))
     lines = ["# Precision and compilation trades (fp32 / bf16 autocast / torch.compile)", "",

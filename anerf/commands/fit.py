@@ -2,8 +2,8 @@
 
 Examples::
 
-    anerf fit data/chair --preset fast --out runs/chair --minutes 10
-    anerf fit data/chair --preset grid --out runs/chair_grid --minutes 1
+    anerf fit data/chair --out runs/chair --minutes 1      # auto: the grid preset (the scene has a box)
+    anerf fit data/chair --preset fast --out runs/chair_mlp --minutes 10
     anerf fit ../shared/data/llff_fern --preset fast --out runs/fern --minutes 15
     anerf fit ../shared/data/nerf_synthetic_lego --preset vanilla --out runs/lego --iters 2000 --downscale 8
 
@@ -20,9 +20,11 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="Blender/nerfstudio folder or transforms json, or an LLFF folder")
-    parser.add_argument("--preset", default="fast",
-                        help="fast (CPU-friendly MLP), grid (multi-resolution feature grids + tiny decoder, packed "
-                             "occupancy marching; bounded scenes only) or vanilla (NeRF paper defaults)")
+    parser.add_argument("--preset", default="auto",
+                        help="auto (default: grid for scenes with a box -- Blender / prepared data --, fast for "
+                             "forward-facing LLFF scenes), grid (multi-resolution feature grids + tiny decoder, "
+                             "packed occupancy marching; bounded scenes only), fast (CPU-friendly MLP) or vanilla "
+                             "(NeRF paper defaults)")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument("--iters", type=int, help="training iterations (default: the preset's)")
@@ -31,27 +33,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rays", type=int, default=None, help="rays per batch")
     parser.add_argument("--eval-every", type=int, default=None)
     parser.add_argument("--eval-views", type=int, default=None)
-    parser.add_argument("--precision", choices=["fp32", "bf16"], default=None)
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default=None,
+                        help="bf16: autocast of the field's matmuls (compositing, losses, optimiser fp32)")
+    parser.add_argument("--compile", action="store_true", default=None,
+                        help="torch.compile the field (pays on GPUs; measured slower on the 2-core CPU)")
     parser.add_argument("--background", choices=["auto", "white", "black", "random", "none"], default=None)
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--adversarial-weight", type=float, default=None,
                         help="weight of a patch-GAN loss on rendered vs real patches (0: plain NeRF)")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (cuda:LOCAL_RANK under torchrun)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def resolve_preset(name: str, data: Path) -> str:
+    """The preset ``auto`` stands for: ``grid`` where the scene has a box to hold the grids (it
+    reached 27.9 dB in 10 s and 38 dB in 1 min on the benchmark chair, against 45 s and 34 dB for
+    ``fast``: ``bench/results/fit_grid.md``), ``fast`` for forward-facing LLFF scenes (NDC, no
+    box). Other names pass through."""
+    if name != "auto":
+        return name
+    path = Path(data)
+    return "fast" if path.is_dir() and (path / "poses_bounds.npy").is_file() else "grid"
 
 
 def config_from_args(args: argparse.Namespace):
     from anerf.config import fit_preset
 
-    config = fit_preset(args.preset)
+    config = fit_preset(resolve_preset(args.preset, args.data))
     if args.minutes is not None:
         config.minutes = args.minutes
         config.iters = 10**9
     if args.iters is not None:
         config.iters = args.iters
     for flag, key in (("downscale", "downscale"), ("rays", "rays_per_batch"), ("eval_every", "eval_every"),
-                      ("eval_views", "eval_views"), ("precision", "precision"), ("background", "background"),
+                      ("eval_views", "eval_views"), ("precision", "precision"), ("compile", "compile"), ("background", "background"),
                       ("seed", "seed"), ("adversarial_weight", "adversarial_weight")):
-        value = getattr(args, flag)
+        value = getattr(args, flag, None)
         if value is not None:
             setattr(config, key, value)
     return config
@@ -62,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = config_from_args(args)
-        summary = fit(args.data, args.out, config, progress=not args.quiet)
+        summary = fit(args.data, args.out, config, progress=not args.quiet, device=args.device)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -31,7 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=None)
     parser.add_argument("--resolution", type=int, default=None, help="training image size")
     parser.add_argument("--max-images", type=int, default=None, help="use at most this many real images")
-    parser.add_argument("--precision", choices=["fp32", "bf16"], default=None)
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default=None,
+                        help="bf16: autocast of the field's matmuls (compositing, losses, optimiser fp32)")
+    parser.add_argument("--compile", action="store_true", default=None,
+                        help="torch.compile the field (pays on GPUs; measured slower on the 2-core CPU)")
     parser.add_argument("--no-positional-encoding", action="store_true", help="ablation: raw xyz into the field")
     parser.add_argument("--no-latent", action="store_true", help="ablation: one shared field, no latent code")
     parser.add_argument("--no-adversarial", action="store_true",
@@ -53,9 +56,9 @@ def config_from_args(args: argparse.Namespace):
     if args.iters is not None:
         config.iters = args.iters
     for flag, key in (("model", "model"), ("batch_size", "batch_size"), ("resolution", "resolution"),
-                      ("max_images", "max_images"), ("precision", "precision"), ("eval_every", "eval_every"),
+                      ("max_images", "max_images"), ("precision", "precision"), ("compile", "compile"), ("eval_every", "eval_every"),
                       ("seed", "seed")):
-        value = getattr(args, flag)
+        value = getattr(args, flag, None)
         if value is not None:
             setattr(config, key, value)
     if args.resolution is not None and config.patch_size > config.resolution:

@@ -33,6 +33,7 @@ from typing import Any, ClassVar, Sequence
 import torch
 
 from anerf.geometry.look_at import look_at
+from .random import rand, randn
 
 __all__ = [
     "spherical_to_cartesian",
@@ -135,7 +136,7 @@ def _placement(generator: torch.Generator | None, dtype: torch.dtype | None,
 
 def _uniform(n: int, lo: float, hi: float, generator, dtype, device) -> torch.Tensor:
     """``(N,)`` samples of U(lo, hi)."""
-    return lo + (hi - lo) * torch.rand(n, generator=generator, dtype=dtype, device=device)
+    return lo + (hi - lo) * rand(n, generator, device, dtype)
 
 
 # ----------------------------------------------------------------------------- geometry helpers
@@ -181,7 +182,7 @@ def sample_radius(n: int, radius: Radius = 1.0, *, radius_uniform_volume: bool =
     r0, r1 = _radius(radius)
     if r0 == r1:
         return torch.full((n,), r0, dtype=dtype, device=device)
-    u = torch.rand(n, generator=generator, dtype=dtype, device=device)
+    u = rand(n, generator, device, dtype)
     if radius_uniform_volume:
         # Inverse CDF of p(r) ~ r^2 on [r0, r1].
         return (r0 ** 3 + u * (r1 ** 3 - r0 ** 3)).pow(1.0 / 3.0)
@@ -265,10 +266,10 @@ def _gaussian_1d(n: int, mean: float, std: float, bounds: tuple[float, float] | 
         # float64 keeps ndtri accurate in the tails; the clamp below guards its extremes.
         lo = torch.special.ndtr(torch.tensor((bounds[0] - mean) / std, dtype=torch.float64))
         hi = torch.special.ndtr(torch.tensor((bounds[1] - mean) / std, dtype=torch.float64))
-        u = torch.rand(n, generator=generator, dtype=torch.float64, device=device)
+        u = rand(n, generator, device, torch.float64)
         x = (mean + std * torch.special.ndtri(lo.to(device) + u * (hi - lo).to(device))).to(dtype)
     else:
-        x = mean + std * torch.randn(n, generator=generator, dtype=dtype, device=device)
+        x = mean + std * randn(n, generator, device, dtype)
     if bounds is not None:
         x = x.clamp(bounds[0], bounds[1])
     return x

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from kornia.geometry.camera import unproject_points
 
 from anerf.geometry.cameras import Cameras, Intrinsics
+from .random import rand
 
 __all__ = [
     "RayBundle",
@@ -129,7 +130,7 @@ def random_pixels(
     if n > total:
         raise ValueError(f"cannot draw {n} distinct pixels from a {width} x {height} image")
     # argsort of uniform keys gives an independent permutation per image in one batched call.
-    keys = torch.rand(batch, total, generator=generator, device=device)
+    keys = rand((batch, total), generator, device)
     index = keys.argsort(dim=-1)[:, :n]
     u = (index % width).to(dtype or torch.get_default_dtype())
     v = torch.div(index, width, rounding_mode="floor").to(u.dtype)
@@ -205,7 +206,7 @@ def sample_patch_grid(
     base = torch.linspace(-1.0, 1.0, patch_size, dtype=dtype, device=device)
     y, x = torch.meshgrid(base, base, indexing="ij")
     grid = torch.stack([x, y], -1)[None]  # (1, K, K, 2)
-    u = torch.rand(batch, 3, generator=generator, dtype=dtype, device=device)
+    u = rand((batch, 3), generator, device, dtype)
     scale = (min_scale + (max_scale - min_scale) * u[:, 0])[:, None, None, None]
     if random_shift:
         offset = (1.0 - scale[..., 0]) * (2.0 * u[:, 1:] - 1.0)[:, None, :]  # (B, 1, 2)

@@ -22,6 +22,7 @@ Numerics (DESIGN.md, "Numerics"; tested in ``tests/models/test_renderer.py``):
 from __future__ import annotations
 
 import torch
+from anerf.geometry.random import rand
 
 __all__ = ["BACKGROUNDS", "composite", "deltas_from_t", "make_background"]
 
@@ -190,7 +191,7 @@ def make_background(
     if kind == "black":
         return torch.zeros(num_rays, 3, device=device, dtype=dtype)
     if kind == "random":
-        return torch.rand(num_rays, 3, generator=generator, device=device, dtype=dtype)
+        return rand((num_rays, 3), generator, device, dtype)
     if kind == "none":
         return None
     raise ValueError(f"unknown background {kind!r}; expected one of {BACKGROUNDS} or a (3,) tensor")

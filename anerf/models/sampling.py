@@ -24,6 +24,7 @@ Choices (tested in ``tests/models/test_sampling.py``):
 from __future__ import annotations
 
 import torch
+from anerf.geometry.random import rand
 
 __all__ = ["sample_edges", "sample_pdf", "stratified_samples"]
 
@@ -63,7 +64,7 @@ def stratified_samples(
     shape = (*near.shape, num_samples)
     offset = torch.arange(num_samples, device=near.device, dtype=near.dtype)
     if perturb:
-        u = torch.rand(shape, generator=generator, device=near.device, dtype=near.dtype)
+        u = rand(shape, generator, near.device, near.dtype)
     else:
         u = torch.full(shape, 0.5, device=near.device, dtype=near.dtype)
     # (i + u) / S is non-decreasing in i for u in [0, 1), and so is the affine map below, so the
@@ -140,7 +141,7 @@ def sample_pdf(
         u = (offset + 0.5) / num_samples
         u = u.expand(shape)
     else:
-        u = (offset + torch.rand(shape, generator=generator, device=bins.device, dtype=dtype)) / num_samples
+        u = (offset + rand(shape, generator, bins.device, dtype)) / num_samples
     u = u.contiguous()
 
     # First edge with cdf > u, minus one: the bin with cdf_k <= u < cdf_{k+1}. Such a bin has a

@@ -344,6 +344,10 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     dd.broadcast_module(G, info)
     dd.broadcast_module(D, info)
     G_ema = copy_for_ema(G)
+    if config.compile and hasattr(G, "field"):
+        # after the EMA copy (a deep copy of a compiled module would share its compiled call);
+        # in place, so state_dict keys and checkpoints are unchanged; patch scales vary -> dynamic
+        G.field.compile(dynamic=True)
     opt_g = _optimizer(config, G.parameters(), config.lr_g)
     opt_d = _optimizer(config, D.parameters(), config.lr_d)
     # gen: the global batch (same on every rank); render_gen: jitter and density noise (per rank)

@@ -25,6 +25,7 @@ To use more GPUs for a *larger* batch, raise the batch and scale the learning ra
 
 from __future__ import annotations
 
+import atexit
 import os
 from dataclasses import dataclass
 
@@ -70,7 +71,17 @@ def init_distributed(device: str | torch.device = "cpu") -> DistInfo:
         torch.cuda.set_device(device)
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+        # A process that exits with the group alive leaves gloo's worker threads to the interpreter's
+        # teardown, which aborts now and then ("terminate called without an active exception",
+        # exit -6, seen in the 2-rank resume test); destroying it at exit, while Python is still
+        # whole, avoids that on every exit path (return, exception, SIGTERM checkpoint-and-stop).
+        atexit.register(_destroy_at_exit)
     return DistInfo(rank=rank, world_size=world, local_rank=local_rank, device=device)
+
+
+def _destroy_at_exit() -> None:
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
 
 
 def shutdown_distributed(info: DistInfo) -> None:

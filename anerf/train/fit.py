@@ -221,14 +221,29 @@ class NeRFModel(torch.nn.Module):
         return sum(terms) if terms else None
 
     def render(self, origins, directions, near, far, background, generator=None, training=True, chunk=None):
+        """Render rays ``(R, 3)`` / ``(R,)`` bounds, moved to the model's device (no-op when there)."""
+        dev = next(self.parameters()).device
+        origins, directions, near, far = (t.to(dev) for t in (origins, directions, near, far))
+        if background is not None:
+            background = background.to(dev)
         settings = self.settings if training else RenderSettings(**{**self.settings.__dict__, "perturb": False})
-        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if self.precision == "bf16" else contextlib.nullcontext()
+        ctx = (torch.autocast(dev.type, dtype=torch.bfloat16) if self.precision == "bf16"
+               else contextlib.nullcontext())
         with ctx:
             kw = dict(fine_field=self.fine_field, occupancy=self.occupancy, background=background,
                       generator=generator, training=training)
             if chunk is None:
                 return render_rays(self.field, origins, directions, near, far, settings, **kw)
             return render_rays_chunked(self.field, origins, directions, near, far, settings, chunk=chunk, **kw)
+
+
+def compile_fields(model: NeRFModel) -> None:
+    """``torch.compile`` the model's fields in place (``nn.Module.compile``: parameters and
+    ``state_dict`` keys unchanged, so checkpoints load with or without it). Sample counts vary per
+    batch under occupancy marching, hence dynamic shapes."""
+    for f in (model.field, model.fine_field):
+        if f is not None:
+            f.compile(dynamic=True)
 
 
 def _rays_with_bounds(cams: Cameras, data: SceneData) -> tuple[torch.Tensor, ...]:
@@ -317,8 +332,8 @@ def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: s
     with torch.no_grad():
         out = model.render(o, d, n, f, bg, training=False, chunk=chunk)
     b, h, w = len(cams), cams.height, cams.width
-    rgb = out["rgb"].reshape(b, h, w, 3).clamp(0, 1)
-    depth = out["depth"].reshape(b, h, w)
+    rgb = out["rgb"].reshape(b, h, w, 3).clamp(0, 1).cpu()
+    depth = out["depth"].reshape(b, h, w).cpu()
     return rgb, depth, float(out["samples_evaluated"]) / o.shape[0]
 
 
@@ -333,18 +348,22 @@ def _evaluate(model, data, background, chunk) -> dict[str, float]:
 
 
 def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: bool = True,
-        on_log: Callable[[dict], None] | None = None, dist_info=None) -> dict[str, Any]:
+        on_log: Callable[[dict], None] | None = None, dist_info=None,
+        device: str | torch.device = "cpu") -> dict[str, Any]:
     """Fit a radiance field to a dataset; resumes from ``out/checkpoints/latest.pt`` when present.
 
     Under ``torchrun`` (or with ``dist_info``) every rank draws the same global ray batch and
     fits its slice; gradients are averaged, only rank 0 logs, evaluates and checkpoints (see
-    :mod:`anerf.train.distributed`).
+    :mod:`anerf.train.distributed`). ``device="cuda"`` trains on ``cuda:LOCAL_RANK`` (NCCL under
+    torchrun); the ray batches are drawn by a CPU generator, so a seed gives the same batches on
+    any device and the checkpoint holds one generator state.
 
     Returns the last logged metrics plus the derived settings.
     """
     from anerf.train import distributed as dd
 
-    info = dist_info if dist_info is not None else dd.init_distributed("cpu")
+    info = dist_info if dist_info is not None else dd.init_distributed(device)
+    device = info.device
     main = info.is_main
     mine = dd.rank_slice(config.rays_per_batch, info)
     out = Path(out)
@@ -365,8 +384,10 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     if main:
         atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
                                      "background": background})
-    model = NeRFModel.from_derived(config, derived, data)
+    model = NeRFModel.from_derived(config, derived, data).to(device)
     dd.broadcast_module(model, info)
+    if config.compile:
+        compile_fields(model)
     groups = model.param_groups(config)
     if model.kind == "grid":
         # fused Adam: one kernel over the (large) feature tables instead of several passes
@@ -375,9 +396,9 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         optim = torch.optim.Adam(groups, lr=config.lr, eps=1e-15 if config.preset == "fast" else 1e-8)
 
     # all training rays, once
-    o, d, n, f = _rays_with_bounds(data.train, data)
+    o, d, n, f = (t.to(device) for t in _rays_with_bounds(data.train, data))
     targets = _targets(data.train_rgb, background).reshape(-1, data.train_rgb.shape[-1] if background == "random"
-                                                           and data.has_alpha else 3)
+                                                           and data.has_alpha else 3).to(device)
     adversary = None
     if config.adversarial_weight > 0 and info.enabled:
         raise ValueError("--adversarial-weight is single-process for now (its discriminator is not synchronised)")
@@ -386,7 +407,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
 
         adversary = PatchAdversary(config.adversarial_weight, _targets(data.train_rgb, _eval_background(background))[..., :3],
                                    data.train, lambda cams, px: _rays_at_pixels(cams, px, data),
-                                   patch_size=config.adversarial_patch, batch=config.adversarial_batch)
+                                   patch_size=config.adversarial_patch, batch=config.adversarial_batch, device=device)
     step, elapsed, best = 0, 0.0, -math.inf
     ckpt = latest_checkpoint(out / "checkpoints")
     if ckpt is not None:
@@ -421,7 +442,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     def keep_going() -> bool:
         flag = step < config.iters and elapsed < budget
         if info.enabled:  # rank 0's clock decides, so every rank stops at the same step
-            t = torch.tensor([float(flag)])
+            t = torch.tensor([float(flag)], device=device)  # on the device: NCCL has no CPU tensors
             torch.distributed.broadcast(t, src=0)
             flag = bool(t.item())
         return flag
@@ -431,15 +452,16 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     pending_evals = sorted(s for s in config.eval_at_seconds if s > elapsed)
     while keep_going():
         t0 = time.perf_counter()
-        idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)[mine]  # this rank's slice
+        # this rank's slice of the global batch, drawn on the CPU generator
+        idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)[mine].to(device)
         target = targets[idx]
         bg = None
         if background == "white":
-            bg = torch.ones(3)
+            bg = torch.ones(3, device=device)
         elif background == "black":
-            bg = torch.zeros(3)
+            bg = torch.zeros(3, device=device)
         elif background == "random":
-            bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine]
+            bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine].to(device)
             if target.shape[-1] == 4:  # premultiplied + alpha
                 target = target[:, :3] + (1 - target[:, 3:]) * bg
         if model.occupancy is not None:
@@ -461,7 +483,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
             loss = loss + reg
         if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
             patch = adversary.sample(gen)
-            bg_patch = None if background == "none" else bg if bg is not None and bg.dim() == 1 else torch.ones(3)
+            bg_patch = (None if background == "none" else bg if bg is not None and bg.dim() == 1
+                        else torch.ones(3, device=device))
             patch_rgb = model.render(patch["origins"], patch["directions"], patch["near"], patch["far"], bg_patch,
                                      generator=gen, training=True)["rgb"]
             loss = loss + adversary.generator_loss(patch_rgb)

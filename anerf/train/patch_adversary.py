@@ -49,7 +49,8 @@ class PatchAdversary:
         self.min_scale, self.max_scale, self.r1_weight = min_scale, max_scale, r1_weight
         self.images = images.permute(0, 3, 1, 2)[:, :3].contiguous()  # (N, 3, H, W)
         self.cameras, self.rays_fn = cameras, rays_fn
-        self.D = PatchDiscriminator(self.k, base_channels=32, max_channels=256, norm="spectral").to(device)
+        self.device = torch.device(device)
+        self.D = PatchDiscriminator(self.k, base_channels=32, max_channels=256, norm="spectral").to(self.device)
         self.opt = torch.optim.Adam(self.D.parameters(), lr=lr, betas=(0.0, 0.99))
 
     def sample(self, generator: torch.Generator) -> dict[str, Tensor]:
@@ -60,7 +61,7 @@ class PatchAdversary:
         cams = self.cameras[idx]
         pixels = patch_grid_to_pixels(grid, cams.width, cams.height).reshape(self.batch, -1, 2)
         o, d, near, far = self.rays_fn(cams, pixels)
-        real = sample_image_patches(self.images[idx], grid) * 2.0 - 1.0
+        real = (sample_image_patches(self.images[idx], grid) * 2.0 - 1.0).to(self.device)
         return {"origins": o, "directions": d, "near": near, "far": far, "real": real}
 
     def _fake(self, rgb: Tensor) -> Tensor:
@@ -84,7 +85,7 @@ class PatchAdversary:
         d_real = self.D(real)
         d_fake = self.D(self._fake(rgb.detach()))
         loss = d_loss_nonsaturating(d_real, d_fake)
-        r1 = r1_penalty(d_real, real) if self.r1_weight > 0 else torch.zeros(())
+        r1 = r1_penalty(d_real, real) if self.r1_weight > 0 else torch.zeros((), device=real.device)
         self.opt.zero_grad(set_to_none=True)
         (loss + self.r1_weight * r1).backward()
         self.opt.step()

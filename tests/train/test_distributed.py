@@ -107,3 +107,26 @@ def test_fit_two_ranks_match_one(tmp_path):
             torch.testing.assert_close(b[name], a[name], rtol=1e-4, atol=1e-5, msg=name)
         else:
             assert torch.equal(a[name], b[name]), name
+
+
+def test_gan_run_of_one_process_resumes_on_two(tmp_path):
+    """The other direction: a checkpoint written by one process continues under torchrun with 2
+    ranks as the uninterrupted single-process run does."""
+    data = _folder(tmp_path / "imgs", n=8)
+    longer = {**CONFIG, "iters": 5}
+    torch.set_num_threads(1)
+    train(data, tmp_path / "one", _tiny(**longer), progress=False)
+    train(data, tmp_path / "two", _tiny(**longer), progress=False, max_steps=3)  # stops with a checkpoint
+    _torchrun(textwrap.dedent(f"""
+        import torch
+        from test_adversarial import _tiny
+        from anerf.train.adversarial import train
+        torch.set_num_threads(1)
+        train({str(data)!r}, {str(tmp_path / 'two')!r}, _tiny(**{longer!r}), progress=False)
+    """), tmp_path)
+    one = {r["step"]: r for r in map(json.loads, (tmp_path / "one" / "metrics.jsonl").read_text().splitlines())}
+    two = {r["step"]: r for r in map(json.loads, (tmp_path / "two" / "metrics.jsonl").read_text().splitlines())}
+    assert two[5]["world_size"] == 2 and two[3]["world_size"] == 1
+    for s in (4, 5):
+        for key in ("last_d_loss", "last_g_loss"):
+            assert two[s][key] == pytest.approx(one[s][key], rel=1e-4, abs=1e-6), (s, key)

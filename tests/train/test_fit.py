@@ -81,3 +81,24 @@ def test_adversarially_regularised_fit_trains_and_checkpoints_its_discriminator(
     cfg2 = _tiny_config(6)
     cfg2.adversarial_weight, cfg2.adversarial_patch, cfg2.final_renders = 0.05, 8, False
     fit(tiny_dataset, run, cfg2, progress=False)
+
+
+def test_compiled_field_follows_the_eager_run(tiny_dataset, tmp_path):
+    """``compile``: torch.compile of the field reproduces the eager losses (up to float
+    reassociation) and leaves the checkpoint's parameter names alone (loadable either way)."""
+    cfg = _tiny_config(6)
+    cfg.eval_every = cfg.checkpoint_every = 6
+    fit(tiny_dataset, tmp_path / "eager", cfg, progress=False)
+    cfg.compile = True
+    fit(tiny_dataset, tmp_path / "compiled", cfg, progress=False)
+
+    def losses(run):
+        return [r["train_loss"] for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())
+                if "train_loss" in r]
+
+    a, b = losses(tmp_path / "eager"), losses(tmp_path / "compiled")
+    assert len(a) == len(b) >= 2
+    np.testing.assert_allclose(b, a, rtol=1e-3)
+    keys = {name: set(torch.load(tmp_path / name / "checkpoints/latest.pt", weights_only=False)["model"])
+            for name in ("eager", "compiled")}
+    assert keys["eager"] == keys["compiled"] and not any("_orig_mod" in k for k in keys["compiled"])

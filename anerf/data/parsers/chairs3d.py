@@ -37,6 +37,7 @@ from anerf.data.parsers.scene import ParsedScene, read_image_size
 from anerf.geometry.cameras import Cameras, Intrinsics
 from anerf.geometry.look_at import look_at
 from anerf.geometry.poses import PoseSampler, register_pose_sampler, spherical_to_cartesian
+from anerf.geometry.random import rand
 
 __all__ = [
     "CHAIRS3D_IMAGE_SIZE", "CHAIRS3D_FOV_DEG", "CHAIRS3D_DISTANCE",
@@ -211,8 +212,8 @@ class Chairs3DPriorSampler(PoseSampler):
             idx = idx.cpu()
             return el[idx].to(device), az[idx].to(device)
         lo, hi = min(self.elevations), max(self.elevations)
-        el = lo + (hi - lo) * torch.rand(n, generator=generator, dtype=dtype, device=device)
-        az = self.azimuth_offset + 2.0 * math.pi * torch.rand(n, generator=generator, dtype=dtype, device=device)
+        el = lo + (hi - lo) * rand(n, generator, device, dtype)
+        az = self.azimuth_offset + 2.0 * math.pi * rand(n, generator, device, dtype)
         return el, az
 
     def _offsets(self, n, generator, dtype, device):

@@ -223,11 +223,51 @@ def _interleaved(step, names: list[str], reps: int) -> dict[str, list[float]]:
     return times
 
 
+def end_to_end(seconds: float) -> list[str]:
+    """The whole-run side of the trade: the ``fast`` preset fitted for ``seconds`` in fp32, bf16 and
+    compiled, each in its own process (``bench/fit_tradeoff.py --one``, its 64 px chair); markdown lines."""
+    import json
+    import subprocess
+    import tempfile
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    from fit_tradeoff import make_dataset
+
+    tmp = Path(tempfile.mkdtemp(prefix="anerf_precision_"))
+    data = make_dataset(tmp)
+    points = [seconds / 3, 2 * seconds / 3, seconds]
+    rows = []
+    for name in ("fast", "bf16", "compile"):
+        print(f"[precision] end to end: {name} ({seconds:g} s)", flush=True)
+        cmd = [sys.executable, str(ROOT / "bench" / "fit_tradeoff.py"), "--one", name, "--data", str(data), "--out",
+               str(tmp / name), "--seconds", str(seconds), "--points", ",".join(f"{p:g}" for p in points)]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            raise RuntimeError(f"end-to-end {name} failed:\n{res.stderr[-3000:]}")
+        rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    base = rows[0]
+    out = [f"## Whole fits: the fast preset for {seconds:g} s of training (64 px chair, 20 test views)", "",
+           "Same data and evaluation as `bench/fit_tradeoff.py` (which has these rows too); each variant in its own "
+           "process, one after the other; compile time counts as training time.", "",
+           "| variant | iterations | rays/s | rays/s vs fp32 | samples/ray (train) | peak RSS MB | "
+           + " | ".join(f"PSNR @{p:g}s" for p in points) + " | SSIM |",
+           "|---|---:|---:|---:|---:|---:|" + "---:|" * len(points) + "---:|"]
+    for r in rows:
+        label = {"fast": "fp32", "bf16": "bf16 autocast", "compile": "torch.compile"}[r["name"]]
+        out.append(f"| {label} | {r['steps']} | {r['rays_per_s']:.0f} | {r['rays_per_s'] / base['rays_per_s']:.2f}x | "
+                   f"{r['samples_per_ray']:.1f} | {r['peak_rss_mb']:.0f} | "
+                   + " | ".join(f"{e['test_psnr']:.2f}" for e in r["evals"]) + f" | {r['evals'][-1]['test_ssim']:.4f} |")
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "precision.md")
     p.add_argument("--reps", type=int, default=15)
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--end-to-end", type=float, default=60.0, metavar="SECONDS",
+                   help="also fit the fast preset for this long in fp32 / bf16 / compile, one process each, "
+                        "with bench/fit_tradeoff.py's data and overrides (0: skip)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
@@ -239,8 +279,8 @@ def main(argv=None) -> int:
     lines = ["# Precision and compilation trades (fp32 / bf16 autocast / torch.compile)", "",
              f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, "
              f"torch threads {args.threads}, CPU flags: {_cpu_flags()}; torch {torch.__version__}",
-             f"- command: `.venv/bin/python bench/bench_precision.py --reps {args.reps}` "
-             f"(wall {time.perf_counter() - t0:.0f} s); variants interleaved, medians",
+             f"- command: `.venv/bin/python bench/bench_precision.py --reps {args.reps} --end-to-end {args.end_to_end:g}` "
+             f"(per-step part: wall {time.perf_counter() - t0:.0f} s); per-step variants interleaved, medians",
              "", "| workload | fp32 (ms) | bf16 (ms) | compile (ms) | bf16 speed-up | compile speed-up | "
              "max abs RGB diff bf16 | max abs RGB diff compile |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results:
@@ -248,6 +288,8 @@ def main(argv=None) -> int:
         lines.append(f"| {r['what']} | {med['fp32']:.1f} | {med['bf16']:.1f} | {med['compile']:.1f} | "
                      f"{med['fp32'] / med['bf16']:.2f}x | {med['fp32'] / med['compile']:.2f}x | "
                      f"{r['max_abs_rgb_diff']['bf16']:.2e} | {r['max_abs_rgb_diff']['compile']:.2e} |")
+    if args.end_to_end > 0:
+        lines += ["", *end_to_end(args.end_to_end)]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -52,6 +52,7 @@ SWEEP: dict[str, tuple[str, dict]] = {
     "field-4x128": ("field 4 x 128", {"field.depth": 4, "field.width": 128, "field.color_width": 64}),
     "view-dependent": ("view dependence forced on", {"field.view_dependent": True}),
     "bf16": ("bf16 autocast of the field (compositing fp32)", {"precision": "bf16"}),
+    "compile": ("torch.compile of the field (dynamic shapes)", {"compile": True}),
     "vanilla": ("vanilla preset: 8 x 256, L 10/4, 64 + 128 samples, 2 fields", "vanilla"),
 }
 

@@ -76,7 +76,10 @@ def _gan_metrics(run: Path, real: str | Path, features: str, n: int, weights: st
                                   chunk=r.config.render_chunk)["rgb"].clamp(0, 1))
     fx = _features(features, weights)
     res = generation_metrics(fx(real_imgs), fx(torch.cat(fakes)), feature_space=features,
-                             kid_subset_size=min(1000, n_real, n), generator=torch.Generator().manual_seed(seed))
+                             # subsets of half the samples when there are fewer than 2000: with subsets as
+                             # large as the sets every subset is the whole set and the KID std is 0
+                             kid_subset_size=min(1000, max(2, min(n_real, n) // 2)),
+                             generator=torch.Generator().manual_seed(seed))
     res["consistency"] = generator_consistency(G, n=min(n, 16), seed=seed, chunk=r.config.render_chunk)
     res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
                 "resolution": r.config.resolution})

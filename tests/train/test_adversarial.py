@@ -129,6 +129,7 @@ def test_sample_and_eval_commands_on_a_tiny_run(tmp_path, capsys):
     for key in ("fid", "kid_mean", "kid_std", "mmd", "precision", "recall"):
         assert np.isfinite(report[key]), key
     assert report["feature_space"] == "pixels" and report["n_fake"] == 8 and report["n_real"] == 8
+    assert report["kid_std"] > 0  # random half-size subsets, not the whole set every time
     assert report["consistency"]["delta_deg"] == 15.0
     # the Inception network without weights: the instructive error, not a download
     assert main(["eval", str(tmp_path / "run"), "--n", "8", "--features", "inception"]) == 2

@@ -42,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from fit_tradeoff import _apply, make_dataset  # the trade-off benchmark's data and overrides
+from fit_tradeoff import _apply, make_dataset, time_budget  # the trade-off benchmark's data, overrides, budget
 
 DESCRIPTIONS = {
     "grid": "8 dense/hashed grid levels x 2 features + 64-wide decoder, packed occupancy marching, 1 finest cell steps",
@@ -72,13 +72,7 @@ def run_one(preset: str, data: Path, out: Path, seconds: float, points: list[flo
     torch.set_num_threads(threads or os.cpu_count() or 1)
     config = fit_preset(preset)
     _apply(config, overrides)
-    config.minutes = seconds / 60.0
-    config.iters = 10**9
-    config.eval_every = 10**9  # only at the time points
-    config.eval_at_seconds = tuple(points)
-    config.eval_views = eval_views
-    config.checkpoint_every = 10**9
-    config.final_renders = False
+    time_budget(config, seconds, points, eval_views)
     t0 = time.perf_counter()
     summary = fit(data, out, config, progress=False)
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]

@@ -80,6 +80,18 @@ def make_dataset(folder: Path, resolution: int = 64, train_views: int = 100, tes
     return out
 
 
+def time_budget(config, seconds: float, eval_points: list[float], eval_views: int) -> None:
+    """Make ``config`` a benchmark run: ``seconds`` of training, evaluated on ``eval_views`` test
+    views only at ``eval_points`` (training seconds), no checkpoints or final renders."""
+    config.minutes = seconds / 60.0
+    config.iters = 10**9
+    config.eval_every = 10**9  # only at the time points
+    config.eval_at_seconds = tuple(eval_points)
+    config.eval_views = eval_views
+    config.checkpoint_every = 10**9
+    config.final_renders = False
+
+
 def run_one(name: str, data: Path, out: Path, seconds: float, eval_points: list[float]) -> dict:
     """Train one configuration in this process; returns its record (printed as JSON by --one)."""
     import torch
@@ -92,13 +104,7 @@ def run_one(name: str, data: Path, out: Path, seconds: float, eval_points: list[
     config = fit_preset("vanilla" if overrides == "vanilla" else "fast")
     if isinstance(overrides, dict):
         _apply(config, overrides)
-    config.minutes = seconds / 60.0
-    config.iters = 10**9
-    config.eval_every = 10**9  # only at the time points
-    config.eval_at_seconds = tuple(eval_points)
-    config.eval_views = 20
-    config.checkpoint_every = 10**9
-    config.final_renders = False
+    time_budget(config, seconds, eval_points, eval_views=20)
     t0 = time.perf_counter()
     summary = fit(data, out, config, progress=False)
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]

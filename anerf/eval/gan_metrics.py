@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from anerf.geometry.random import randperm
+
 __all__ = [
     "feature_statistics",
     "fid",
@@ -174,10 +176,6 @@ def _default_generator(generator: torch.Generator | None) -> torch.Generator:
     return generator if generator is not None else torch.Generator().manual_seed(0)
 
 
-def _randperm(n: int, generator: torch.Generator, device: torch.device) -> torch.Tensor:
-    return torch.randperm(n, generator=generator, device=generator.device).to(device)
-
-
 def _polynomial_mmd2(x: torch.Tensor, y: torch.Tensor, degree: int, gamma: float, coef0: float) -> torch.Tensor:
     """Unbiased MMD^2 of equal-size sets ``x, y (S, m, D)`` (``S`` pairs at once) with the kernel
     ``k(a, b) = (gamma a.b + coef0)^degree`` -> ``(S,)``.
@@ -275,7 +273,7 @@ def median_pairwise_distance(
     if f.dim() != 2 or f.shape[0] < 2:
         raise ValueError(f"the median heuristic needs (N, D) features with N >= 2, got shape {tuple(f.shape)}")
     if f.shape[0] > max_samples:
-        f = f[_randperm(f.shape[0], _default_generator(generator), f.device)[:max_samples]]
+        f = f[randperm(f.shape[0], _default_generator(generator), f.device)[:max_samples]]
     n = f.shape[0]
     iu = torch.triu_indices(n, n, offset=1, device=f.device)
     d = _pairwise_sq_dists(f, f)[iu[0], iu[1]].sqrt()

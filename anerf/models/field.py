@@ -41,6 +41,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from anerf.geometry.random import randn
 from anerf.models.encoding import PositionalEncoding
 
 __all__ = ["RadianceField", "trunc_exp"]
@@ -231,8 +232,7 @@ class RadianceField(nn.Module):
         raw = raw + self.density_bias
         if raw_noise_std > 0:
             # NeRF / GRAF regulariser: Gaussian noise on the raw density (before the activation)
-            gen_device = generator.device if generator is not None else raw.device
-            noise = torch.randn(raw.shape, generator=generator, device=gen_device, dtype=raw.dtype).to(raw.device)
+            noise = randn(raw.shape, generator, raw.device, raw.dtype)
             raw = raw + raw_noise_std * noise
         return F.softplus(raw) if self.density_activation == "softplus" else trunc_exp(raw)
 

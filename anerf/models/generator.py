@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
+from anerf.geometry.random import randn
 from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
 
 __all__ = ["RadianceGenerator", "ema_update", "copy_for_ema"]
@@ -67,8 +68,7 @@ class RadianceGenerator(nn.Module):
     def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I)."""
         device = self.aabb.device
-        gen_device = generator.device if generator is not None else device
-        z = torch.randn(n, self.shape_dim + self.appearance_dim, generator=generator, device=gen_device).to(device)
+        z = randn((n, self.shape_dim + self.appearance_dim), generator, device)
         return z[:, :self.shape_dim], z[:, self.shape_dim:]
 
     def sample_poses(self, n: int, generator: torch.Generator | None = None) -> Tensor:

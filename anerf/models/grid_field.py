@@ -55,6 +55,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from anerf.geometry.random import randint
 from anerf.models.encoding import PositionalEncoding
 from anerf.models.field import _check_broadcast, _SplitLinear, trunc_exp
 
@@ -250,8 +251,7 @@ class GridEncoding(nn.Module):
             if not dense or w <= 0.0:
                 continue
             device = table.device
-            gen_device = generator.device if generator is not None else device
-            ijk = torch.randint(0, res, (num_vertices, 3), generator=generator, device=gen_device).to(device)
+            ijk = randint(0, res, (num_vertices, 3), generator, device)
             flat = table.reshape(table.shape[0], -1)  # (F, V), V index = (k * (N+1) + j) * (N+1) + i
             side = res + 1
             idx = (ijk[:, 2] * side + ijk[:, 1]) * side + ijk[:, 0]

@@ -48,21 +48,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from anerf.geometry.bounds import intersect_aabb
+from anerf.geometry.random import rand, randperm
 
 __all__ = ["OccupancyGrid"]
 
 DensityFn = Callable[[Tensor], Tensor]
 
 
-def _rand(shape: Sequence[int], generator: torch.Generator | None, device: torch.device) -> Tensor:
-    # Draw on the generator's device (a CPU generator may drive a CUDA grid), then move.
-    gen_device = generator.device if generator is not None else device
-    return torch.rand(tuple(shape), generator=generator, device=gen_device).to(device)
-
-
-def _randperm(n: int, generator: torch.Generator | None, device: torch.device) -> Tensor:
-    gen_device = generator.device if generator is not None else device
-    return torch.randperm(n, generator=generator, device=gen_device).to(device)
 
 
 class OccupancyGrid(nn.Module):
@@ -201,11 +193,11 @@ class OccupancyGrid(nn.Module):
         else:
             # Boolean union: no duplicate ids, so the indexed write below is deterministic.
             chosen = self.binaries.reshape(-1).clone()
-            chosen[_randperm(n, generator, device)[: n // 4]] = True
+            chosen[randperm(n, generator, device)[: n // 4]] = True
             cells = chosen.nonzero().squeeze(-1)
         if cells.numel() == 0:
             return
-        jitter = _rand((cells.numel(), 3), generator, device)
+        jitter = rand((cells.numel(), 3), generator, device)
         points = self.aabb_min + (self._cell_coords(cells).float() + jitter) * self.cell_size
 
         sigma = torch.empty(cells.numel(), dtype=torch.float32, device=device)
@@ -270,15 +262,34 @@ class OccupancyGrid(nn.Module):
             ``far`` or the box exit), or the sample's cell is unoccupied. Not differentiable
             (computed under ``no_grad``); build points as ``origins + t * directions`` outside.
         """
+        lead = origins.shape[:-1]
+        o = origins.reshape(-1, 3)
+        d = directions.reshape(-1, 3)
+        t0, t1, hit, _, num, u = self.march_segments(o, d, near.reshape(-1), far.reshape(-1), step_size,
+                                                    max_samples, stratified, generator)
+        k = torch.arange(num, dtype=o.dtype, device=o.device)
+        t = t0[:, None] + (k[None, :] + u[:, None]) * step_size
+
+        valid = hit[:, None] & (t <= t1[:, None])
+        points = o[:, None, :] + t[..., None] * d[:, None, :]
+        keep = valid & self.occupied(points)
+        return t.reshape(*lead, num), (~keep).reshape(*lead, num)
+
+    @torch.no_grad()
+    def march_segments(self, o: Tensor, d: Tensor, near: Tensor, far: Tensor, step_size: float,
+                       max_samples: int | None = None, stratified: bool = False,
+                       generator: torch.Generator | None = None
+                       ) -> tuple[Tensor, Tensor, Tensor, Tensor, int, Tensor]:
+        """The per-ray quantities of :meth:`march`, shared with the packed marcher so that both
+        take exactly the same samples: ``o, d (R, 3)``, ``near, far (R,)`` -> ``t0, t1 (R,)``,
+        ``hit (R,)`` bool, ``extent (R,)`` (0 on misses), the column count ``S`` and the offsets
+        ``u (R,)``."""
         if not step_size > 0:
             raise ValueError(f"step_size must be positive, got {step_size}")
         if max_samples is not None and max_samples < 1:
             raise ValueError(f"max_samples must be >= 1, got {max_samples}")
-        lead = origins.shape[:-1]
-        o = origins.reshape(-1, 3)
-        d = directions.reshape(-1, 3)
-        near = near.reshape(-1).to(o.dtype)
-        far = far.reshape(-1).to(o.dtype)
+        near = near.to(o.dtype)
+        far = far.to(o.dtype)
         t_enter, t_exit, hit = intersect_aabb(o, d, self.aabb_min.to(o.dtype), self.aabb_max.to(o.dtype))
         t0 = torch.maximum(near, t_enter)
         t1 = torch.minimum(far, t_exit)
@@ -288,18 +299,11 @@ class OccupancyGrid(nn.Module):
         num = max(1, math.ceil(float(extent.max().item()) / step_size)) if extent.numel() else 1
         if max_samples is not None:
             num = min(num, int(max_samples))
-
         if stratified:
-            u = _rand((o.shape[0], 1), generator, o.device).to(o.dtype)
+            u = rand((o.shape[0], 1), generator, o.device).to(o.dtype)[:, 0]
         else:
-            u = torch.full((o.shape[0], 1), 0.5, dtype=o.dtype, device=o.device)
-        k = torch.arange(num, dtype=o.dtype, device=o.device)
-        t = t0[:, None] + (k[None, :] + u) * step_size
-
-        valid = hit[:, None] & (t <= t1[:, None])
-        points = o[:, None, :] + t[..., None] * d[:, None, :]
-        keep = valid & self.occupied(points)
-        return t.reshape(*lead, num), (~keep).reshape(*lead, num)
+            u = torch.full((o.shape[0],), 0.5, dtype=o.dtype, device=o.device)
+        return t0, t1, hit, extent, num, u
 
     @staticmethod
     def samples_per_ray(mask: Tensor) -> Tensor:

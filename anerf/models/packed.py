@@ -30,8 +30,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from anerf.geometry.bounds import intersect_aabb
-from anerf.models.occupancy import OccupancyGrid, _rand
+from anerf.models.occupancy import OccupancyGrid
 from anerf.models.renderer import _OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
 
 __all__ = ["PackedSamples", "composite_packed", "march_packed", "render_rays_packed", "segment_cumsum"]
@@ -90,32 +89,16 @@ def march_packed(
     Returns:
         :class:`PackedSamples` with ``deltas = step_size`` (every kept sample stands for one step).
     """
-    if not step_size > 0:
-        raise ValueError(f"step_size must be positive, got {step_size}")
-    if max_samples is not None and max_samples < 1:
-        raise ValueError(f"max_samples must be >= 1, got {max_samples}")
     if origins.shape[-1:] != (3,) or directions.shape != origins.shape or origins.dim() != 2:
         raise ValueError(f"origins and directions must be (R, 3), got {tuple(origins.shape)}, {tuple(directions.shape)}")
     o, d = origins, directions
     r = o.shape[0]
-    near = near.reshape(-1).to(o.dtype)
-    far = far.reshape(-1).to(o.dtype)
+    near, far = near.reshape(-1), far.reshape(-1)
     if near.shape[0] != r or far.shape[0] != r:
         raise ValueError(f"near and far must be (R,) = ({r},), got {tuple(near.shape)}, {tuple(far.shape)}")
-    t_enter, t_exit, hit = intersect_aabb(o, d, occupancy.aabb_min.to(o.dtype), occupancy.aabb_max.to(o.dtype))
-    t0 = torch.maximum(near, t_enter)
-    t1 = torch.minimum(far, t_exit)
-    hit = hit & (t1 > t0)
-    t0 = torch.where(hit, t0, near)
-    extent = torch.where(hit, t1 - t0, torch.zeros_like(t0))
-    # march's global column count S; a ray never has more than S steps
-    num = max(1, int(torch.ceil(extent.max() / step_size).item())) if r else 1
-    if max_samples is not None:
-        num = min(num, int(max_samples))
-    if stratified:
-        u = _rand((r, 1), generator, o.device).to(o.dtype)[:, 0]
-    else:
-        u = torch.full((r,), 0.5, dtype=o.dtype, device=o.device)
+    # march's own segments, column count S (no ray has more than S steps) and offsets
+    t0, t1, hit, extent, num, u = occupancy.march_segments(o, d, near, far, step_size, max_samples, stratified,
+                                                           generator)
 
     # candidates per ray: an upper bound (t_k <= t1 is re-checked below with march's own arithmetic)
     cand = torch.where(hit, torch.ceil(extent / step_size).long() + 1, torch.zeros_like(t0, dtype=torch.long))

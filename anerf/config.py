@@ -13,7 +13,7 @@ from dataclasses import field as dc_field
 from typing import Any
 
 __all__ = ["FieldConfig", "OccupancyConfig", "GridConfig", "FitConfig", "FIT_PRESETS", "fit_preset", "config_from_dict",
-           "GanConfig", "GAN_PRESETS", "gan_preset", "gan_config_from_dict"]
+           "GanConfig", "TriplaneConfig", "GAN_PRESETS", "gan_preset", "gan_config_from_dict", "apply_overrides"]
 
 
 @dataclass
@@ -173,6 +173,20 @@ def config_from_dict(d: dict[str, Any]) -> FitConfig:
 
 # --------------------------------------------------------------------------- adversarial training
 @dataclass
+class TriplaneConfig:
+    """Tri-plane generator (``model = "triplane"``, :mod:`anerf.models.triplane`)."""
+
+    features: int = 16  # channels per plane
+    plane_resolution: int | str = "auto"  # or a power of two; auto: the image resolution (>= 16)
+    base_channels: int = 128  # channels of the 4 x 4 start of the plane CNN
+    mapping_width: int = 128
+    hidden: int = 32  # width of the decoders' shared layer
+    solid_start: bool = True  # learned opaque blob in the middle of the box at initialisation
+    blob_radius: float = 0.6  # box units
+    blob_sharpness: float = 5.0  # raw density per box unit
+
+
+@dataclass
 class GanConfig:
     """Adversarial training of the 3D-aware generator (``anerf train``); GRAF defaults.
 
@@ -199,6 +213,18 @@ class GanConfig:
     density_noise: float = 1.0
     density_noise_steps: int = 5000
     pe_warmup_steps: int = 0  # coarse-to-fine positional encoding (BARF window) over this many steps
+    # Schedules sized to the run: fractions of the planned images (iters x batch, or the time budget x
+    # the measured image rate); when set they replace the step counts above.
+    pe_warmup_fraction: float | None = None
+    density_noise_fraction: float | None = None
+    triplane: TriplaneConfig = dc_field(default_factory=TriplaneConfig)
+    full_frames: bool = False  # the discriminator sees whole images (no patch lattice); patch_size = resolution
+    blur_sigma: float = 0.0  # px: Gaussian blur of D's inputs (real and fake) at the start (EG3D) ...
+    blur_fraction: float = 0.33  # ... faded out linearly over this fraction of the planned images
+    pose_source: str = "prior"  # "prior" (the pose sampler) or "data" (uniform over the real poses)
+    opacity_prior: float = 0.0  # weight of mean 4 o (1 - o) over rendered pixels (pushes opacity to 0 or 1) ...
+    opacity_prior_fraction: float = 0.5  # ... ramped in linearly over this fraction of the run
+    d_pose_conditioned: bool = False  # projection discriminator conditioned on the camera pose (EG3D)
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -212,6 +238,9 @@ class GanConfig:
     r1_every: int = 1  # lazy R1: every k-th D step, weight x k
     batch_size: int = 8
     ema_decay: float = 0.999
+    # EG3D / StyleGAN2 EMA in images: half-life min(ema_kimg * 1000, ema_rampup * images seen); None: ema_decay
+    ema_kimg: float | None = None
+    ema_rampup: float = 0.05
     use_positional_encoding: bool = True  # ablation: --no-positional-encoding (raw xyz, 0 bands)
     use_latent: bool = True  # ablation: --no-latent (one shared field)
     adversarial: bool = True  # ablation: --no-adversarial (MSE to real views at their poses; posed data only)
@@ -237,8 +266,9 @@ def _chairs64() -> GanConfig:
     return GanConfig(preset="chairs64")
 
 
-def _chairs_tiny() -> GanConfig:
-    # Minutes on 2 CPU cores: 32 px, a 4 x 64 field, 24 samples, 16 x 16 patches whose scale
+def _chairs_tiny_mlp() -> GanConfig:
+    # The GRAF-like MLP generator at CPU size (the demo's preset before the tri-planes; kept for
+    # the reproduction tables and bench/gan_quality.py). Minutes on 2 CPU cores: 32 px, a 4 x 64 field, 24 samples, 16 x 16 patches whose scale
     # reaches [0.5, 1] within ~250 steps (every pixel row gets seen; GRAF's slow anneal would keep
     # the D on a fixed every-other-pixel lattice for the whole run). CAD renders are Lambertian
     # (fixed world lights), so no view dependence. The discriminator is DCGAN-like without
@@ -247,7 +277,7 @@ def _chairs_tiny() -> GanConfig:
     # shapes first instead of speckled fog; a 10-minute CPU run ends about half way); measured on
     # the procedural chairs, see the closing note of issue 5.
     return GanConfig(
-        preset="chairs-tiny", resolution=32,
+        preset="chairs-tiny-mlp", resolution=32,
         field=FieldConfig(pos_bands=5, dir_bands=0, width=64, depth=4, skips=(), color_width=64,
                           view_dependent=False),
         shape_dim=32, appearance_dim=16, num_samples=24, patch_size=16, min_scale=0.5, scale_anneal=1.0,
@@ -262,7 +292,34 @@ def _celeba64() -> GanConfig:
     return GanConfig(preset="celeba64")
 
 
-GAN_PRESETS = {"chairs64": _chairs64, "chairs-tiny": _chairs_tiny, "celeba64": _celeba64}
+def _chairs_tiny() -> GanConfig:
+    # The demo's preset: the tri-plane generator at 32 px, full frames, solid start, schedules sized
+    # to the run (bench/results/gan_quality.md). The discriminator is the chairs-tiny-mlp one at 32 px.
+    return GanConfig(
+        preset="chairs-tiny", model="triplane", resolution=32, full_frames=True, patch_size=32,
+        min_scale=1.0, max_scale=1.0, shape_dim=64, appearance_dim=16, num_samples=24,
+        triplane=TriplaneConfig(features=16, base_channels=128, mapping_width=128, hidden=32),
+        density_noise=0.5, density_noise_fraction=0.1, blur_sigma=2.0, blur_fraction=0.33,
+        pose_source="data", opacity_prior=0.0,
+        disc_channels=64, disc_max_channels=256, disc_norm="none",
+        optimizer="adam", adam_betas=(0.5, 0.999), lr_g=1e-3, lr_d=1e-3, r1_weight=0.1, batch_size=16,
+        ema_kimg=5.0, ema_rampup=0.05, log_every=20, sample_every=200, eval_every=250, eval_samples=128,
+        checkpoint_every=200)
+
+
+def _chairs64_triplane() -> GanConfig:
+    # The tri-plane generator at GRAF's chairs size for GPUs: 64 px full frames, 64 samples, 32-channel planes
+    cfg = _chairs_tiny()
+    cfg.preset, cfg.resolution, cfg.patch_size, cfg.num_samples = "chairs64-triplane", 64, 64, 64
+    cfg.shape_dim, cfg.appearance_dim = 128, 128
+    cfg.triplane = TriplaneConfig(features=32, base_channels=256, mapping_width=256, hidden=64)
+    cfg.disc_max_channels, cfg.batch_size, cfg.blur_sigma = 512, 32, 4.0
+    cfg.iters, cfg.eval_every, cfg.sample_every, cfg.checkpoint_every, cfg.eval_samples = 200_000, 2000, 1000, 1000, 1000
+    return cfg
+
+
+GAN_PRESETS = {"chairs64": _chairs64, "chairs64-triplane": _chairs64_triplane, "chairs-tiny": _chairs_tiny,
+               "chairs-tiny-mlp": _chairs_tiny_mlp, "celeba64": _celeba64}
 
 
 def gan_preset(name: str) -> GanConfig:
@@ -282,4 +339,51 @@ def gan_config_from_dict(d: dict[str, Any]) -> GanConfig:
     unknown = set(d) - known
     if unknown:
         raise ValueError(f"config has unknown keys: {sorted(unknown)}")
-    return GanConfig(field=fld, **d)
+    tri = TriplaneConfig(**d.pop("triplane", {}))
+    return GanConfig(field=fld, triplane=tri, **d)
+
+
+def _parse_value(text: str, current: Any) -> Any:
+    low = text.strip().lower()
+    if low in ("none", "null"):
+        return None
+    if isinstance(current, bool) or low in ("true", "false"):
+        if low not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
+            raise ValueError(f"expected a boolean, got {text!r}")
+        return low in ("true", "1", "yes", "on")
+    if isinstance(current, (tuple, list)):
+        return tuple(_parse_value(p, current[0] if current else 0.0) for p in text.split(","))
+    for kind in (int, float):
+        if isinstance(current, kind) or current is None:
+            try:
+                return kind(text)
+            except ValueError:
+                continue
+    return text
+
+
+def apply_overrides(config: Any, overrides: list[str]) -> Any:
+    """Set ``section.key=value`` strings on a config dataclass in place (``anerf train --set``).
+
+    Values are parsed after the current value's type (bool, int, float, tuple as ``a,b``; ``none``).
+
+    Raises:
+        ValueError: naming the override whose key is unknown or whose value does not parse.
+    """
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. triplane.solid_start=false")
+        key, text = item.split("=", 1)
+        target, parts = config, key.strip().split(".")
+        for part in parts[:-1]:
+            if not dataclasses.is_dataclass(target) or not hasattr(target, part):
+                raise ValueError(f"--set {item!r}: unknown section {part!r}")
+            target = getattr(target, part)
+        name = parts[-1]
+        if not dataclasses.is_dataclass(target) or name not in {f.name for f in dataclasses.fields(target)}:
+            raise ValueError(f"--set {item!r}: unknown key {key!r}")
+        try:
+            setattr(target, name, _parse_value(text, getattr(target, name)))
+        except ValueError as exc:
+            raise ValueError(f"--set {item!r}: {exc}") from None
+    return config

@@ -7,6 +7,8 @@ image folder (CelebA style: centre-cropped and resized). Examples::
     anerf train data/rendered_chairs --preset chairs64 --out runs/chairs64 --device cuda
     anerf train data/celeba --preset celeba64 --out runs/celeba
     anerf train data/chairs --preset chairs-tiny --model gan2d --out runs/chairs_2d --minutes 10
+    anerf train data/chairs --preset chairs-tiny-mlp --out runs/chairs_mlp --minutes 10   # the GRAF-like MLP
+    anerf train data/chairs --preset chairs-tiny --set full_frames=false --set patch_size=16 --out runs/abl
 
 A rerun with the same options resumes from ``RUN/checkpoints/latest.pt``; Ctrl-C (SIGINT) or
 SIGTERM writes a checkpoint before stopping.
@@ -22,12 +24,17 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="prepared dataset, rendered_chairs folder, or image folder")
-    parser.add_argument("--preset", default="chairs-tiny", help="chairs-tiny (CPU minutes), chairs64, celeba64")
+    parser.add_argument("--preset", default="chairs-tiny",
+                        help="chairs-tiny (tri-planes, CPU minutes), chairs-tiny-mlp (GRAF-like MLP, CPU), "
+                             "chairs64 (GRAF, GPU), chairs64-triplane (GPU), celeba64")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument("--iters", type=int, help="training iterations (default: the preset's)")
     budget.add_argument("--minutes", type=float, help="wall-clock training budget")
-    parser.add_argument("--model", choices=["anerf", "gan2d"], default=None, help="3D-aware generator or 2D baseline")
+    from anerf.models.registry import available_models
+
+    parser.add_argument("--model", choices=available_models(), default=None,
+                        help="generator: triplane (EG3D-style planes), anerf (GRAF-style MLP), gan2d (2D baseline)")
     parser.add_argument("--batch-size", type=int, default=None)
     parser.add_argument("--resolution", type=int, default=None, help="training image size")
     parser.add_argument("--max-images", type=int, default=None, help="use at most this many real images")
@@ -41,15 +48,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ablation (posed data): no discriminator, MSE to real views rendered at their poses")
     parser.add_argument("--eval-every", type=int, default=None, help="KID / MMD every N steps (0: never)")
     parser.add_argument("--features", default="random-conv", help="feature space of the training-time KID")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                        help="override a config value, e.g. --set triplane.solid_start=false --set blur_sigma=0 "
+                             "(repeatable; keys as in RUN/config.json)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def config_from_args(args: argparse.Namespace):
-    from anerf.config import gan_preset
+    from anerf.config import apply_overrides, gan_preset
 
     config = gan_preset(args.preset)
+    apply_overrides(config, list(getattr(args, "overrides", None) or []))
     if args.minutes is not None:
         config.minutes = args.minutes
         config.iters = 10**9
@@ -71,6 +82,12 @@ def config_from_args(args: argparse.Namespace):
         config.adversarial = False
     if config.model == "gan2d":
         config.patch_size = config.resolution  # the 2D baseline's discriminator sees whole images
+        config.min_scale = config.max_scale = 1.0
+        config.pose_source = "prior"  # it has no camera
+        config.full_frames = True
+        config.d_pose_conditioned = False
+    if config.full_frames:
+        config.patch_size = config.resolution
         config.min_scale = config.max_scale = 1.0
     return config
 

@@ -7,6 +7,10 @@ recall; plus **3D consistency**: each sample rendered from a pose and from the s
 by ``delta_deg`` of azimuth about the target, the first view warped into the second with the
 generator's own depth (:func:`anerf.eval.generator_consistency.warp_consistency`), the masked
 photometric error averaged. A 2D generator has no depth: consistency is reported as ``None``.
+**Silhouettes** (:mod:`anerf.eval.silhouette`): when the real collection is posed and real masks
+at shared poses can be built (prepared data: ray-cast from the meshes; 3D Chairs: its images),
+``"silhouette"`` holds the five opacity / shape numbers and ``"silhouette_setup"`` the views and
+counts; otherwise ``"silhouette"`` is ``None`` and ``"silhouette_setup"`` says why.
 
 Supervised runs (``anerf fit``): PSNR / SSIM over the held-out test views, and the same
 generative metrics between the test renders and the real test images.
@@ -21,7 +25,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["evaluate_run", "generator_consistency"]
+__all__ = ["evaluate_run", "generator_consistency", "generator_silhouettes"]
 
 
 def _features(name: str, weights: str | None):
@@ -55,6 +59,32 @@ def generator_consistency(G, n: int = 16, delta_deg: float = 15.0, seed: int = 0
     return {"delta_deg": delta_deg, "samples": n, **{k: float(rep[k]) for k in keys}}
 
 
+def generator_silhouettes(G, collection, n: int = 128, views: int = 8, seed: int = 0, chunk: int | None = 16384
+                          ) -> tuple[dict[str, float] | None, dict[str, Any]]:
+    """``(silhouette metrics or None, setup)``: ``n // views`` fakes at each of ``views`` shared poses.
+
+    ``None`` (with the reason in ``setup["skipped"]``) for a 2D generator, an unposed collection, or
+    a collection whose real masks at shared poses cannot be built.
+    """
+    from anerf.eval.silhouette import build_reference, evaluate_silhouettes
+
+    if getattr(G, "pose_sampler", None) is None:
+        return None, {"skipped": "the generator renders no opacity (2D model)"}
+    if collection.poses is None:
+        return None, {"skipped": f"the {collection.kind} collection has no camera poses"}
+    try:
+        reference = build_reference(collection, collection.resolution, views, seed)
+        if reference is None:
+            return None, {"skipped": f"no shared-view masks for a {collection.kind} collection"}
+        per_view = max(2, n // reference.poses.shape[0])
+        metrics = evaluate_silhouettes(G, reference, per_view, seed=seed, chunk=chunk)
+    except (ValueError, OSError) as exc:  # DatasetError is a ValueError
+        return None, {"skipped": str(exc)}
+    if metrics is None:
+        return None, {"skipped": "the generator renders no opacity"}
+    return metrics, {**reference.setup(), "fakes_per_view": per_view, "fakes": per_view * reference.poses.shape[0]}
+
+
 def _gan_metrics(run: Path, real: str | Path, features: str, n: int, weights: str | None, seed: int,
                  checkpoint: str) -> dict[str, Any]:
     from anerf.data.collections import load_collection
@@ -81,6 +111,8 @@ def _gan_metrics(run: Path, real: str | Path, features: str, n: int, weights: st
                              kid_subset_size=min(1000, max(2, min(n_real, n) // 2)),
                              generator=torch.Generator().manual_seed(seed))
     res["consistency"] = generator_consistency(G, n=min(n, 16), seed=seed, chunk=r.config.render_chunk)
+    res["silhouette"], res["silhouette_setup"] = generator_silhouettes(G, collection, n=min(n, 128), seed=seed,
+                                                                       chunk=r.config.render_chunk)
     res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
                 "resolution": r.config.resolution})
     return res

@@ -88,6 +88,10 @@ class PatchDiscriminator(nn.Module):
         max_channels: cap on the width.
         norm: ``"spectral"``, ``"instance"``, ``"spectral+instance"`` or ``"none"``.
         leaky_slope: negative slope of the LeakyReLUs.
+        pose_conditioned: a projection discriminator on the camera (EG3D conditions D on the pose):
+            ``logit += <embed(c), mean_xy(h)> / sqrt(C)`` with ``h`` the last ``(C, 4, 4)`` map and
+            ``c`` the pose's ``3 x 4`` camera-to-world block flattened (12 values); ``forward`` then
+            needs ``c2w``.
 
     Raises:
         ValueError: naming the argument when ``resolution`` is not a power of two ``>= 4``, a
@@ -102,6 +106,7 @@ class PatchDiscriminator(nn.Module):
         max_channels: int = 512,
         norm: NormKind = "spectral",
         leaky_slope: float = 0.2,
+        pose_conditioned: bool = False,
     ) -> None:
         super().__init__()
         self.resolution = check_power_of_two("resolution", resolution, 4)
@@ -129,19 +134,22 @@ class PatchDiscriminator(nn.Module):
                 layers.append(nn.InstanceNorm2d(c_out, affine=False, track_running_stats=False))
             layers.append(nn.LeakyReLU(leaky_slope))
             self.channels.append(c_out)
-        layers.append(sn(nn.Conv2d(self.channels[-1], 1, 4, stride=1, padding=0)))
         self.main = nn.Sequential(*layers)
+        self.head = sn(nn.Conv2d(self.channels[-1], 1, 4, stride=1, padding=0))
+        self.pose_embed = (nn.Sequential(nn.Linear(12, 64), nn.LeakyReLU(leaky_slope), nn.Linear(64, self.channels[-1]))
+                           if pose_conditioned else None)
 
     @property
     def num_downsamplings(self) -> int:
         """Number of stride-2 convs, ``log2(resolution / 4)``."""
         return len(self.channels) - 1
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, c2w: Tensor | None = None) -> Tensor:
         """Logits of ``x``.
 
         Args:
             x: ``(B, in_channels, K, K)`` images in ``[-1, 1]``, ``K = resolution``.
+            c2w: ``(B, 4, 4)`` camera poses (pose-conditioned discriminators only; ignored otherwise).
 
         Returns:
             ``(B,)`` raw logits (positive: "real").
@@ -149,7 +157,14 @@ class PatchDiscriminator(nn.Module):
         if x.ndim != 4 or x.shape[1] != self.in_channels or x.shape[2:] != (self.resolution, self.resolution):
             raise ValueError(f"PatchDiscriminator expects x of shape (B, {self.in_channels}, {self.resolution}, "
                              f"{self.resolution}), got {tuple(x.shape)}")
-        return self.main(x).reshape(x.shape[0])
+        h = self.main(x)
+        logits = self.head(h).reshape(x.shape[0])
+        if self.pose_embed is not None:
+            if c2w is None:
+                raise ValueError("a pose-conditioned PatchDiscriminator needs c2w (B, 4, 4)")
+            emb = self.pose_embed(c2w[:, :3, :4].reshape(-1, 12).to(h.dtype))
+            logits = logits + (h.mean((2, 3)) * emb).sum(1) / math.sqrt(h.shape[1])
+        return logits
 
     def extra_repr(self) -> str:
         return f"resolution={self.resolution}, channels={self.channels}, norm={self.norm!r}"

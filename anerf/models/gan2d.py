@@ -46,12 +46,15 @@ from __future__ import annotations
 
 import math
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from anerf.geometry import sample_image_patches
+from anerf.geometry.random import randn
 from anerf.models.discriminator import check_positive_int, check_power_of_two
 
-__all__ = ["ResNetGenerator", "ResNetDiscriminator", "ResBlock"]
+__all__ = ["ResNetGenerator", "ResNetDiscriminator", "ResBlock", "Gan2dGenerator"]
 
 _SLOPE = 0.2
 _RESIDUAL_SCALE = 0.1
@@ -172,3 +175,43 @@ class ResNetDiscriminator(nn.Module):
                              f"{self.resolution}), got {tuple(x.shape)}")
         h = self.blocks(self.from_rgb(x))
         return self.fc(F.leaky_relu(h.flatten(1), _SLOPE)).reshape(x.shape[0])
+
+
+class Gan2dGenerator(nn.Module):
+    """The 2D baseline behind the generator interface: poses are ignored, patches are resampled.
+
+    Args:
+        shape_dim, appearance_dim: the latent split (concatenated: a 2D GAN has one code).
+        resolution: output image side.
+        base_channels: ``nf`` of :class:`ResNetGenerator`.
+    """
+
+    def __init__(self, shape_dim: int, appearance_dim: int, resolution: int, base_channels: int = 64) -> None:
+        super().__init__()
+        self.net = ResNetGenerator(latent_dim=shape_dim + appearance_dim, resolution=resolution,
+                                   base_channels=base_channels)
+        self.shape_dim, self.appearance_dim = shape_dim, appearance_dim
+        self.register_buffer("anchor", torch.zeros(()))  # device of the module
+        self._res = resolution
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        return self._res, self._res
+
+    def sample_latents(self, n: int, generator: torch.Generator | None = None):
+        z = randn((n, self.shape_dim + self.appearance_dim), generator, self.anchor.device)
+        return z[:, :self.shape_dim], z[:, self.shape_dim:]
+
+    def sample_poses(self, n: int, generator: torch.Generator | None = None) -> Tensor:
+        return torch.eye(4, device=self.anchor.device).expand(n, 4, 4)
+
+    def render(self, z_shape, z_app, c2w, grid=None, *, raw_noise_std=0.0, generator=None, training=True, chunk=None):
+        """``rgb (B, 3, h, w)`` in ``[0, 1]``; no depth, no opacity (``None``): a 2D image has neither."""
+        img = self.net(torch.cat([z_shape, z_app], -1))
+        if grid is not None:
+            img = sample_image_patches(img, grid)
+        return {"rgb": (img + 1.0) * 0.5, "depth": None, "opacity": None,
+                "samples_evaluated": torch.zeros((), dtype=torch.float64)}
+
+    def forward(self, z_shape, z_app, c2w, grid=None, raw_noise_std=0.0, generator=None):
+        return self.render(z_shape, z_app, c2w, grid)["rgb"] * 2.0 - 1.0

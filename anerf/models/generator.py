@@ -25,7 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
-from anerf.geometry.random import randn
+from anerf.geometry.random import randint, randn
 from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
 
 __all__ = ["RadianceGenerator", "ema_update", "copy_for_ema"]
@@ -42,10 +42,11 @@ class RadianceGenerator(nn.Module):
         settings: sampling along the rays (stratified / hierarchical; no occupancy grid: it
             would differ per latent code).
         background: ``(3,)`` colour behind the object, or ``None`` (black, no compositing).
+        pose_bank_size: room for the collection's real poses (:meth:`set_pose_bank`); 0: poses from the prior.
     """
 
     def __init__(self, field: nn.Module, intrinsics: Intrinsics, pose_sampler: PoseSampler, aabb: Tensor,
-                 settings: RenderSettings, background: Tensor | None = None) -> None:
+                 settings: RenderSettings, background: Tensor | None = None, pose_bank_size: int = 0) -> None:
         super().__init__()
         if settings.occupancy:
             raise ValueError("RadianceGenerator: occupancy marching needs one fixed scene; use stratified sampling")
@@ -55,6 +56,7 @@ class RadianceGenerator(nn.Module):
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
         self.register_buffer("background", None if background is None
                              else torch.as_tensor(background, dtype=torch.float32).reshape(3).clone())
+        self.register_buffer("pose_bank", torch.zeros(pose_bank_size, 4, 4))
         self.settings = settings
         self.shape_dim = int(getattr(field, "shape_dim", 0))
         self.appearance_dim = int(getattr(field, "appearance_dim", 0))
@@ -71,8 +73,14 @@ class RadianceGenerator(nn.Module):
         z = randn((n, self.shape_dim + self.appearance_dim), generator, device)
         return z[:, :self.shape_dim], z[:, self.shape_dim:]
 
+    def set_pose_bank(self, poses: Tensor) -> None:
+        """Draw training poses uniformly from these ``(N, 4, 4)`` real camera-to-world poses (the data decides)."""
+        self.pose_bank = poses.detach().to(self.aabb).reshape(-1, 4, 4).clone()
+
     def sample_poses(self, n: int, generator: torch.Generator | None = None) -> Tensor:
-        """``(n, 4, 4)`` camera-to-world poses from the pose prior."""
+        """``(n, 4, 4)`` camera-to-world poses: uniform over the pose bank when set, else from the pose prior."""
+        if self.pose_bank.shape[0]:
+            return self.pose_bank[randint(0, self.pose_bank.shape[0], (n,), generator, self.aabb.device)]
         return self.pose_sampler.sample(n, generator=generator, dtype=torch.float32).to(self.aabb.device)
 
     # ------------------------------------------------------------------ rendering

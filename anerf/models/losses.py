@@ -23,11 +23,15 @@ R1 weighting convention (Mescheder, Geiger, Nowozin 2018)
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = [
+    "opacity_binary_prior",
+    "gaussian_blur",
     "d_loss_nonsaturating", "g_loss_nonsaturating", "r1_penalty", "reconstruction_loss", "logit_stats",
 ]
 
@@ -142,3 +146,39 @@ def logit_stats(real_logits: Tensor, fake_logits: Tensor) -> dict[str, float]:
         correct.to(real.dtype) / (real.numel() + fake.numel()),
     ]).tolist()
     return dict(zip(("d_real", "d_fake", "logit_real", "logit_fake", "accuracy"), values))
+
+
+def opacity_binary_prior(opacity: Tensor) -> Tensor:
+    """Mean ``4 o (1 - o)`` over pixels: 0 for opacity exactly 0 or 1, 1 at ``o = 0.5``.
+
+    Pushes each ray to be either empty or opaque (fog costs most). Its gradient ``4 (1 - 2 o)``
+    vanishes only at ``o = 0.5``, an unstable point, so pixels are driven apart from it.
+
+    Args:
+        opacity: ``(B, H, W)`` (any shape) accumulated opacity in ``[0, 1]``.
+
+    Returns:
+        ``()`` scalar.
+    """
+    o = _fp32("opacity", opacity)
+    return (4.0 * o * (1.0 - o)).mean()
+
+
+def gaussian_blur(images: Tensor, sigma: float) -> Tensor:
+    """Separable Gaussian blur of ``(B, C, H, W)`` images, reflected borders; ``sigma <= 0``: unchanged.
+
+    The kernel has radius ``ceil(3 sigma)`` (capped so it fits the image) and sums to 1, so a
+    constant image stays constant. Used on the discriminator's inputs early in training (EG3D).
+    """
+    if sigma <= 0:
+        return images
+    h, w = images.shape[-2:]
+    radius = max(1, min(int(math.ceil(3.0 * sigma)), (min(h, w) - 1)))
+    x = torch.arange(-radius, radius + 1, dtype=images.dtype, device=images.device)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    k = k / k.sum()
+    c = images.shape[1]
+    out = F.pad(images, (radius, radius, 0, 0), mode="reflect")
+    out = F.conv2d(out, k.reshape(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+    out = F.pad(out, (0, 0, radius, radius), mode="reflect")
+    return F.conv2d(out, k.reshape(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)

@@ -51,8 +51,12 @@ def patch_scale_bounds(config: GanConfig, step: int) -> tuple[float, float]:
     return min(s_min, config.max_scale), config.max_scale
 
 
-def pe_progress_at(config: GanConfig, step: int) -> float:
-    """Coarse-to-fine progress of the positional encoding (1: every band)."""
+def pe_progress_at(config: GanConfig, step: int, progress: float | None = None) -> float:
+    """Coarse-to-fine progress of the positional encoding (1: every band); ``progress`` is the run's
+    fraction of planned images (used when ``pe_warmup_fraction`` is set)."""
+    if config.pe_warmup_fraction is not None:
+        f = config.pe_warmup_fraction
+        return 1.0 if f <= 0 else min(1.0, (progress or 0.0) / f)
     return 1.0 if config.pe_warmup_steps <= 0 else min(1.0, step / config.pe_warmup_steps)
 
 
@@ -62,51 +66,63 @@ def _set_pe_progress(G: nn.Module, progress: float) -> None:
         field.set_progress(progress)
 
 
-def density_noise_at(config: GanConfig, step: int) -> float:
-    """Density noise std, decaying linearly to 0 over ``density_noise_steps``."""
-    if config.density_noise <= 0 or config.density_noise_steps <= 0:
+def density_noise_at(config: GanConfig, step: int, progress: float | None = None) -> float:
+    """Density noise std, decaying linearly to 0 over ``density_noise_steps`` (or ``density_noise_fraction``
+    of the planned images)."""
+    if config.density_noise <= 0:
+        return 0.0
+    if config.density_noise_fraction is not None:
+        f = config.density_noise_fraction
+        return 0.0 if f <= 0 else config.density_noise * max(0.0, 1.0 - (progress or 0.0) / f)
+    if config.density_noise_steps <= 0:
         return 0.0
     return config.density_noise * max(0.0, 1.0 - step / config.density_noise_steps)
 
 
+def blur_sigma_at(config: GanConfig, progress: float) -> float:
+    """Blur of D's inputs (px): ``blur_sigma`` faded linearly to 0 over ``blur_fraction`` of the run (EG3D)."""
+    if config.blur_sigma <= 0 or config.blur_fraction <= 0:
+        return 0.0
+    return config.blur_sigma * max(0.0, 1.0 - progress / config.blur_fraction)
+
+
+def opacity_prior_at(config: GanConfig, progress: float) -> float:
+    """Weight of the opacity prior, ramped in linearly over ``opacity_prior_fraction`` of the run."""
+    if config.opacity_prior <= 0:
+        return 0.0
+    f = config.opacity_prior_fraction
+    return config.opacity_prior * (1.0 if f <= 0 else min(1.0, progress / f))
+
+
+def ema_decay_at(config: GanConfig, images_seen: int) -> float:
+    """Per-step EMA decay. With ``ema_kimg`` (EG3D / StyleGAN2): a half-life of ``min(ema_kimg * 1000,
+    ema_rampup * images_seen)`` images, so a short run averages over its recent past instead of
+    keeping its random start, and a long run reaches the full half-life; else ``ema_decay``."""
+    if config.ema_kimg is None:
+        return config.ema_decay
+    half_life = config.ema_kimg * 1000.0
+    if config.ema_rampup is not None and config.ema_rampup > 0:
+        half_life = min(half_life, images_seen * config.ema_rampup)
+    return 0.5 ** (config.batch_size / max(half_life, 1e-8))
+
+
+#: steps timed before a time-budgeted run fixes its planned length (images the budget will see)
+PLAN_WARMUP_STEPS = 10
+
+
+def planned_images(config: GanConfig, seconds_per_step: float | None = None) -> int | None:
+    """Images the run will see: ``iters x batch`` when the iteration count bounds it, else the time
+    budget times the measured rate (``None`` until measured). Schedules are fractions of this."""
+    by_iters = config.iters * config.batch_size if config.iters < 10**8 else None
+    if config.minutes is None:
+        return by_iters
+    if seconds_per_step is None:
+        return None
+    by_time = int(config.minutes * 60.0 / max(seconds_per_step, 1e-9) * config.batch_size)
+    return by_time if by_iters is None else min(by_iters, by_time)
+
+
 # ----------------------------------------------------------------------------- models
-class Gan2dGenerator(nn.Module):
-    """The 2D baseline behind the generator interface: poses are ignored, patches are resampled."""
-
-    def __init__(self, config: GanConfig) -> None:
-        super().__init__()
-        from anerf.models.gan2d import ResNetGenerator
-
-        self.net = ResNetGenerator(latent_dim=config.shape_dim + config.appearance_dim, resolution=config.resolution,
-                                   base_channels=config.gan2d_channels)
-        self.shape_dim, self.appearance_dim = config.shape_dim, config.appearance_dim
-        self.register_buffer("anchor", torch.zeros(()))  # device of the module
-        self._res = config.resolution
-
-    @property
-    def resolution(self) -> tuple[int, int]:
-        return self._res, self._res
-
-    def sample_latents(self, n: int, generator: torch.Generator | None = None):
-        z = torch.randn(n, self.shape_dim + self.appearance_dim, generator=generator).to(self.anchor.device)
-        return z[:, :self.shape_dim], z[:, self.shape_dim:]
-
-    def sample_poses(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        return torch.eye(4).expand(n, 4, 4).to(self.anchor.device)
-
-    def render(self, z_shape, z_app, c2w, grid=None, *, raw_noise_std=0.0, generator=None, training=True, chunk=None):
-        img = self.net(torch.cat([z_shape, z_app], -1))
-        if grid is not None:
-            img = sample_image_patches(img, grid)
-        rgb = (img + 1.0) * 0.5
-        b, _, h, w = rgb.shape
-        return {"rgb": rgb, "depth": None, "opacity": None,
-                "samples_evaluated": torch.zeros((), dtype=torch.float64)}
-
-    def forward(self, z_shape, z_app, c2w, grid=None, raw_noise_std=0.0, generator=None):
-        return self.render(z_shape, z_app, c2w, grid)["rgb"] * 2.0 - 1.0
-
-
 def _view_dependent(config: GanConfig, collection) -> bool:
     flag = config.field.view_dependent
     if flag != "auto":
@@ -123,53 +139,43 @@ def _view_dependent(config: GanConfig, collection) -> bool:
         return True
 
 
-def build_generator(config: GanConfig, collection, derived: dict[str, Any] | None = None) -> nn.Module:
-    """The generator of a run (ANeRF or the 2D baseline) from its config and the data."""
-    if config.model == "gan2d":
-        return Gan2dGenerator(config)
-    if config.model != "anerf":
-        raise ValueError(f"unknown model {config.model!r}; choose 'anerf' or 'gan2d'")
+def build_generator(config: GanConfig, collection=None, derived: dict[str, Any] | None = None) -> nn.Module:
+    """The generator of ``config.model`` (:mod:`anerf.models.registry`) from its config and the data.
+
+    With ``pose_source = "data"`` and a collection, its real poses become the generator's pose bank
+    (a run rebuilt from ``config.json`` gets them back from the checkpoint)."""
     import anerf.data.parsers  # noqa: F401 - registers the data-defined pose samplers ("chairs3d")
-    from anerf.geometry import make_pose_sampler
-    from anerf.models.field import RadianceField
-    from anerf.models.generator import RadianceGenerator
-    from anerf.models.pipeline import RenderSettings
+    from anerf.models import registry
 
     derived = derived or derive_settings(config, collection)
-    f = config.field
-    field = RadianceField(pos_bands=derived["pos_bands"], dir_bands=f.dir_bands, width=f.width, depth=f.depth,
-                          skips=tuple(f.skips), color_width=f.color_width,
-                          shape_dim=config.shape_dim if config.use_latent else 0,
-                          appearance_dim=config.appearance_dim if config.use_latent else 0,
-                          view_dependent=derived["view_dependent"], density_activation=f.density_activation,
-                          coord_scale=derived["coord_scale"])
-    res = config.resolution
-    intr = Intrinsics.from_fov(derived["fov_x"], res, res)
-    sampler = make_pose_sampler(derived["pose_prior"]["name"], **derived["pose_prior"]["options"])
-    settings = RenderSettings(num_samples=config.num_samples, num_importance=config.num_importance)
-    bg = derived["background"]
-    return RadianceGenerator(field, intr, sampler, torch.tensor(derived["aabb"]), settings,
-                             background=None if bg is None else torch.tensor(bg))
+    G = registry.build_generator(config, derived)
+    if derived.get("pose_bank_size") and collection is not None:
+        G.set_pose_bank(collection.poses)
+    return G
 
 
 def build_discriminator(config: GanConfig) -> nn.Module:
-    if config.model == "gan2d":
-        from anerf.models.gan2d import ResNetDiscriminator
+    from anerf.models import registry
 
-        return ResNetDiscriminator(resolution=config.patch_size, base_channels=config.gan2d_channels)
-    from anerf.models.discriminator import PatchDiscriminator
-
-    return PatchDiscriminator(config.patch_size, base_channels=config.disc_channels,
-                              max_channels=config.disc_max_channels, norm=config.disc_norm)
+    return registry.build_discriminator(config)
 
 
 def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
     """Values the data decides: pose prior, field of view, box, background, bands, view dependence."""
     aabb = collection.aabb
+    bank = 0
+    if config.pose_source == "data":
+        if collection.poses is None:
+            raise ValueError(f"{collection.source}: pose_source 'data' needs posed data (a prepared dataset or "
+                             f"3D Chairs); this {collection.kind} collection has no camera poses")
+        bank = int(collection.poses.shape[0])
+    elif config.pose_source != "prior":
+        raise ValueError(f"pose_source must be 'prior' or 'data', got {config.pose_source!r}")
     return {"pose_prior": collection.pose_prior, "fov_x": float(collection.fov_x), "aabb": aabb.tolist(),
             "background": collection.background, "coord_scale": 1.0 / float(aabb.abs().max()),
             "pos_bands": int(config.field.pos_bands) if config.use_positional_encoding else 0,
-            "view_dependent": _view_dependent(config, collection) if config.model == "anerf" else False}
+            "view_dependent": _view_dependent(config, collection) if config.model == "anerf" else False,
+            "pose_bank_size": bank}
 
 
 def _optimizer(config: GanConfig, params, lr: float) -> torch.optim.Optimizer:
@@ -196,6 +202,16 @@ class _Evaluator:
         self.n = n
         self.latent_gen_seed = config.seed + 777
         self.feature_space = feature_space
+        # silhouettes (posed collections): real masks at shared poses, built once (ray casting, seconds)
+        self.reference = None
+        if collection.poses is not None and config.model in ("anerf", "triplane"):
+            from anerf.eval.silhouette import build_reference
+
+            try:
+                self.reference = build_reference(collection, collection.resolution, views=8, seed=config.seed,
+                                                 supersample=3)
+            except (ValueError, OSError):  # meshes not recoverable: no silhouette curve
+                self.reference = None
 
     def fakes(self, G: nn.Module, chunk: int, batch: int = 16) -> torch.Tensor:
         g = torch.Generator().manual_seed(self.latent_gen_seed)
@@ -215,7 +231,15 @@ class _Evaluator:
         k_mean, k_std = kid(self.real_features, fake, num_subsets=50, subset_size=min(self.n, 100),
                             generator=torch.Generator().manual_seed(0))
         mmd, _ = mmd_gaussian(self.real_features, fake)
-        return {"kid": float(k_mean), "kid_std": float(k_std), "mmd": float(mmd)}
+        res = {"kid": float(k_mean), "kid_std": float(k_std), "mmd": float(mmd)}
+        if self.reference is not None:
+            from anerf.eval.silhouette import evaluate_silhouettes
+
+            sil = evaluate_silhouettes(G, self.reference, n_per_view=max(2, self.n // self.reference.poses.shape[0]),
+                                       seed=self.latent_gen_seed, chunk=chunk)
+            if sil is not None:
+                res.update({f"sil_{k}": v for k, v in sil.items()})
+        return res
 
 
 # ----------------------------------------------------------------------------- run folder
@@ -250,8 +274,10 @@ def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[
     r.G_ema.load_state_dict(state["G_ema"])
     r.D.load_state_dict(state["D"])
     saved["step"] = state["step"]
+    planned = state.get("planned_images")
+    progress = state["step"] * config.batch_size / planned if planned else 0.0
     for g in (r.G, r.G_ema):
-        _set_pe_progress(g, pe_progress_at(config, state["step"]))
+        _set_pe_progress(g, pe_progress_at(config, state["step"], progress))
     return r, saved
 
 
@@ -308,7 +334,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     """
     from anerf.data.collections import load_collection
     from anerf.models.generator import copy_for_ema, ema_update
-    from anerf.models.losses import d_loss_nonsaturating, g_loss_nonsaturating, logit_stats, r1_penalty
+    from anerf.models.losses import (d_loss_nonsaturating, g_loss_nonsaturating, logit_stats, opacity_binary_prior,
+                                     r1_penalty)
     from anerf.train import distributed as dd
 
     out = Path(out)
@@ -336,11 +363,12 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                                      "data": str(data_path), "collection": collection.describe(),
                                      "world_size": info.world_size})
     G = build_generator(config, collection, derived).to(device)
-    if not config.perturb and hasattr(G, "settings"):
-        from dataclasses import replace
-
-        G.settings = replace(G.settings, perturb=False)
     D = build_discriminator(config).to(device)
+    from anerf.models.registry import discriminator_resolution
+
+    full = config.full_frames
+    if config.d_pose_conditioned and collection.poses is None:
+        raise ValueError(f"{data_path}: a pose-conditioned discriminator needs posed data")
     dd.broadcast_module(G, info)
     dd.broadcast_module(D, info)
     G_ema = copy_for_ema(G)
@@ -362,6 +390,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     fixed_poses = G.sample_poses(n_fixed, fixed_gen)
 
     step, elapsed, best_kid = 0, 0.0, math.inf
+    planned: int | None = planned_images(config)  # fixed after PLAN_WARMUP_STEPS timed steps for a time budget
     ckpt = latest_checkpoint(out / "checkpoints")
     if ckpt is not None:
         state = load_checkpoint(ckpt)
@@ -374,6 +403,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         if "render_generator" in state and state.get("world_size", 1) == info.world_size:
             render_gen.set_state(state["render_generator"])
         step, elapsed, best_kid = state["step"], state["elapsed"], state["best_kid"]
+        planned = state.get("planned_images", planned)
 
     def checkpoint(is_best: bool = False) -> None:
         if not main:
@@ -382,6 +412,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             "G": G.state_dict(), "D": D.state_dict(), "G_ema": G_ema.state_dict(), "opt_g": opt_g.state_dict(),
             "opt_d": opt_d.state_dict(), "generator": gen.get_state(), "render_generator": render_gen.get_state(),
             "world_size": info.world_size, "step": step, "elapsed": elapsed, "best_kid": best_kid,
+            "planned_images": planned,
             "config": config.to_dict(), "derived": derived}, best=is_best)
 
     metrics_path = out / "metrics.jsonl"
@@ -421,8 +452,18 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     acc: dict[str, float] = {}
     n_acc, t_acc = 0, 0.0
     steps_this_call = 0
+    first_dt = 0.0
     b, k = config.batch_size, config.patch_size
+    if full and discriminator_resolution(config) != config.resolution:
+        raise ValueError("full_frames: the discriminator must see the whole image")
     mine = dd.rank_slice(b, info)
+    pose_cond = config.d_pose_conditioned
+
+    def d_call(x, poses, blur):
+        from anerf.models.losses import gaussian_blur
+
+        x = gaussian_blur(x, blur)
+        return D(x, poses) if pose_cond else D(x)
     # a time budget: show the iterations and their rate, not an ETA for the placeholder iteration cap
     total = None if config.minutes is not None and config.iters >= 10**8 else config.iters
     bar = tqdm(total=total, initial=step, desc="train", unit="it", disable=not (progress and main))
@@ -439,23 +480,32 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     def batch_latents():
         zs, za = G.sample_latents(b, gen)
         poses = G.sample_poses(b, gen)
+        if full:
+            return zs[mine], za[mine], poses[mine], None
         grid = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)
         return zs[mine], za[mine], poses[mine], grid[mine]
 
-    def adversarial_step(s_min, s_max, noise):
+    def real_batch():
+        idx = torch.randint(0, len(collection), (b,), generator=gen)[mine]
+        images = collection.batch(idx).to(device)
+        poses = collection.poses[idx].to(device) if collection.poses is not None else None
+        if full:
+            return images, poses, idx, None
+        grid = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)[mine]
+        return sample_image_patches(images, grid), poses, idx, grid
+
+    def adversarial_step(s_min, s_max, noise, blur, opacity_weight):
         """One D step and one G step (Algorithm 1); returns the losses and the D logits."""
         # ---- D step
-        idx = torch.randint(0, len(collection), (b,), generator=gen)[mine]
-        grid_real = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)[mine]
-        real = sample_image_patches(collection.batch(idx).to(device), grid_real)
+        real, real_poses, _, _ = real_batch()
         zs, za, poses, grid_fake = batch_latents()
         with torch.no_grad(), autocast:
             fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
         do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
         real.requires_grad_(do_r1)
         D.requires_grad_(True)
-        d_real = D(real)
-        d_fake = D(fake)
+        d_real = d_call(real, real_poses, blur)
+        d_fake = d_call(fake, poses, blur)
         loss_d = d_loss_nonsaturating(d_real, d_fake)
         r1 = torch.zeros((), device=device)
         if do_r1:
@@ -469,9 +519,12 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         zs, za, poses, grid_fake = batch_latents()
         D.requires_grad_(False)
         with autocast:
-            fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
-        g_logits = D(fake)
+            out = G.render(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen)
+        fake = out["rgb"].float() * 2.0 - 1.0
+        g_logits = d_call(fake, poses, blur)
         loss_g = g_loss_nonsaturating(g_logits)
+        if opacity_weight > 0 and out.get("opacity") is not None:
+            loss_g = loss_g + opacity_weight * opacity_binary_prior(out["opacity"])
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         dd.average_gradients(G, info)
@@ -480,9 +533,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
 
     def reconstruction_step(s_min, s_max, noise):
         """Ablation without a discriminator: random codes at real views' poses, MSE to those views."""
-        idx = torch.randint(0, len(collection), (b,), generator=gen)[mine]
-        grid = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)[mine]
-        real = sample_image_patches(collection.batch(idx).to(device), grid)
+        real, _, idx, grid = real_batch()
         zs, za, _, _ = batch_latents()
         with autocast:
             fake = G(zs, za, collection.poses[idx].to(device), grid, raw_noise_std=noise, generator=render_gen).float()
@@ -500,21 +551,35 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     with _stop_on_signals(stop):
         while not should_stop():
             t0 = time.perf_counter()
+            progress = min(1.0, step * b / planned) if planned else 0.0
             s_min, s_max = patch_scale_bounds(config, step)
-            noise = density_noise_at(config, step)
+            noise = density_noise_at(config, step, progress)
+            blur = blur_sigma_at(config, progress)
+            opacity_weight = opacity_prior_at(config, progress)
             for g in (G, G_ema):
-                _set_pe_progress(g, pe_progress_at(config, step))
+                _set_pe_progress(g, pe_progress_at(config, step, progress))
             if config.adversarial:
-                loss_g, loss_d, r1, d_real, d_fake = adversarial_step(s_min, s_max, noise)
+                loss_g, loss_d, r1, d_real, d_fake = adversarial_step(s_min, s_max, noise, blur, opacity_weight)
             else:
                 loss_g = reconstruction_step(s_min, s_max, noise)
                 loss_d = r1 = torch.zeros((), device=device)
                 d_real = d_fake = torch.zeros(1, device=device)
-            ema_update(G_ema, G, config.ema_decay)
+            ema_decay = ema_decay_at(config, (step + 1) * b)
+            ema_update(G_ema, G, ema_decay)
             step += 1
             steps_this_call += 1
             dt = time.perf_counter() - t0
             elapsed += dt
+            if planned is None and step >= PLAN_WARMUP_STEPS + 1:
+                # the time budget's length in images, from the rate of the steps after the first
+                # (the first pays one-off allocations); rank 0's estimate is everyone's
+                rate = torch.tensor([(elapsed - first_dt) / max(1, step - 1)], dtype=torch.float64)
+                if info.enabled:
+                    rate = rate.to(device)
+                    torch.distributed.broadcast(rate, src=0)
+                planned = planned_images(config, float(rate.item()))
+            if step == 1:
+                first_dt = dt
             t_acc += dt
             n_acc += 1
             stats = logit_stats(d_real.detach(), d_fake.detach())
@@ -531,7 +596,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             if step % config.log_every == 0 or eval_now or finished:
                 rec = {"step": step, "seconds": round(elapsed, 3), **{kk: v / n_acc for kk, v in acc.items()},
                        "it_per_s": n_acc / max(t_acc, 1e-9), "s_per_it": t_acc / n_acc, "patch_scale_min": s_min,
-                       "density_noise": noise, "peak_memory_mb": round(_peak_memory_mb(device), 1),
+                       "density_noise": noise, "images": step * b, "planned_images": planned, "progress": progress,
+                       "blur_sigma": blur, "ema_decay": ema_decay, "opacity_prior": opacity_weight,
+                       "peak_memory_mb": round(_peak_memory_mb(device), 1),
                        "world_size": info.world_size}
                 # the last step's raw values too: a resumed run must reproduce them exactly
                 rec["last_d_loss"], rec["last_g_loss"] = values[0].item(), values[1].item()

@@ -138,7 +138,7 @@ def test_r1_backpropagates_through_patch_discriminator():
     r1 = r1_penalty(d(x), x)
     assert r1.ndim == 0 and torch.isfinite(r1) and r1 > 0
     r1.backward()
-    last_bias = d.main[-1].bias  # grad_x D does not depend on the output bias
+    last_bias = d.head.bias  # grad_x D does not depend on the output bias
     for name, p in d.named_parameters():
         if p is last_bias:
             assert p.grad is None

@@ -1,0 +1,154 @@
+"""One way in for every generator: ``--model NAME`` -> (generator, discriminator).
+
+A model registers two builders: ``build_generator(config, derived) -> nn.Module`` and
+``build_discriminator(config) -> nn.Module``. ``config`` is a :class:`~anerf.config.GanConfig`
+(each model reads its own section: ``field`` for the MLP, ``triplane`` for the tri-planes,
+``gan2d_channels`` for the 2D baseline); ``derived`` holds what the data decided (pose prior,
+field of view, box, background, bands, view dependence, pose bank size; see
+:func:`anerf.train.adversarial.derive_settings`). The trainer only calls :func:`build_models`
+and owns the loop, so a new generator plugs in with :func:`register_model` and no edit to it.
+
+Generators follow :class:`~anerf.models.generator.RadianceGenerator`'s interface:
+``sample_latents``, ``sample_poses``, ``render(z_shape, z_app, c2w, grid, ...) -> {rgb, depth,
+opacity, samples_evaluated}`` and ``forward`` (images in ``[-1, 1]``); 2D models return
+``depth = opacity = None``.
+
+Pose priors named by the data (``"chairs3d"``) are registered by :mod:`anerf.data.parsers`;
+callers that build from a saved config import it first (models never import data).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import torch
+from torch import nn
+
+__all__ = ["ModelSpec", "register_model", "available_models", "build_models", "build_generator",
+           "build_discriminator", "discriminator_resolution"]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Builders of one ``--model``; ``posed`` says whether the generator renders from cameras."""
+
+    build_generator: Callable[[Any, dict[str, Any]], nn.Module]
+    build_discriminator: Callable[[Any], nn.Module]
+    description: str
+    posed: bool = True
+
+
+_MODELS: dict[str, ModelSpec] = {}
+
+
+def register_model(name: str, spec: ModelSpec, *, overwrite: bool = False) -> None:
+    """Make ``name`` available to ``anerf train --model``."""
+    if name in _MODELS and not overwrite:
+        raise ValueError(f"model {name!r} is already registered")
+    _MODELS[name] = spec
+
+
+def available_models() -> list[str]:
+    return sorted(_MODELS)
+
+
+def _spec(name: str) -> ModelSpec:
+    if name not in _MODELS:
+        raise ValueError(f"unknown model {name!r}; choose one of {available_models()}")
+    return _MODELS[name]
+
+
+def build_generator(config, derived: dict[str, Any]) -> nn.Module:
+    return _spec(config.model).build_generator(config, derived)
+
+
+def build_discriminator(config) -> nn.Module:
+    return _spec(config.model).build_discriminator(config)
+
+
+def build_models(config, derived: dict[str, Any]) -> tuple[nn.Module, nn.Module]:
+    """``(G, D)`` of ``config.model``."""
+    return build_generator(config, derived), build_discriminator(config)
+
+
+def discriminator_resolution(config) -> int:
+    """Side of D's inputs: the whole image with ``full_frames``, else the patch."""
+    return int(config.resolution if config.full_frames else config.patch_size)
+
+
+# ----------------------------------------------------------------------------- built-in models
+def _camera(config, derived):
+    from anerf.geometry import Intrinsics, make_pose_sampler
+
+    res = config.resolution
+    intr = Intrinsics.from_fov(derived["fov_x"], res, res)
+    sampler = make_pose_sampler(derived["pose_prior"]["name"], **derived["pose_prior"]["options"])
+    bg = derived.get("background")
+    return intr, sampler, torch.tensor(derived["aabb"]), None if bg is None else torch.tensor(bg)
+
+
+def _patch_discriminator(config) -> nn.Module:
+    from anerf.models.discriminator import PatchDiscriminator
+
+    return PatchDiscriminator(discriminator_resolution(config), base_channels=config.disc_channels,
+                              max_channels=config.disc_max_channels, norm=config.disc_norm,
+                              pose_conditioned=bool(getattr(config, "d_pose_conditioned", False)))
+
+
+def _build_anerf(config, derived) -> nn.Module:
+    from anerf.models.field import RadianceField
+    from anerf.models.generator import RadianceGenerator
+    from anerf.models.pipeline import RenderSettings
+
+    f = config.field
+    field = RadianceField(pos_bands=derived["pos_bands"], dir_bands=f.dir_bands, width=f.width, depth=f.depth,
+                          skips=tuple(f.skips), color_width=f.color_width,
+                          shape_dim=config.shape_dim if config.use_latent else 0,
+                          appearance_dim=config.appearance_dim if config.use_latent else 0,
+                          view_dependent=derived["view_dependent"], density_activation=f.density_activation,
+                          coord_scale=derived["coord_scale"])
+    intr, sampler, aabb, bg = _camera(config, derived)
+    settings = RenderSettings(num_samples=config.num_samples, num_importance=config.num_importance,
+                              perturb=config.perturb)
+    return RadianceGenerator(field, intr, sampler, aabb, settings, background=bg,
+                             pose_bank_size=int(derived.get("pose_bank_size", 0)))
+
+
+def _build_triplane(config, derived) -> nn.Module:
+    from anerf.models.pipeline import RenderSettings
+    from anerf.models.triplane import TriplaneDecoder, TriplaneGenerator, TriplaneSynthesis, plane_resolution_for
+
+    t = config.triplane
+    shape_dim = config.shape_dim if config.use_latent else 1  # no latent: one constant code
+    app_dim = config.appearance_dim if config.use_latent else 0
+    res = plane_resolution_for(config.resolution) if t.plane_resolution == "auto" else int(t.plane_resolution)
+    synthesis = TriplaneSynthesis(shape_dim, features=t.features, plane_resolution=res,
+                                  base_channels=t.base_channels, mapping_width=t.mapping_width)
+    decoder = TriplaneDecoder(t.features, app_dim, hidden=t.hidden, solid_start=t.solid_start,
+                              blob_radius=t.blob_radius, blob_sharpness=t.blob_sharpness)
+    intr, sampler, aabb, bg = _camera(config, derived)
+    settings = RenderSettings(num_samples=config.num_samples, num_importance=0, perturb=config.perturb)
+    return TriplaneGenerator(synthesis, decoder, intr, sampler, aabb, settings, background=bg,
+                             shape_dim=shape_dim, appearance_dim=app_dim, latent=config.use_latent,
+                             pose_bank_size=int(derived.get("pose_bank_size", 0)))
+
+
+def _build_gan2d(config, derived) -> nn.Module:  # noqa: ARG001 - a 2D GAN needs nothing from the data
+    from anerf.models.gan2d import Gan2dGenerator
+
+    return Gan2dGenerator(config.shape_dim, config.appearance_dim, config.resolution, config.gan2d_channels)
+
+
+def _gan2d_discriminator(config) -> nn.Module:
+    from anerf.models.gan2d import ResNetDiscriminator
+
+    return ResNetDiscriminator(resolution=config.patch_size, base_channels=config.gan2d_channels)
+
+
+register_model("anerf", ModelSpec(_build_anerf, _patch_discriminator,
+                                  "GRAF-style radiance MLP conditioned on shape / appearance codes"))
+register_model("triplane", ModelSpec(_build_triplane, _patch_discriminator,
+                                     "EG3D-style tri-planes from the shape code, tiny density / colour decoders"))
+register_model("gan2d", ModelSpec(_build_gan2d, _gan2d_discriminator, "2D ResNet GAN baseline (no camera)",
+                                  posed=False))

@@ -1,0 +1,288 @@
+"""Tri-plane generator (EG3D, Chan et al. 2022; EpiGRAF): latent code -> three feature planes -> radiance.
+
+Per image, once::
+
+    z_shape --mapping MLP--> w --Linear--> (C0, 4, 4) --[x2 upsample, 3x3 conv, LeakyReLU] x n--> (3 F, P, P)
+            = three axis-aligned planes xy, xz, yz of F channels spanning the object box
+
+Per sample (a few hundred multiply-adds)::
+
+    x in box -> [-1, 1]^3 -> bilinear reads of the three planes -> f = f_xy + f_xz + f_yz  (F,)
+    density: f --Linear(F, H) + Softplus--> Linear(H, 1) = raw;  sigma = softplus(raw + blob(x) + bias)
+    colour:  [f, A z_app] --Linear(H) + Softplus--> Linear(3) --> sigmoid = rgb
+
+``z_app`` enters the colour decoder only, so changing it cannot move a density value (tested
+bit for bit). ``A z_app`` is computed once per image and broadcast over its samples.
+
+Solid start (StyleSDF / GRAM initialise density as a sphere SDF): ``blob(x) = blob_weight *
+sharpness * (radius - |x|)`` with ``|x|`` in box-normalised units and ``blob_weight`` a learned
+scalar starting at 1. With the defaults (radius 0.6, sharpness 5, density bias 0) the untrained
+field is ``softplus(3) = 3.05`` per box unit at the centre (a ray through the blob's diameter,
+1.2 box units, is 97 % opaque) and ``softplus(-5.7) = 0.003`` at the box corners, so the first
+renders show one opaque object on the background instead of fog or nothing. ``blob_weight = 0``
+(``solid_start=False``) gives the plain field (decoder output ~0: ``softplus(0) = 0.69`` per unit
+everywhere, the usual semi-transparent start).
+
+Rendering reuses :func:`anerf.models.pipeline.render_rays` (stratified samples in the ray's
+segment inside the box): the field callable sees the rays of whole images in order, so the
+plane batch lines up with the points by a reshape. Inference with ``chunk`` renders whole
+images at a time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
+from anerf.geometry.random import randint, randn
+from anerf.models.pipeline import RenderSettings, render_rays
+
+__all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes"]
+
+
+def sample_triplanes(planes: Tensor, points: Tensor) -> Tensor:
+    """Bilinear reads of three axis-aligned planes, summed.
+
+    Args:
+        planes: ``(B, 3, F, P, P)`` feature planes xy, xz, yz over ``[-1, 1]^2`` (``align_corners=False``:
+            the plane's pixel centres tile the box).
+        points: ``(B, M, 3)`` points in ``[-1, 1]^3`` (outside: zero padding, i.e. no features).
+
+    Returns:
+        ``(B, F, M)`` summed features (channels first: the decoders multiply from the left, no transpose).
+    """
+    b, _, f, p, _ = planes.shape
+    m = points.shape[1]
+    # plane k is indexed by two coordinates: xy -> (x, y), xz -> (x, z), yz -> (y, z)
+    coords = torch.stack([points[..., [0, 1]], points[..., [0, 2]], points[..., [1, 2]]], 1)  # (B, 3, M, 2)
+    feats = F.grid_sample(planes.reshape(b * 3, f, p, p), coords.reshape(b * 3, m, 1, 2), mode="bilinear",
+                          padding_mode="zeros", align_corners=False)  # (B*3, F, M, 1)
+    return feats.reshape(b, 3, f, m).sum(1)
+
+
+class TriplaneSynthesis(nn.Module):
+    """``z_shape (B, D)`` -> planes ``(B, 3, F, P, P)``: a mapping MLP and a small upsampling CNN.
+
+    Args:
+        shape_dim: latent size ``D``.
+        features: channels per plane ``F``.
+        plane_resolution: ``P``, a power of two >= 8.
+        base_channels: channels of the 4 x 4 start (halved at each upsampling, at least ``2 F``).
+        mapping_width: width of the 2-layer mapping MLP.
+    """
+
+    def __init__(self, shape_dim: int, features: int = 16, plane_resolution: int = 32, base_channels: int = 128,
+                 mapping_width: int = 128) -> None:
+        super().__init__()
+        if plane_resolution < 8 or plane_resolution & (plane_resolution - 1):
+            raise ValueError(f"plane_resolution must be a power of two >= 8, got {plane_resolution}")
+        if shape_dim < 1:
+            raise ValueError(f"the tri-plane generator needs a shape code (shape_dim >= 1), got {shape_dim}")
+        self.features, self.plane_resolution = features, plane_resolution
+        self.mapping = nn.Sequential(nn.Linear(shape_dim, mapping_width), nn.LeakyReLU(0.2),
+                                     nn.Linear(mapping_width, mapping_width), nn.LeakyReLU(0.2))
+        self.base_channels = base_channels
+        self.start = nn.Linear(mapping_width, base_channels * 16)
+        blocks: list[nn.Module] = []
+        c, size = base_channels, 4
+        while size < plane_resolution:
+            c_out = max(c // 2, 2 * features)
+            blocks += [nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
+                       nn.Conv2d(c, c_out, 3, padding=1), nn.LeakyReLU(0.2)]
+            c, size = c_out, size * 2
+        self.blocks = nn.Sequential(*blocks)
+        self.out = nn.Conv2d(c, 3 * features, 3, padding=1)
+
+    def forward(self, z_shape: Tensor) -> Tensor:
+        b = z_shape.shape[0]
+        w = self.mapping(z_shape)
+        x = F.leaky_relu(self.start(w), 0.2).reshape(b, self.base_channels, 4, 4)
+        x = self.out(self.blocks(x))
+        p = self.plane_resolution
+        return x.reshape(b, 3, self.features, p, p)
+
+
+class TriplaneDecoder(nn.Module):
+    """Summed plane features -> ``(sigma, rgb)``; ``z_app`` only in the colour branch (module docstring).
+
+    One shared pre-activation ``a = W f + b`` (``hidden`` wide) feeds both branches::
+
+        sigma = softplus(w_s . relu(a) + blob(x) + density_bias)
+        rgb   = sigmoid(W_c relu(a + A z_app) + b_c)
+
+    (ReLU inside: on the CPU softplus over every sample's hidden layer cost a fifth of a step.)
+
+    so a point costs about ``F * hidden + 4 * hidden`` multiply-adds (700 with the defaults), and
+    ``A z_app`` (once per image) moves colours only.
+
+    Args:
+        features: ``F``.
+        appearance_dim: size of ``z_app`` (0: colour from the planes alone).
+        hidden: width of the shared layer.
+        solid_start: the learned blob term (module docstring); ``False``: ``blob_weight`` is 0.
+        blob_radius, blob_sharpness: the blob's radius (box units) and slope per unit.
+        density_bias: constant added to the raw density.
+    """
+
+    def __init__(self, features: int, appearance_dim: int, hidden: int = 32, solid_start: bool = True,
+                 blob_radius: float = 0.6, blob_sharpness: float = 5.0, density_bias: float = 0.0) -> None:
+        super().__init__()
+        self.hidden = nn.Linear(features, hidden)
+        self.density_out = nn.Linear(hidden, 1)
+        self.app = nn.Linear(appearance_dim, hidden, bias=False) if appearance_dim > 0 else None
+        self.color_out = nn.Linear(hidden, 3)
+        self.blob_weight = nn.Parameter(torch.tensor(1.0 if solid_start else 0.0))
+        self.blob_radius, self.blob_sharpness, self.density_bias = blob_radius, blob_sharpness, density_bias
+        self.appearance_dim = appearance_dim
+
+    def blob(self, x: Tensor) -> Tensor:
+        """``(..., 3)`` box-normalised points -> ``(...)`` the blob's raw density."""
+        return self.blob_weight * self.blob_sharpness * (self.blob_radius - x.norm(dim=-1))
+
+    def forward(self, feats: Tensor, x: Tensor, z_app: Tensor | None, raw_noise_std: float = 0.0,
+                generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """``feats (B, F, M)``, ``x (B, M, 3)`` normalised points, ``z_app (B, A)`` -> sigma ``(B, M)``, rgb ``(B, M, 3)``.
+
+        ``raw_noise_std``: Gaussian noise on the raw density (GRAF's density noise, training only)."""
+        a = torch.baddbmm(self.hidden.bias[None, :, None], self.hidden.weight.expand(feats.shape[0], -1, -1), feats)
+        raw = torch.matmul(self.density_out.weight, torch.relu(a))[:, 0] + self.density_out.bias
+        raw = raw + self.blob(x) + self.density_bias
+        if raw_noise_std > 0:
+            raw = raw + raw_noise_std * randn(raw.shape, generator, raw.device)
+        sigma = F.softplus(raw)
+        if self.app is not None and z_app is not None:
+            a = a + self.app(z_app)[:, :, None]  # once per image, broadcast over its samples
+        rgb = torch.sigmoid(torch.matmul(self.color_out.weight, torch.relu(a)) + self.color_out.bias[:, None])
+        return sigma, rgb.transpose(1, 2)
+
+
+class TriplaneGenerator(nn.Module):
+    """Latent code + camera -> image through tri-planes; the interface of :class:`~anerf.models.generator.RadianceGenerator`.
+
+    Args:
+        synthesis: :class:`TriplaneSynthesis` (shape code -> planes).
+        decoder: :class:`TriplaneDecoder`.
+        intrinsics: pinhole intrinsics of the full image (batch 1).
+        pose_sampler: the pose prior (orbits, consistency; training poses too unless a pose bank is set).
+        aabb: ``(2, 3)`` object box; the planes span it.
+        settings: stratified samples per ray (occupancy marching is per scene, not per latent: refused).
+        background: ``(3,)`` colour behind the object, or ``None``.
+        pose_bank_size: room for the collection's real poses (:meth:`set_pose_bank`); 0: none.
+    """
+
+    def __init__(self, synthesis: TriplaneSynthesis, decoder: TriplaneDecoder, intrinsics: Intrinsics,
+                 pose_sampler: PoseSampler, aabb: Tensor, settings: RenderSettings,
+                 background: Tensor | None = None, shape_dim: int = 0, appearance_dim: int = 0,
+                 latent: bool = True, pose_bank_size: int = 0) -> None:
+        super().__init__()
+        if settings.occupancy or settings.num_importance:
+            raise ValueError("TriplaneGenerator renders with stratified samples only (num_importance 0, no occupancy)")
+        self.synthesis, self.decoder = synthesis, decoder
+        self.intrinsics, self.pose_sampler, self.settings = intrinsics, pose_sampler, settings
+        self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
+        self.register_buffer("background", None if background is None
+                             else torch.as_tensor(background, dtype=torch.float32).reshape(3).clone())
+        self.register_buffer("pose_bank", torch.zeros(pose_bank_size, 4, 4))
+        self.shape_dim, self.appearance_dim, self.latent = shape_dim, appearance_dim, latent
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        return self.intrinsics.height, self.intrinsics.width
+
+    def set_pose_bank(self, poses: Tensor) -> None:
+        """Draw training poses from these ``(N, 4, 4)`` real camera-to-world poses (the data decides)."""
+        self.pose_bank = poses.detach().to(self.aabb).reshape(-1, 4, 4).clone()
+
+    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I) (zeros without a latent: one object)."""
+        z = randn((n, self.shape_dim + self.appearance_dim), generator, self.aabb.device)
+        if not self.latent:
+            z = torch.zeros_like(z)
+        return z[:, :self.shape_dim], z[:, self.shape_dim:]
+
+    def sample_poses(self, n: int, generator: torch.Generator | None = None) -> Tensor:
+        """``(n, 4, 4)`` poses: uniform over the pose bank when set, else from the pose prior."""
+        if self.pose_bank.shape[0]:
+            return self.pose_bank[randint(0, self.pose_bank.shape[0], (n,), generator, self.aabb.device)]
+        return self.pose_sampler.sample(n, generator=generator, dtype=torch.float32).to(self.aabb.device)
+
+    def _field(self, planes: Tensor, z_app: Tensor | None, raw_noise_std: float, generator):
+        lo, hi = self.aabb[0], self.aabb[1]
+
+        def field(points: Tensor, dirs: Tensor, z_shape=None, z_app_ray=None, **_):  # noqa: ARG001
+            b = planes.shape[0]
+            lead = points.shape[:-1]  # (R, S) with R = b * rays_per_image, image-major
+            x = (2.0 * (points - lo) / (hi - lo) - 1.0).reshape(b, -1, 3)
+            sigma, rgb = self.decoder(sample_triplanes(planes, x), x, z_app, raw_noise_std, generator)
+            # samples outside the box (numerically at its faces) hold nothing
+            inside = (x.abs() <= 1.0 + 1e-4).all(-1)
+            sigma = sigma * inside
+            return sigma.reshape(lead), rgb.reshape(*lead, 3)
+
+        return field
+
+    def _render_images(self, z_shape, z_app, origins, directions, near, far, training, generator, noise):
+        planes = self.synthesis(z_shape)
+        field = self._field(planes, z_app if self.appearance_dim else None, noise if training else 0.0, generator)
+        settings = self.settings if training else _deterministic(self.settings)
+        return render_rays(field, origins, directions, near, far, settings, background=self.background,
+                           generator=generator, training=training)
+
+    def render(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None, *,
+               raw_noise_std: float = 0.0, generator: torch.Generator | None = None, training: bool = True,
+               chunk: int | None = None) -> dict[str, Tensor]:
+        """Images or patches: ``rgb (B, 3, h, w)`` in ``[0, 1]``, ``depth (B, h, w)`` camera z (0: nothing hit),
+        ``opacity (B, h, w)``, ``samples_evaluated``; arguments as :meth:`RadianceGenerator.render`
+        (``raw_noise_std``: density noise, training only)."""
+        b = c2w.shape[0]
+        h, w = self.resolution
+        pixels = None
+        if grid is not None:
+            h, w = grid.shape[1], grid.shape[2]
+            pixels = patch_grid_to_pixels(grid, self.intrinsics.width, self.intrinsics.height).reshape(b, -1, 2)
+        rays = rays_from_intrinsics(self.intrinsics.to(c2w.device), c2w, pixels)
+        n = rays.origins.shape[1]
+        origins, directions = rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3)
+        near, far, _ = intersect_aabb(origins, directions, self.aabb[0], self.aabb[1], min_near=0.0)
+        per = b if chunk is None else max(1, chunk // n)  # whole images per chunk
+        parts = []
+        for s in range(0, b, per):
+            e = min(b, s + per)
+            rs = slice(s * n, e * n)
+            out = self._render_images(z_shape[s:e], z_app[s:e], origins[rs], directions[rs], near[rs], far[rs],
+                                      training, generator, raw_noise_std)
+            parts.append(out)
+        cat = {k: torch.cat([p[k] for p in parts]) for k in ("rgb", "opacity", "depth")}
+        rgb = cat["rgb"].reshape(b, h, w, 3).permute(0, 3, 1, 2)
+        opacity = cat["opacity"].reshape(b, h, w)
+        depth = (cat["depth"] * rays.z_scale.reshape(-1)).reshape(b, h, w)
+        evaluated = sum(p["samples_evaluated"] for p in parts)
+        return {"rgb": rgb, "depth": depth, "opacity": opacity, "samples_evaluated": evaluated}
+
+    def forward(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None,
+                raw_noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
+        """Images ``(B, 3, h, w)`` in ``[-1, 1]``."""
+        return self.render(z_shape, z_app, c2w, grid, raw_noise_std=raw_noise_std, generator=generator)["rgb"] * 2.0 - 1.0
+
+    def density(self, z_shape: Tensor, points: Tensor) -> Tensor:
+        """``sigma (B, M)`` of ``points (B, M, 3)`` (world) for shape codes ``z_shape (B, D)`` (tests, meshing)."""
+        lo, hi = self.aabb[0], self.aabb[1]
+        x = 2.0 * (points - lo) / (hi - lo) - 1.0
+        planes = self.synthesis(z_shape)
+        za = torch.zeros(points.shape[0], self.appearance_dim, device=points.device) if self.appearance_dim else None
+        return self.decoder(sample_triplanes(planes, x), x, za)[0]
+
+
+def _deterministic(settings: RenderSettings) -> RenderSettings:
+    from dataclasses import replace
+
+    return replace(settings, perturb=False)
+
+
+def plane_resolution_for(image_resolution: int) -> int:
+    """Planes at the image resolution (one plane texel per pixel footprint at the object), at least 16."""
+    return max(16, 2 ** math.ceil(math.log2(image_resolution)))

@@ -183,7 +183,7 @@ class TriplaneConfig:
     hidden: int = 32  # width of the decoders' shared layer
     solid_start: bool = True  # learned opaque blob in the middle of the box at initialisation
     blob_radius: float = 0.6  # box units
-    blob_sharpness: float = 5.0  # raw density per box unit
+    blob_sharpness: float = 25.0  # raw density added per box unit inside the blob
 
 
 @dataclass

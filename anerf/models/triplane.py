@@ -14,14 +14,16 @@ Per sample (a few hundred multiply-adds)::
 ``z_app`` enters the colour decoder only, so changing it cannot move a density value (tested
 bit for bit). ``A z_app`` is computed once per image and broadcast over its samples.
 
-Solid start (StyleSDF / GRAM initialise density as a sphere SDF): ``blob(x) = blob_weight *
-sharpness * (radius - |x|)`` with ``|x|`` in box-normalised units and ``blob_weight`` a learned
-scalar starting at 1. With the defaults (radius 0.6, sharpness 5, density bias 0) the untrained
-field is ``softplus(3) = 3.05`` per box unit at the centre (a ray through the blob's diameter,
-1.2 box units, is 97 % opaque) and ``softplus(-5.7) = 0.003`` at the box corners, so the first
-renders show one opaque object on the background instead of fog or nothing. ``blob_weight = 0``
-(``solid_start=False``) gives the plain field (decoder output ~0: ``softplus(0) = 0.69`` per unit
-everywhere, the usual semi-transparent start).
+Solid start (StyleSDF / GRAM initialise density as a sphere SDF): ``raw += blob_weight *
+sharpness * relu(radius - |x|)`` with ``|x|`` in box-normalised units and ``blob_weight`` a learned
+scalar starting at 1, over a density bias of ``EMPTY_BIAS = -4``. With the defaults (radius 0.6,
+sharpness 25) the untrained field is ``softplus(11) = 11`` per box unit at the centre (the ray
+through the blob's centre is 99 % opaque) and ``softplus(-4) = 0.018`` outside it (a ray through the whole
+box stays about 95 % transparent, and the gradient there is alive), so the first renders show
+one opaque object on the background instead of fog or nothing. The blob only adds density:
+outside it the decoder is as free as without it. ``solid_start=False`` gives the plain field:
+``blob_weight = 0``, bias 0, ``softplus(0) = 0.69`` per unit everywhere, the usual
+semi-transparent start.
 
 Rendering reuses :func:`anerf.models.pipeline.render_rays` (stratified samples in the ray's
 segment inside the box): the field callable sees the rays of whole images in order, so the
@@ -41,7 +43,11 @@ from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_t
 from anerf.geometry.random import randint, randn
 from anerf.models.pipeline import RenderSettings, render_rays
 
-__all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes"]
+__all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "EMPTY_BIAS"]
+
+#: raw density outside the initial blob: softplus(-4) = 0.018 per box unit, a ray through the whole
+#: box (length 2 to 3.5) stays 96-94 % transparent, and the gradient sigmoid(-4) = 0.018 is alive
+EMPTY_BIAS = -4.0
 
 
 def sample_triplanes(planes: Tensor, points: Tensor) -> Tensor:
@@ -129,19 +135,20 @@ class TriplaneDecoder(nn.Module):
     """
 
     def __init__(self, features: int, appearance_dim: int, hidden: int = 32, solid_start: bool = True,
-                 blob_radius: float = 0.6, blob_sharpness: float = 5.0, density_bias: float = 0.0) -> None:
+                 blob_radius: float = 0.6, blob_sharpness: float = 25.0, density_bias: float | None = None) -> None:
         super().__init__()
         self.hidden = nn.Linear(features, hidden)
         self.density_out = nn.Linear(hidden, 1)
         self.app = nn.Linear(appearance_dim, hidden, bias=False) if appearance_dim > 0 else None
         self.color_out = nn.Linear(hidden, 3)
         self.blob_weight = nn.Parameter(torch.tensor(1.0 if solid_start else 0.0))
-        self.blob_radius, self.blob_sharpness, self.density_bias = blob_radius, blob_sharpness, density_bias
+        self.blob_radius, self.blob_sharpness = blob_radius, blob_sharpness
+        self.density_bias = (EMPTY_BIAS if solid_start else 0.0) if density_bias is None else density_bias
         self.appearance_dim = appearance_dim
 
     def blob(self, x: Tensor) -> Tensor:
         """``(..., 3)`` box-normalised points -> ``(...)`` the blob's raw density."""
-        return self.blob_weight * self.blob_sharpness * (self.blob_radius - x.norm(dim=-1))
+        return self.blob_weight * self.blob_sharpness * torch.relu(self.blob_radius - x.norm(dim=-1))
 
     def forward(self, feats: Tensor, x: Tensor, z_app: Tensor | None, raw_noise_std: float = 0.0,
                 generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:

@@ -459,6 +459,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     mine = dd.rank_slice(b, info)
     pose_cond = config.d_pose_conditioned
 
+    fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
+
     def d_call(x, poses, blur):
         from anerf.models.losses import gaussian_blur
 
@@ -523,8 +525,12 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         fake = out["rgb"].float() * 2.0 - 1.0
         g_logits = d_call(fake, poses, blur)
         loss_g = g_loss_nonsaturating(g_logits)
-        if opacity_weight > 0 and out.get("opacity") is not None:
-            loss_g = loss_g + opacity_weight * opacity_binary_prior(out["opacity"])
+        opacity = out.get("opacity")
+        if opacity is not None:
+            fake_opacity["mean"] = float(opacity.detach().mean())
+            fake_opacity["semi"] = float(((opacity.detach() > 0.05) & (opacity.detach() < 0.95)).float().mean())
+        if opacity_weight > 0 and opacity is not None:
+            loss_g = loss_g + opacity_weight * opacity_binary_prior(opacity)
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         dd.average_gradients(G, info)
@@ -598,6 +604,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                        "it_per_s": n_acc / max(t_acc, 1e-9), "s_per_it": t_acc / n_acc, "patch_scale_min": s_min,
                        "density_noise": noise, "images": step * b, "planned_images": planned, "progress": progress,
                        "blur_sigma": blur, "ema_decay": ema_decay, "opacity_prior": opacity_weight,
+                       **{f"train_opacity_{kk}": v for kk, v in fake_opacity.items()},
                        "peak_memory_mb": round(_peak_memory_mb(device), 1),
                        "world_size": info.world_size}
                 # the last step's raw values too: a resumed run must reproduce them exactly

@@ -92,10 +92,10 @@ def test_initial_blob_is_opaque_at_the_centre_and_empty_at_the_corners():
         sig_c = G.density(zs, pts_centre)
         sig_k = G.density(zs, pts_corner.contiguous())
         out = G.render(zs, za, _front_pose().expand(3, 4, 4), training=False)
-    assert (sig_c > 2.0).all() and (sig_k < 0.02).all()
+    assert (sig_c > 2.0).all() and (sig_k < 0.05).all()
     # the central pixel sees through the blob's diameter: opaque; the image corner ray misses it
     assert (out["opacity"][:, 15:17, 15:17] > 0.9).all()
-    assert (out["opacity"][:, 0, 0] < 0.05).all()
+    assert (out["opacity"][:, 0, 0] < 0.1).all()
     # without the solid start the same field is semi-transparent fog at the centre
     G0 = _generator(solid_start=False, res=32, samples=64)
     with torch.no_grad():

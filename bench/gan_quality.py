@@ -1,0 +1,270 @@
+"""Generator quality at a fixed wall-clock budget: the MLP preset against the tri-planes, and each
+part of the tri-plane recipe switched off one at a time.
+
+    python bench/gan_quality.py --minutes 10 --out bench/results/gan_quality
+    python bench/gan_quality.py --quick            # a 20-second smoke run of two rows
+
+On the demo's collection (128 procedural chairs x 12 views at 64 px, the 3D Chairs viewpoint
+prior; prepared into ``--work`` when missing), every row is its own ``anerf train`` process with
+the same budget, then ``anerf eval`` (silhouette metrics, KID / FID / precision / recall in the
+``random-conv`` space and, with chair-feature weights, in the ``chairs`` space; 3D consistency)
+and ``anerf sample`` (identities, depth, real poses). Written to ``--out``:
+
+* ``README.md``: the table (one row per run), the setup, and the pictures of every row;
+* ``gan_quality.csv`` / ``.json``: the same numbers; ``curves.png``: KID and silhouette metrics
+  against training time (from each run's ``metrics.jsonl``); ``<row>_*.png``: the pictures.
+
+Rows run in groups: ``--main`` rows one at a time with all cores (the demo's setting); the
+ablation rows ``--parallel`` at a time with ``--threads`` torch threads each (two 1-thread runs at
+once on a 2-core machine), beside a copy of the full recipe run in the same setting, so each
+ablation is compared with the reference measured the same way. A rerun skips finished rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: name -> (description, preset, --set overrides)
+ROWS: dict[str, tuple[str, str, list[str]]] = {
+    "mlp": ("GRAF-like MLP (chairs-tiny-mlp)", "chairs-tiny-mlp", []),
+    "triplane": ("tri-planes, full recipe (chairs-tiny)", "chairs-tiny", []),
+    "ref": ("tri-planes, full recipe (ablation setting)", "chairs-tiny", []),
+    "no-solid-start": ("... without the opaque blob start", "chairs-tiny", ["triplane.solid_start=false"]),
+    "patches": ("... 16 x 16 GRAF patches instead of full frames", "chairs-tiny",
+                ["full_frames=false", "patch_size=16", "min_scale=0.5", "max_scale=1.0", "scale_anneal=1.0"]),
+    "no-blur": ("... without the blur of D's inputs", "chairs-tiny", ["blur_sigma=0"]),
+    "step-schedules": ("... schedules in steps, not sized to the run (EMA 0.99, noise over 500 steps)",
+                       "chairs-tiny", ["ema_kimg=none", "ema_decay=0.99", "density_noise_fraction=none",
+                                       "density_noise_steps=500"]),
+    "prior-poses": ("... poses from the sampler, not the data's list", "chairs-tiny", ["pose_source=prior"]),
+    "opacity-prior": ("... plus the annealed opacity prior (weight 1)", "chairs-tiny", ["opacity_prior=1.0"]),
+    "pose-cond-d": ("... plus a pose-conditioned discriminator", "chairs-tiny", ["d_pose_conditioned=true"]),
+}
+MAIN_ROWS = ["mlp", "triplane"]
+ABLATION_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "opacity-prior",
+                 "pose-cond-d"]
+SIL_KEYS = ("fake_semi_transparent", "real_semi_transparent", "fake_nn_iou", "real_nn_iou", "coverage")
+
+
+def _anerf(args: list[str], log: Path, threads: int | None = None) -> subprocess.Popen:
+    env = dict(os.environ)
+    if threads:
+        env["OMP_NUM_THREADS"] = str(threads)
+        env["MKL_NUM_THREADS"] = str(threads)
+    fh = open(log, "a")
+    return subprocess.Popen([sys.executable, "-m", "anerf.cli", *args], stdout=fh, stderr=subprocess.STDOUT,
+                            cwd=ROOT, env=env)
+
+
+def _wait(procs: list[tuple[str, subprocess.Popen]]) -> None:
+    for name, p in procs:
+        if p.wait() != 0:
+            raise RuntimeError(f"row {name}: {' '.join(map(str, p.args))} failed (exit {p.returncode})")
+
+
+def _prepare(data: Path) -> None:
+    if (data / "index.json").is_file():
+        return
+    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+
+    prepare_collection(procedural_sources(128), data, PrepareOptions(
+        views=12, resolution=64, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}, seed=0),
+        workers=2, show_progress=False)
+
+
+def _records(run: Path) -> list[dict]:
+    return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def _run_group(names: list[str], args, work: Path, threads: int | None) -> None:
+    """Train, evaluate and sample the rows of one group side by side."""
+    todo = [n for n in names if not (work / "runs" / n / "eval_random-conv.json").is_file()]
+    if not todo:
+        return
+    procs = []
+    for name in todo:
+        _, preset, sets = ROWS[name]
+        run = work / "runs" / name
+        cmd = ["train", str(args.data), "--preset", preset, "--out", str(run), "--minutes", str(args.minutes),
+               "--quiet", "--seed", str(args.seed)]
+        for s in sets:
+            cmd += ["--set", s]
+        print(f"[gan_quality] train {name} ({args.minutes:g} min, threads {threads or 'all'})", flush=True)
+        procs.append((name, _anerf(cmd, work / "logs" / f"{name}.log", threads)))
+    _wait(procs)
+    procs = []
+    for name in todo:  # evaluation is not timed: run it with the same thread setting, side by side
+        run = work / "runs" / name
+        log = work / "logs" / f"{name}.log"
+        cmds = [["sample", str(run), "--out", str(run / "pictures"), "--n", "16", "--no-orbit"]]
+        if args.chair_features:
+            cmds.append(["eval", str(run), "--n", str(args.eval_n), "--features", "chairs", "--feature-weights",
+                         str(args.chair_features), "--json", str(run / "eval_chairs.json")])
+        cmds.append(["eval", str(run), "--n", str(args.eval_n), "--json", str(run / "eval_random-conv.json")])
+        procs.append((name, cmds, log))
+    for name, cmds, log in procs:
+        for cmd in cmds:
+            _wait([(name, _anerf(cmd, log, threads))])
+
+
+def _row(name: str, work: Path, setting: str) -> dict:
+    run = work / "runs" / name
+    rep = json.loads((run / "eval_random-conv.json").read_text())
+    chairs = run / "eval_chairs.json"
+    rep_c = json.loads(chairs.read_text()) if chairs.is_file() else {}
+    recs = _records(run)
+    train = [r for r in recs if "s_per_it" in r]
+    s_it = sorted(r["s_per_it"] for r in train)
+    sil = rep.get("silhouette") or {}
+    cons = rep.get("consistency") or {}
+    return {"row": name, "what": ROWS[name][0], "setting": setting, "iterations": train[-1]["step"] if train else 0,
+            "images_seen": train[-1].get("images") if train else None,
+            **{k: sil.get(k) for k in SIL_KEYS},
+            "kid": rep.get("kid"), "kid_std": rep.get("kid_std"), "fid": rep.get("fid"),
+            "precision": rep.get("precision"), "recall": rep.get("recall"),
+            "kid_chairs": rep_c.get("kid"), "fid_chairs": rep_c.get("fid"),
+            "precision_chairs": rep_c.get("precision"), "recall_chairs": rep_c.get("recall"),
+            "consistency_psnr": cons.get("psnr"),
+            "s_per_it": s_it[len(s_it) // 2] if s_it else None,
+            "peak_memory_mb": max((r.get("peak_memory_mb", 0) for r in train), default=None)}
+
+
+COLUMNS = [("row", "row", "s"), ("setting", "setting", "s"), ("iterations", "iters", "d"),
+           ("fake_semi_transparent", "semi-transp. fake", ".3f"), ("real_semi_transparent", "real", ".3f"),
+           ("fake_nn_iou", "nn-IoU fake", ".3f"), ("real_nn_iou", "real", ".3f"), ("coverage", "coverage", ".2f"),
+           ("kid", "KID rc", ".4f"), ("precision", "P rc", ".2f"), ("recall", "R rc", ".2f"),
+           ("kid_chairs", "KID chairs", ".4f"), ("fid_chairs", "FID chairs", ".1f"),
+           ("precision_chairs", "P ch", ".2f"), ("recall_chairs", "R ch", ".2f"),
+           ("consistency_psnr", "3D cons. dB", ".1f"), ("s_per_it", "s/it", ".3f"),
+           ("peak_memory_mb", "peak MB", ".0f")]
+
+
+def _fmt(v, fmt: str) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return format(v, fmt)
+
+
+def _table(rows: list[dict]) -> str:
+    lines = ["| " + " | ".join(c[1] for c in COLUMNS) + " |", "|" + "|".join("---" for _ in COLUMNS) + "|"]
+    lines += ["| " + " | ".join(_fmt(r.get(k), f) for k, _, f in COLUMNS) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _curves(names: list[str], work: Path, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [("kid", "KID (random-conv)"), ("sil_fake_semi_transparent", "semi-transparent fraction"),
+            ("sil_fake_nn_iou", "nearest-real IoU"), ("sil_coverage", "coverage")]
+    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4))
+    for name in names:
+        recs = [r for r in _records(work / "runs" / name) if "kid" in r]
+        for ax, (k, title) in zip(axes, keys):
+            pts = [(r["seconds"] / 60, r[k]) for r in recs if k in r]
+            if pts:
+                ax.plot(*zip(*pts), marker=".", label=name)
+            ax.set_title(title)
+            ax.set_xlabel("training minutes")
+    axes[0].set_yscale("log")
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--minutes", type=float, default=10.0, help="training budget per row")
+    p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "gan_quality")
+    p.add_argument("--work", type=Path, default=ROOT / "out" / "gan_quality", help="datasets and runs (reused)")
+    p.add_argument("--data", type=Path, default=None, help="collection (default: WORK/chairs, the demo's)")
+    p.add_argument("--chair-features", type=Path, default=ROOT / "out" / "chair_features.pt",
+                   help="weights of the chairs feature space (anerf make-chair-features); skipped when missing")
+    p.add_argument("--main", default=",".join(MAIN_ROWS), help="rows run one at a time with all cores")
+    p.add_argument("--ablations", default=",".join(ABLATION_ROWS), help="rows run side by side")
+    p.add_argument("--parallel", type=int, default=2, help="ablation rows at once")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per ablation row")
+    p.add_argument("--eval-n", type=int, default=256)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="smoke run: 0.3 min, rows triplane and no-blur")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.minutes, args.main, args.ablations, args.eval_n = 0.3, "triplane", "no-blur", 32
+        args.work = args.work.with_name(args.work.name + "_quick")
+        args.out = args.work / "results"
+    work = args.work
+    (work / "logs").mkdir(parents=True, exist_ok=True)
+    args.data = args.data or work / "chairs"
+    _prepare(args.data)
+    if args.chair_features and not Path(args.chair_features).is_file():
+        print(f"[gan_quality] no chair-feature weights at {args.chair_features}: the chairs space is skipped "
+              "(make them with: anerf make-chair-features --out PATH)", flush=True)
+        args.chair_features = None
+    main_rows = [r for r in args.main.split(",") if r]
+    abl_rows = [r for r in args.ablations.split(",") if r]
+    unknown = [r for r in main_rows + abl_rows if r not in ROWS]
+    if unknown:
+        p.error(f"unknown rows {unknown}; choose from {sorted(ROWS)}")
+    t0 = time.time()
+    for name in main_rows:
+        _run_group([name], args, work, None)
+    for i in range(0, len(abl_rows), args.parallel):
+        _run_group(abl_rows[i:i + args.parallel], args, work, args.threads)
+    threads_all = os.cpu_count()
+    rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
+    rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]
+
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "gan_quality.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (out / "gan_quality.json").write_text(json.dumps(rows, indent=2))
+    _curves(main_rows + abl_rows, work, out / "curves.png")
+    pictures = []
+    for name in main_rows + abl_rows:
+        for pic in ("identities", "depth", "real_poses"):
+            src = work / "runs" / name / "pictures" / f"{pic}.png"
+            if src.is_file():
+                shutil.copyfile(src, out / f"{name}_{pic}.png")
+        pictures.append(f"| {name} | ![]({name}_identities.png) | ![]({name}_depth.png) | ![]({name}_real_poses.png) |")
+    space = "random-conv" + (" and chairs (`" + str(args.chair_features.name) + "`)" if args.chair_features else "")
+    readme = [
+        "# Generator quality at a fixed budget (`bench/gan_quality.py`)", "",
+        f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
+        f"wall time of the benchmark {(time.time() - t0) / 60:.0f} min",
+        f"- command: `python bench/gan_quality.py --minutes {args.minutes:g}`",
+        f"- data: {args.data} (the demo's collection); budget {args.minutes:g} min of training per row "
+        "(evaluation excluded); seed " + str(args.seed),
+        f"- feature spaces: {space}; {args.eval_n} EMA samples; silhouettes at 8 shared views (real masks ray-cast "
+        "from the meshes)",
+        "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
+        "ablation with `ref` (the same recipe in the same setting), not with `triplane`", "",
+        _table(rows), "", "![curves](curves.png)", "",
+        "| row | identities (canonical view) | depth (opacity > 0.5) | real view / sample at its pose |",
+        "|---|---|---|---|", *pictures, ""]
+    (out / "README.md").write_text("\n".join(readme))
+    print(_table(rows))
+    print(f"-> {out / 'README.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

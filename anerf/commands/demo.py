@@ -6,9 +6,10 @@
 2. ``chairs/``: procedural CAD chairs rendered into a nerfstudio / Blender dataset (RGBA,
    z-depth, masks), ``chairs.png`` (colour, depth and mask of the first chairs' first view)
    and the multiview-consistency check of that dataset.
-3. ``run/``: ANeRF trained on those renders with the ``chairs-tiny`` preset for ``--minutes``
-   (10 by default) on the CPU: ``run/metrics.jsonl`` (losses, time per iteration, the KID to the
-   real images from step 0 on), ``run/samples/``, checkpoints (a rerun resumes).
+3. ``run/``: ANeRF trained on those renders with the ``chairs-tiny`` preset (tri-planes) for
+   ``--minutes`` (10 by default) on the CPU: ``run/metrics.jsonl`` (losses, time per iteration,
+   the KID to the real images and the silhouette metrics from step 0 on), ``run/samples/``,
+   checkpoints (a rerun resumes).
 4. ``samples/``: the trained generator's identity grid, depth, orbit GIFs and the shape /
    appearance swap grid, plus real views next to samples at the same poses.
 
@@ -94,13 +95,22 @@ def _train_and_sample(args: argparse.Namespace) -> dict:
     written = write_samples(run.G_ema, args.out / "samples", n=args.samples, seed=args.seed,
                             chunk=config.render_chunk, collection=collection)
     kid0, kid1 = curve[0][1], curve[-1][1]
+    sil = [r for r in records if "sil_fake_semi_transparent" in r]
     print(f"[demo] {result['step']} iterations in {result['seconds']:.0f} s "
           f"({sorted(its)[len(its) // 2]:.3f} s/it median); KID (random-conv features) "
           f"{kid0:.4f} at step 0 -> {kid1:.4f} at step {curve[-1][0]} (best {result['best_kid']:.4f})")
+    if sil:
+        a, z = sil[0], sil[-1]
+        print(f"[demo] silhouettes at 8 shared real views (step 0 -> {z['step']}): semi-transparent pixels "
+              f"{a['sil_fake_semi_transparent']:.3f} -> {z['sil_fake_semi_transparent']:.3f} "
+              f"(real {z['sil_real_semi_transparent']:.3f}), nearest-real IoU {a['sil_fake_nn_iou']:.3f} -> "
+              f"{z['sil_fake_nn_iou']:.3f} (real vs real {z['sil_real_nn_iou']:.3f}), coverage "
+              f"{a['sil_coverage']:.2f} -> {z['sil_coverage']:.2f}")
     for key in ("identities", "depth", "swap", "orbits", "orbit_strip", "real_poses"):
         if key in written:
             print(f"[demo] {key:11s} -> {written[key]}")
     return {"steps": result["step"], "seconds": result["seconds"], "kid_curve": curve,
+            "silhouette_curve": [{k: r[k] for k in r if k == "step" or k.startswith("sil_")} for r in sil],
             "median_s_per_it": sorted(its)[len(its) // 2] if its else None, "samples": written}
 
 

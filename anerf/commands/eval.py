@@ -4,11 +4,14 @@ Examples::
 
     anerf eval runs/chairs --real data/chairs --n 256
     anerf eval runs/chairs --real data/chairs --features inception --inception-weights pt_inception-2015-12-05-6726825d.pth
+    anerf eval runs/chairs --real data/chairs --features chairs --feature-weights out/chair_features.pt
     anerf eval runs/chair_fit
 
 Feature spaces: ``random-conv`` (the offline default: a fixed-seed random network; its numbers
-compare runs with each other, not with published FIDs), ``pixels`` (downsampled pixels), and
-``inception`` (the FID network; weights from a file you supply, nothing is downloaded).
+compare runs with each other, not with published FIDs), ``pixels`` (downsampled pixels),
+``inception`` (the FID network; weights from a file you supply, nothing is downloaded) and
+``chairs`` (a small CNN that knows procedural chairs; weights made here by
+``anerf make-chair-features --out PATH``).
 The report is printed and written to ``RUN/eval_<features>.json`` (or ``--json``).
 """
 
@@ -23,7 +26,11 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="run folder of anerf train or anerf fit")
     parser.add_argument("--real", type=Path, default=None, help="real images (default: the run's training data)")
-    parser.add_argument("--features", default="random-conv", choices=["random-conv", "pixels", "inception"])
+    parser.add_argument("--features", default="random-conv", choices=["random-conv", "pixels", "inception", "chairs"])
+    parser.add_argument("--feature-weights", default=None,
+                        help="weights file of the feature space: inception: pt_inception-2015-12-05-6726825d.pth "
+                             "(or ANERF_INCEPTION_WEIGHTS); chairs: the file of anerf make-chair-features "
+                             "(or ANERF_CHAIR_FEATURES)")
     parser.add_argument("--inception-weights", default=None,
                         help="pt_inception-2015-12-05-6726825d.pth (or set ANERF_INCEPTION_WEIGHTS)")
     parser.add_argument("--n", type=int, default=256, help="samples (and real images) compared")
@@ -32,14 +39,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, help="where to write the report")
 
 
+def _weights(args: argparse.Namespace) -> str | None:
+    """The weights file for ``--features`` from ``--feature-weights`` / ``--inception-weights``."""
+    feature, inception = args.feature_weights, args.inception_weights
+    if inception is not None and args.features != "inception":
+        raise ValueError(f"--inception-weights is for --features inception, not {args.features!r} "
+                         "(use --feature-weights)")
+    if feature is not None and inception is not None and feature != inception:
+        raise ValueError("--feature-weights and --inception-weights name different files; give one")
+    weights = feature if feature is not None else inception
+    if weights is not None and args.features not in ("inception", "chairs"):
+        raise ValueError(f"the {args.features!r} feature space takes no weights file (--feature-weights)")
+    return weights
+
+
 def run(args: argparse.Namespace) -> int:
     from anerf.data.parsers import DatasetError
     from anerf.eval.run_metrics import evaluate_run
     from anerf.io import atomic_write_json
 
     try:
+        weights = _weights(args)
+        # evaluate_run's `inception_weights` carries the weights file of whichever space takes one
         report = evaluate_run(args.run, args.real, features=args.features, n=args.n,
-                              inception_weights=args.inception_weights, seed=args.seed, checkpoint=args.checkpoint)
+                              inception_weights=weights, seed=args.seed, checkpoint=args.checkpoint)
     except (ValueError, FileNotFoundError, DatasetError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -21,6 +21,11 @@ back on the module's device.
   discriminator sees), but the numbers are NOT comparable with published FIDs, nor across seeds.
 * ``"pixels"`` -- area-downsampled 16 x 16 RGB pixels, flattened (768-d): a transparent,
   parameter-free baseline.
+* ``"chairs"`` -- a feature space that knows chairs (as FID on MNIST uses a LeNet): the 128-d
+  penultimate layer of a small CNN trained to recover procedural chairs' generator parameters
+  (:mod:`anerf.eval.chair_features`). Its weights file is made on this machine by
+  ``anerf make-chair-features --out PATH`` and given as a path (or ``ANERF_CHAIR_FEATURES``):
+  nothing is ever downloaded.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ __all__ = [
     "make_feature_extractor",
 ]
 
-FEATURE_SPACES: tuple[str, ...] = ("inception", "random-conv", "pixels")
+FEATURE_SPACES: tuple[str, ...] = ("inception", "random-conv", "pixels", "chairs")
 
 INCEPTION_WEIGHTS_FILE = "pt_inception-2015-12-05-6726825d.pth"
 INCEPTION_WEIGHTS_URL = f"https://github.com/mseitzer/pytorch-fid/releases/download/fid_weights/{INCEPTION_WEIGHTS_FILE}"
@@ -460,22 +465,26 @@ def make_feature_extractor(
     """Build a feature extractor of :data:`FEATURE_SPACES` on ``device``.
 
     Args:
-        name: ``"inception"``, ``"random-conv"`` or ``"pixels"``.
-        weights: ``"inception"`` only: path of ``pt_inception-2015-12-05-6726825d.pth``; when
+        name: ``"inception"``, ``"random-conv"``, ``"pixels"`` or ``"chairs"``.
+        weights: ``"inception"``: path of ``pt_inception-2015-12-05-6726825d.pth``; when
             ``None`` the environment variable ``ANERF_INCEPTION_WEIGHTS`` is used; with neither
-            an :class:`InceptionWeightsError` says where to get the file. Never downloads.
+            an :class:`InceptionWeightsError` says where to get the file. ``"chairs"``: the file
+            of ``anerf make-chair-features`` (else ``ANERF_CHAIR_FEATURES``; with neither a
+            :class:`~anerf.eval.chair_features.ChairFeaturesWeightsError` says how to make it).
+            Never downloads.
         device: where the network runs and the features come back.
         **options: constructor options: ``seed``, ``input_size``, ``channels`` for
             ``"random-conv"``; ``size`` for ``"pixels"``.
 
     Raises:
-        ValueError: unknown name or options; :class:`InceptionWeightsError` for the weights.
+        ValueError: unknown name or options; :class:`InceptionWeightsError` /
+            ``ChairFeaturesWeightsError`` (both ``ValueError``) for the weights.
     """
     key = str(name).lower().replace("_", "-")
     if key not in FEATURE_SPACES:
         raise ValueError(f"unknown feature space {name!r}; choose one of {', '.join(FEATURE_SPACES)}")
-    if weights is not None and key != "inception":
-        raise ValueError(f"weights are only used by the 'inception' feature space, not {key!r}")
+    if weights is not None and key not in ("inception", "chairs"):
+        raise ValueError(f"weights are only used by the 'inception' and 'chairs' feature spaces, not {key!r}")
     try:
         if key == "inception":
             if options:
@@ -484,6 +493,19 @@ def make_feature_extractor(
             if path is None:
                 raise InceptionWeightsError(_missing_weights_message("No Inception weights were given"))
             return InceptionFeatures.from_weights(path, device=device)
+        if key == "chairs":
+            from anerf.eval.chair_features import CHAIR_FEATURES_ENV, ChairFeaturesWeightsError, load_chair_features
+
+            if options:
+                raise ValueError(f"the 'chairs' feature space takes no options, got {sorted(options)}")
+            path = weights if weights is not None else os.environ.get(CHAIR_FEATURES_ENV) or None
+            if path is None:
+                raise ChairFeaturesWeightsError(
+                    "No chair-features weights were given. The 'chairs' feature space needs the weights file "
+                    "made by `anerf make-chair-features --out PATH`; pass it with --feature-weights PATH "
+                    f"(or weights=PATH in Python), or set the environment variable {CHAIR_FEATURES_ENV}=PATH. "
+                    "Nothing is downloaded.")
+            return load_chair_features(path, device=device)
         if key == "random-conv":
             return RandomConvFeatures(**options).to(device)
         return PixelFeatures(**options).to(device)

@@ -31,7 +31,7 @@ __all__ = ["evaluate_run", "generator_consistency", "generator_silhouettes"]
 def _features(name: str, weights: str | None):
     from anerf.eval.features import make_feature_extractor
 
-    return make_feature_extractor(name, weights=weights) if name == "inception" else make_feature_extractor(name)
+    return make_feature_extractor(name, weights=weights) if name in ("inception", "chairs") else make_feature_extractor(name)
 
 
 def generator_consistency(G, n: int = 16, delta_deg: float = 15.0, seed: int = 0, chunk: int = 16384

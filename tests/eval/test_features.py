@@ -239,7 +239,7 @@ def test_pixels_exact_on_a_hand_made_image():
 
 
 def test_factory_and_input_errors():
-    assert FEATURE_SPACES == ("inception", "random-conv", "pixels")
+    assert FEATURE_SPACES == ("inception", "random-conv", "pixels", "chairs")
     assert isinstance(make_feature_extractor("random_conv"), RandomConvFeatures)
     with pytest.raises(ValueError, match="unknown feature space 'vgg'"):
         make_feature_extractor("vgg")

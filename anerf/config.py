@@ -224,7 +224,12 @@ class GanConfig:
     pose_source: str = "prior"  # "prior" (the pose sampler) or "data" (uniform over the real poses)
     opacity_prior: float = 0.0  # weight of mean 4 o (1 - o) over rendered pixels (pushes opacity to 0 or 1) ...
     opacity_prior_fraction: float = 0.5  # ... ramped in linearly over this fraction of the run
+    # weight of (mean opacity of G's batch - the real images' foreground fraction)^2: the data says how
+    # much of the frame objects cover, so neither an empty box nor one filled with background-coloured
+    # density (which D cannot see) is free (posed data with a known background only)
+    coverage_prior: float = 0.0
     d_pose_conditioned: bool = False  # projection discriminator conditioned on the camera pose (EG3D)
+    disc_minibatch_std: int = 0  # StyleGAN's minibatch-std channel in D (group size; 0: off)
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -293,16 +298,21 @@ def _celeba64() -> GanConfig:
 
 
 def _chairs_tiny() -> GanConfig:
-    # The demo's preset: the tri-plane generator at 32 px, full frames, solid start, schedules sized
-    # to the run (bench/results/gan_quality.md). The discriminator is the chairs-tiny-mlp one at 32 px.
+    # The demo's preset: the tri-plane generator at 32 px, full frames, solid start, the data's poses,
+    # schedules sized to the run, and two priors that the data decides (bench/results/gan_quality):
+    # without the opacity prior the short run ended in fog, without the coverage prior G filled the box
+    # with background-coloured density (invisible to D) or emptied it. Tuning on the demo's chairs
+    # (1-thread runs of 5 min, closing note of issue 13): Adam 2e-4 / 2e-4 with spectral norm and R1 10
+    # kept D(real) near 0.55 where Adam 1e-3 without them collapsed G to nothing within 20 steps;
+    # batch 8 (0.23 s/it on 2 cores) instead of 16 (0.65 s/it) gives 2.8x the iterations per minute.
     return GanConfig(
         preset="chairs-tiny", model="triplane", resolution=32, full_frames=True, patch_size=32,
         min_scale=1.0, max_scale=1.0, shape_dim=64, appearance_dim=16, num_samples=24,
         triplane=TriplaneConfig(features=16, base_channels=128, mapping_width=128, hidden=32),
         density_noise=0.5, density_noise_fraction=0.1, blur_sigma=2.0, blur_fraction=0.33,
-        pose_source="data", opacity_prior=0.0,
-        disc_channels=64, disc_max_channels=256, disc_norm="none",
-        optimizer="adam", adam_betas=(0.5, 0.999), lr_g=1e-3, lr_d=1e-3, r1_weight=0.1, batch_size=16,
+        pose_source="data", opacity_prior=0.3, opacity_prior_fraction=0.1, coverage_prior=10.0,
+        disc_channels=64, disc_max_channels=256, disc_norm="spectral",
+        optimizer="adam", adam_betas=(0.5, 0.999), lr_g=2e-4, lr_d=2e-4, r1_weight=10.0, batch_size=8,
         ema_kimg=5.0, ema_rampup=0.05, log_every=20, sample_every=200, eval_every=250, eval_samples=128,
         checkpoint_every=200)
 
@@ -313,7 +323,8 @@ def _chairs64_triplane() -> GanConfig:
     cfg.preset, cfg.resolution, cfg.patch_size, cfg.num_samples = "chairs64-triplane", 64, 64, 64
     cfg.shape_dim, cfg.appearance_dim = 128, 128
     cfg.triplane = TriplaneConfig(features=32, base_channels=256, mapping_width=256, hidden=64)
-    cfg.disc_max_channels, cfg.batch_size, cfg.blur_sigma = 512, 32, 4.0
+    cfg.disc_max_channels, cfg.batch_size, cfg.blur_sigma, cfg.lr_g, cfg.lr_d = 512, 32, 4.0, 2.5e-3, 2e-3
+    cfg.adam_betas = (0.0, 0.99)  # EG3D's optimiser at batch 32 (re-tune: not run on a GPU yet)
     cfg.iters, cfg.eval_every, cfg.sample_every, cfg.checkpoint_every, cfg.eval_samples = 200_000, 2000, 1000, 1000, 1000
     return cfg
 

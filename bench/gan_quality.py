@@ -50,11 +50,14 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                        "chairs-tiny", ["ema_kimg=none", "ema_decay=0.99", "density_noise_fraction=none",
                                        "density_noise_steps=500"]),
     "prior-poses": ("... poses from the sampler, not the data's list", "chairs-tiny", ["pose_source=prior"]),
-    "opacity-prior": ("... plus the annealed opacity prior (weight 1)", "chairs-tiny", ["opacity_prior=1.0"]),
+    "no-priors": ("... without the opacity and coverage priors", "chairs-tiny", ["opacity_prior=0",
+                                                                                 "coverage_prior=0"]),
+    "no-opacity-prior": ("... without the annealed opacity prior", "chairs-tiny", ["opacity_prior=0"]),
     "pose-cond-d": ("... plus a pose-conditioned discriminator", "chairs-tiny", ["d_pose_conditioned=true"]),
+    "mbstd": ("... plus a minibatch-std channel in D", "chairs-tiny", ["disc_minibatch_std=4"]),
 }
 MAIN_ROWS = ["mlp", "triplane"]
-ABLATION_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "opacity-prior",
+ABLATION_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "no-priors",
                  "pose-cond-d"]
 SIL_KEYS = ("fake_semi_transparent", "real_semi_transparent", "fake_nn_iou", "real_nn_iou", "coverage")
 

@@ -36,6 +36,7 @@ import math
 import operator
 from typing import Literal
 
+import torch
 from torch import Tensor, nn
 from torch.nn.utils.parametrizations import spectral_norm
 
@@ -92,6 +93,9 @@ class PatchDiscriminator(nn.Module):
             ``logit += <embed(c), mean_xy(h)> / sqrt(C)`` with ``h`` the last ``(C, 4, 4)`` map and
             ``c`` the pose's ``3 x 4`` camera-to-world block flattened (12 values); ``forward`` then
             needs ``c2w``.
+        minibatch_std: group size of StyleGAN's minibatch standard deviation (0: off): the std of
+            the last feature map over each group of samples, averaged to one number, is appended as
+            an extra channel before the head, so D can see a batch without variety (mode collapse).
 
     Raises:
         ValueError: naming the argument when ``resolution`` is not a power of two ``>= 4``, a
@@ -107,6 +111,7 @@ class PatchDiscriminator(nn.Module):
         norm: NormKind = "spectral",
         leaky_slope: float = 0.2,
         pose_conditioned: bool = False,
+        minibatch_std: int = 0,
     ) -> None:
         super().__init__()
         self.resolution = check_power_of_two("resolution", resolution, 4)
@@ -135,7 +140,8 @@ class PatchDiscriminator(nn.Module):
             layers.append(nn.LeakyReLU(leaky_slope))
             self.channels.append(c_out)
         self.main = nn.Sequential(*layers)
-        self.head = sn(nn.Conv2d(self.channels[-1], 1, 4, stride=1, padding=0))
+        self.minibatch_std = int(minibatch_std)
+        self.head = sn(nn.Conv2d(self.channels[-1] + (1 if self.minibatch_std else 0), 1, 4, stride=1, padding=0))
         self.pose_embed = (nn.Sequential(nn.Linear(12, 64), nn.LeakyReLU(leaky_slope), nn.Linear(64, self.channels[-1]))
                            if pose_conditioned else None)
 
@@ -158,13 +164,23 @@ class PatchDiscriminator(nn.Module):
             raise ValueError(f"PatchDiscriminator expects x of shape (B, {self.in_channels}, {self.resolution}, "
                              f"{self.resolution}), got {tuple(x.shape)}")
         h = self.main(x)
-        logits = self.head(h).reshape(x.shape[0])
+        logits = self.head(self._with_minibatch_std(h) if self.minibatch_std else h).reshape(x.shape[0])
         if self.pose_embed is not None:
             if c2w is None:
                 raise ValueError("a pose-conditioned PatchDiscriminator needs c2w (B, 4, 4)")
             emb = self.pose_embed(c2w[:, :3, :4].reshape(-1, 12).to(h.dtype))
             logits = logits + (h.mean((2, 3)) * emb).sum(1) / math.sqrt(h.shape[1])
         return logits
+
+    def _with_minibatch_std(self, h: Tensor) -> Tensor:
+        b, c, hh, ww = h.shape
+        g = min(self.minibatch_std, b)
+        while b % g:  # the largest group size <= minibatch_std that divides the batch
+            g -= 1
+        y = h.reshape(g, b // g, c, hh, ww)
+        std = (y.var(0, unbiased=False) + 1e-8).sqrt().mean((1, 2, 3))  # (b // g,)
+        std = std.reshape(1, b // g, 1, 1, 1).expand(g, b // g, 1, hh, ww).reshape(b, 1, hh, ww)
+        return torch.cat([h, std], 1)
 
     def extra_repr(self) -> str:
         return f"resolution={self.resolution}, channels={self.channels}, norm={self.norm!r}"

@@ -93,7 +93,8 @@ def _patch_discriminator(config) -> nn.Module:
 
     return PatchDiscriminator(discriminator_resolution(config), base_channels=config.disc_channels,
                               max_channels=config.disc_max_channels, norm=config.disc_norm,
-                              pose_conditioned=bool(getattr(config, "d_pose_conditioned", False)))
+                              pose_conditioned=bool(getattr(config, "d_pose_conditioned", False)),
+                              minibatch_std=int(getattr(config, "disc_minibatch_std", 0)))
 
 
 def _build_anerf(config, derived) -> nn.Module:

@@ -175,7 +175,17 @@ def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
             "background": collection.background, "coord_scale": 1.0 / float(aabb.abs().max()),
             "pos_bands": int(config.field.pos_bands) if config.use_positional_encoding else 0,
             "view_dependent": _view_dependent(config, collection) if config.model == "anerf" else False,
-            "pose_bank_size": bank}
+            "pose_bank_size": bank, "foreground_fraction": foreground_fraction(collection)}
+
+
+def foreground_fraction(collection, tolerance: float = 10.0 / 255.0) -> float | None:
+    """Fraction of real pixels that differ from the collection's background colour by more than
+    ``tolerance`` in some channel (``None`` without a known background)."""
+    if collection.background is None:
+        return None
+    bg = torch.tensor(collection.background).reshape(1, 1, 1, 3)
+    diff = (collection.images.float() / 255.0 - bg).abs().amax(-1)
+    return round(float((diff > tolerance).float().mean()), 4)
 
 
 def _optimizer(config: GanConfig, params, lr: float) -> torch.optim.Optimizer:
@@ -460,6 +470,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     pose_cond = config.d_pose_conditioned
 
     fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
+    coverage_target = derived.get("foreground_fraction") if config.coverage_prior > 0 else None
 
     def d_call(x, poses, blur):
         from anerf.models.losses import gaussian_blur
@@ -531,6 +542,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             fake_opacity["semi"] = float(((opacity.detach() > 0.05) & (opacity.detach() < 0.95)).float().mean())
         if opacity_weight > 0 and opacity is not None:
             loss_g = loss_g + opacity_weight * opacity_binary_prior(opacity)
+        if coverage_target is not None and opacity is not None:
+            loss_g = loss_g + config.coverage_prior * (opacity.mean() - coverage_target) ** 2
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         dd.average_gradients(G, info)

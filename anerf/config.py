@@ -184,6 +184,7 @@ class TriplaneConfig:
     solid_start: bool = True  # learned opaque blob in the middle of the box at initialisation
     blob_radius: float = 0.6  # box units
     blob_sharpness: float = 25.0  # raw density added per box unit inside the blob
+    blob_fade: float | None = None  # fade the blob out over this fraction of the run (None: it stays, learned)
 
 
 @dataclass

@@ -15,9 +15,10 @@ and ``anerf sample`` (identities, depth, real poses). Written to ``--out``:
   against training time (from each run's ``metrics.jsonl``); ``<row>_*.png``: the pictures.
 
 Rows run in groups: ``--main`` rows one at a time with all cores (the demo's setting); the
-ablation rows ``--parallel`` at a time with ``--threads`` torch threads each (two 1-thread runs at
-once on a 2-core machine), beside a copy of the full recipe run in the same setting, so each
-ablation is compared with the reference measured the same way. A rerun skips finished rows.
+ablation rows ``--parallel`` at a time with ``--threads`` torch threads each (three 1-thread runs
+at once on the 2-core machine, to fit the session), beside ``ref``, a copy of the full recipe run
+in the same setting, so each ablation is compared with a reference measured the same way. A rerun
+skips finished rows.
 """
 
 from __future__ import annotations
@@ -50,15 +51,15 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                        "chairs-tiny", ["ema_kimg=none", "ema_decay=0.99", "density_noise_fraction=none",
                                        "density_noise_steps=500"]),
     "prior-poses": ("... poses from the sampler, not the data's list", "chairs-tiny", ["pose_source=prior"]),
-    "no-priors": ("... without the opacity and coverage priors", "chairs-tiny", ["opacity_prior=0",
-                                                                                 "coverage_prior=0"]),
     "no-opacity-prior": ("... without the annealed opacity prior", "chairs-tiny", ["opacity_prior=0"]),
+    "no-coverage-prior": ("... without the coverage prior", "chairs-tiny", ["coverage_prior=0"]),
+    "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny", ["triplane.blob_fade=0.2"]),
     "pose-cond-d": ("... plus a pose-conditioned discriminator", "chairs-tiny", ["d_pose_conditioned=true"]),
     "mbstd": ("... plus a minibatch-std channel in D", "chairs-tiny", ["disc_minibatch_std=4"]),
 }
 MAIN_ROWS = ["mlp", "triplane"]
-ABLATION_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "no-priors",
-                 "pose-cond-d"]
+ABLATION_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "no-opacity-prior",
+                 "no-coverage-prior", "pose-cond-d"]
 SIL_KEYS = ("fake_semi_transparent", "real_semi_transparent", "fake_nn_iou", "real_nn_iou", "coverage")
 
 
@@ -201,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="weights of the chairs feature space (anerf make-chair-features); skipped when missing")
     p.add_argument("--main", default=",".join(MAIN_ROWS), help="rows run one at a time with all cores")
     p.add_argument("--ablations", default=",".join(ABLATION_ROWS), help="rows run side by side")
-    p.add_argument("--parallel", type=int, default=2, help="ablation rows at once")
+    p.add_argument("--parallel", type=int, default=3, help="ablation rows at once")
     p.add_argument("--threads", type=int, default=1, help="torch threads per ablation row")
     p.add_argument("--eval-n", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)

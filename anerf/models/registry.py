@@ -132,7 +132,7 @@ def _build_triplane(config, derived) -> nn.Module:
     settings = RenderSettings(num_samples=config.num_samples, num_importance=0, perturb=config.perturb)
     return TriplaneGenerator(synthesis, decoder, intr, sampler, aabb, settings, background=bg,
                              shape_dim=shape_dim, appearance_dim=app_dim, latent=config.use_latent,
-                             pose_bank_size=int(derived.get("pose_bank_size", 0)))
+                             pose_bank_size=int(derived.get("pose_bank_size", 0)), blob_fade=t.blob_fade)
 
 
 def _build_gan2d(config, derived) -> nn.Module:  # noqa: ARG001 - a 2D GAN needs nothing from the data

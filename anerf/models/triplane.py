@@ -142,13 +142,16 @@ class TriplaneDecoder(nn.Module):
         self.app = nn.Linear(appearance_dim, hidden, bias=False) if appearance_dim > 0 else None
         self.color_out = nn.Linear(hidden, 3)
         self.blob_weight = nn.Parameter(torch.tensor(1.0 if solid_start else 0.0))
+        self.blob_scale = 1.0  # schedule factor (TriplaneGenerator.set_progress), not state
         self.blob_radius, self.blob_sharpness = blob_radius, blob_sharpness
         self.density_bias = (EMPTY_BIAS if solid_start else 0.0) if density_bias is None else density_bias
         self.appearance_dim = appearance_dim
 
     def blob(self, x: Tensor) -> Tensor:
         """``(..., 3)`` box-normalised points -> ``(...)`` the blob's raw density."""
-        return self.blob_weight * self.blob_sharpness * torch.relu(self.blob_radius - x.norm(dim=-1))
+        if self.blob_scale <= 0:
+            return torch.zeros_like(x[..., 0])
+        return self.blob_scale * self.blob_weight * self.blob_sharpness * torch.relu(self.blob_radius - x.norm(dim=-1))
 
     def forward(self, feats: Tensor, x: Tensor, z_app: Tensor | None, raw_noise_std: float = 0.0,
                 generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
@@ -179,12 +182,13 @@ class TriplaneGenerator(nn.Module):
         settings: stratified samples per ray (occupancy marching is per scene, not per latent: refused).
         background: ``(3,)`` colour behind the object, or ``None``.
         pose_bank_size: room for the collection's real poses (:meth:`set_pose_bank`); 0: none.
+        blob_fade: fade the initial blob out over this fraction of the run (:meth:`set_progress`); None: keep it.
     """
 
     def __init__(self, synthesis: TriplaneSynthesis, decoder: TriplaneDecoder, intrinsics: Intrinsics,
                  pose_sampler: PoseSampler, aabb: Tensor, settings: RenderSettings,
                  background: Tensor | None = None, shape_dim: int = 0, appearance_dim: int = 0,
-                 latent: bool = True, pose_bank_size: int = 0) -> None:
+                 latent: bool = True, pose_bank_size: int = 0, blob_fade: float | None = None) -> None:
         super().__init__()
         if settings.occupancy or settings.num_importance:
             raise ValueError("TriplaneGenerator renders with stratified samples only (num_importance 0, no occupancy)")
@@ -195,6 +199,13 @@ class TriplaneGenerator(nn.Module):
                              else torch.as_tensor(background, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("pose_bank", torch.zeros(pose_bank_size, 4, 4))
         self.shape_dim, self.appearance_dim, self.latent = shape_dim, appearance_dim, latent
+        self.blob_fade = blob_fade
+
+    def set_progress(self, progress: float) -> None:
+        """The run's fraction of planned images: with ``blob_fade`` the initial blob fades out linearly
+        over that fraction (the planes then carry all the density)."""
+        if self.blob_fade:
+            self.decoder.blob_scale = max(0.0, 1.0 - progress / self.blob_fade)
 
     @property
     def resolution(self) -> tuple[int, int]:

@@ -60,10 +60,14 @@ def pe_progress_at(config: GanConfig, step: int, progress: float | None = None) 
     return 1.0 if config.pe_warmup_steps <= 0 else min(1.0, step / config.pe_warmup_steps)
 
 
-def _set_pe_progress(G: nn.Module, progress: float) -> None:
+def _set_pe_progress(G: nn.Module, progress: float, run_progress: float | None = None) -> None:
+    """Schedules inside the generator: the field's encoding window, and ``G.set_progress`` (e.g. the
+    tri-planes' blob fade) with the run's fraction of planned images."""
     field = getattr(G, "field", None)
     if field is not None and hasattr(field, "set_progress"):
         field.set_progress(progress)
+    if run_progress is not None and hasattr(G, "set_progress"):
+        G.set_progress(run_progress)
 
 
 def density_noise_at(config: GanConfig, step: int, progress: float | None = None) -> float:
@@ -287,7 +291,7 @@ def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[
     planned = state.get("planned_images")
     progress = state["step"] * config.batch_size / planned if planned else 0.0
     for g in (r.G, r.G_ema):
-        _set_pe_progress(g, pe_progress_at(config, state["step"], progress))
+        _set_pe_progress(g, pe_progress_at(config, state["step"], progress), progress)
     return r, saved
 
 
@@ -576,7 +580,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             blur = blur_sigma_at(config, progress)
             opacity_weight = opacity_prior_at(config, progress)
             for g in (G, G_ema):
-                _set_pe_progress(g, pe_progress_at(config, step, progress))
+                _set_pe_progress(g, pe_progress_at(config, step, progress), progress)
             if config.adversarial:
                 loss_g, loss_d, r1, d_real, d_fake = adversarial_step(s_min, s_max, noise, blur, opacity_weight)
             else:

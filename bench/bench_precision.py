@@ -5,8 +5,9 @@
 Measures, in one process and interleaved (so machine noise hits every variant alike), the
 median time of
 
-* one **adversarial training iteration** of the ``chairs-tiny`` generator (fake render for the
-  D step, D step with R1, G step through D);
+* one **adversarial training iteration** of the ``chairs-tiny-mlp`` generator (the GRAF-like
+  MLP; the tri-planes of ``chairs-tiny`` are not measured here yet): fake render for the D step,
+  D step with R1, G step through D;
 * one **supervised fitting step** of the ``fast`` field (1024 rays x 48 stratified samples,
   forward + backward + Adam), of the ``vanilla`` 8 x 256 field, and of the ``grid`` preset's
   feature-grid field on one batch of packed samples (bf16 there = its decoder precision);
@@ -272,7 +273,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     results = []
-    for fn, arg, reps in ((gan_iteration, "chairs-tiny", args.reps), (fit_step, "fast", args.reps),
+    for fn, arg, reps in ((gan_iteration, "chairs-tiny-mlp", args.reps), (fit_step, "fast", args.reps),
                           (fit_step, "vanilla", max(3, args.reps // 3)), (grid_step, 128, args.reps)):
         print(f"[precision] {fn.__name__} {arg}", flush=True)
         results.append(fn(arg, reps))

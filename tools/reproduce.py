@@ -3,7 +3,7 @@
     python tools/reproduce.py --budget-minutes 4 --out bench/results/reproduce
 
 On the procedural chair collection (the demo's: 128 chairs x 12 views, 64 px renders, trained
-at the ``chairs-tiny`` preset's 32 px) and on one rendered scene (the trade-off benchmark's
+at the ``chairs-tiny`` presets' 32 px) and on one rendered scene (the trade-off benchmark's
 chair, 64 px, 100 / 20 views):
 
 * Table 1 analogue: ANeRF vs the 2D GAN (Mescheder et al. 2018 ResNet + R1), same data,
@@ -41,13 +41,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-GAN_RUNS = {  # name -> (what, extra anerf-train arguments)
-    "anerf": ("ANeRF (chairs-tiny)", []),
-    "gan2d": ("2D GAN (ResNet, R1)", ["--model", "gan2d"]),
-    "no-pe": ("ANeRF without positional encoding", ["--no-positional-encoding"]),
-    "no-latent": ("ANeRF without latent conditioning", ["--no-latent"]),
-    "no-adversarial": ("ANeRF without adversarial training", ["--no-adversarial"]),
-    "anerf-bf16": ("ANeRF (chairs-tiny), bf16 autocast of the field", ["--precision", "bf16"]),
+# name -> (what, extra anerf-train arguments). The committed tables were measured with the GRAF-like
+# MLP (then called chairs-tiny, now chairs-tiny-mlp); the tri-plane demo preset is the row "anerf-triplane".
+GAN_RUNS = {
+    "anerf": ("ANeRF, GRAF-like MLP (chairs-tiny-mlp)", ["--preset", "chairs-tiny-mlp"]),
+    "anerf-triplane": ("ANeRF, tri-planes (chairs-tiny, the demo's)", ["--preset", "chairs-tiny"]),
+    "gan2d": ("2D GAN (ResNet, R1)", ["--preset", "chairs-tiny-mlp", "--model", "gan2d"]),
+    "no-pe": ("ANeRF without positional encoding", ["--preset", "chairs-tiny-mlp", "--no-positional-encoding"]),
+    "no-latent": ("ANeRF without latent conditioning", ["--preset", "chairs-tiny-mlp", "--no-latent"]),
+    "no-adversarial": ("ANeRF without adversarial training", ["--preset", "chairs-tiny-mlp", "--no-adversarial"]),
+    "anerf-bf16": ("ANeRF (chairs-tiny-mlp), bf16 autocast of the field",
+                   ["--preset", "chairs-tiny-mlp", "--precision", "bf16"]),
 }
 PRECISION_RUNS = ("anerf", "anerf-bf16")  # the precision trade, same budget (issue: --precision defaults)
 MSE_TARGET = 6e-3
@@ -120,7 +124,7 @@ def gan_experiments(args: argparse.Namespace, work: Path) -> list[dict]:
         log = work / "logs" / f"{name}.log"
         log.parent.mkdir(parents=True, exist_ok=True)
         print(f"[reproduce] train {name} ({args.budget_minutes:g} min)", flush=True)
-        _anerf("train", str(chairs), "--preset", "chairs-tiny", "--out", str(run), "--minutes",
+        _anerf("train", str(chairs), "--out", str(run), "--minutes",
                str(args.budget_minutes), "--quiet", *extra, log=log)
         report = run / "eval_random-conv.json"
         if not report.is_file():

@@ -306,11 +306,13 @@ def _chairs_tiny() -> GanConfig:
     # (1-thread runs of 5 min, closing note of issue 13): Adam 2e-4 / 2e-4 with spectral norm and R1 10
     # kept D(real) near 0.55 where Adam 1e-3 without them collapsed G to nothing within 20 steps;
     # batch 8 (0.23 s/it on 2 cores) instead of 16 (0.65 s/it) gives 2.8x the iterations per minute.
+    # No blur of D's inputs: EG3D's 2 px fading blur made the 10-minute run worse on every measure
+    # (bench/results/gan_quality: rows ref and no-blur); chairs64-triplane keeps it for long runs.
     return GanConfig(
         preset="chairs-tiny", model="triplane", resolution=32, full_frames=True, patch_size=32,
         min_scale=1.0, max_scale=1.0, shape_dim=64, appearance_dim=16, num_samples=24,
         triplane=TriplaneConfig(features=16, base_channels=128, mapping_width=128, hidden=32),
-        density_noise=0.5, density_noise_fraction=0.1, blur_sigma=2.0, blur_fraction=0.33,
+        density_noise=0.5, density_noise_fraction=0.1, blur_sigma=0.0, blur_fraction=0.33,
         pose_source="data", opacity_prior=0.3, opacity_prior_fraction=0.1, coverage_prior=10.0,
         disc_channels=64, disc_max_channels=256, disc_norm="spectral",
         optimizer="adam", adam_betas=(0.5, 0.999), lr_g=2e-4, lr_d=2e-4, r1_weight=10.0, batch_size=8,

@@ -3,6 +3,7 @@ part of the tri-plane recipe switched off one at a time.
 
     python bench/gan_quality.py --minutes 10 --out bench/results/gan_quality
     python bench/gan_quality.py --quick            # a 20-second smoke run of two rows
+    python bench/gan_quality.py --minutes 30 --main triplane64 --ablations "" --out bench/results/gan_quality_64
 
 On the demo's collection (128 procedural chairs x 12 views at 64 px, the 3D Chairs viewpoint
 prior; prepared into ``--work`` when missing), every row is its own ``anerf train`` process with
@@ -39,23 +40,28 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: name -> (description, preset, --set overrides)
+#: the recipe the ablations start from: chairs-tiny as it was tuned, with EG3D's blur of D's inputs (2 px,
+#: fading over the first third); the benchmark found the run better without it, so chairs-tiny has none now
+_BLUR = ["blur_sigma=2.0"]
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "mlp": ("GRAF-like MLP (chairs-tiny-mlp)", "chairs-tiny-mlp", []),
-    "triplane": ("tri-planes, full recipe (chairs-tiny)", "chairs-tiny", []),
-    "ref": ("tri-planes, full recipe (ablation setting)", "chairs-tiny", []),
-    "no-solid-start": ("... without the opaque blob start", "chairs-tiny", ["triplane.solid_start=false"]),
+    "triplane": ("tri-planes (chairs-tiny, the demo's)", "chairs-tiny", []),
+    "ref": ("tri-planes with D-input blur (the ablation reference)", "chairs-tiny", _BLUR),
+    "no-solid-start": ("... without the opaque blob start", "chairs-tiny", _BLUR + ["triplane.solid_start=false"]),
     "patches": ("... 16 x 16 GRAF patches instead of full frames", "chairs-tiny",
-                ["full_frames=false", "patch_size=16", "min_scale=0.5", "max_scale=1.0", "scale_anneal=1.0"]),
-    "no-blur": ("... without the blur of D's inputs", "chairs-tiny", ["blur_sigma=0"]),
+                _BLUR + ["full_frames=false", "patch_size=16", "min_scale=0.5", "max_scale=1.0", "scale_anneal=1.0"]),
+    "no-blur": ("... without the blur of D's inputs (= chairs-tiny)", "chairs-tiny", []),
     "step-schedules": ("... schedules in steps, not sized to the run (EMA 0.99, noise over 500 steps)",
-                       "chairs-tiny", ["ema_kimg=none", "ema_decay=0.99", "density_noise_fraction=none",
-                                       "density_noise_steps=500"]),
-    "prior-poses": ("... poses from the sampler, not the data's list", "chairs-tiny", ["pose_source=prior"]),
-    "no-opacity-prior": ("... without the annealed opacity prior", "chairs-tiny", ["opacity_prior=0"]),
-    "no-coverage-prior": ("... without the coverage prior", "chairs-tiny", ["coverage_prior=0"]),
-    "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny", ["triplane.blob_fade=0.2"]),
-    "pose-cond-d": ("... plus a pose-conditioned discriminator", "chairs-tiny", ["d_pose_conditioned=true"]),
-    "mbstd": ("... plus a minibatch-std channel in D", "chairs-tiny", ["disc_minibatch_std=4"]),
+                       "chairs-tiny", _BLUR + ["ema_kimg=none", "ema_decay=0.99", "density_noise_fraction=none",
+                                               "density_noise_steps=500"]),
+    "prior-poses": ("... poses from the sampler, not the data's list", "chairs-tiny", _BLUR + ["pose_source=prior"]),
+    "no-opacity-prior": ("... without the annealed opacity prior", "chairs-tiny", _BLUR + ["opacity_prior=0"]),
+    "no-coverage-prior": ("... without the coverage prior", "chairs-tiny", _BLUR + ["coverage_prior=0"]),
+    "pose-cond-d": ("... plus a pose-conditioned discriminator", "chairs-tiny", _BLUR + ["d_pose_conditioned=true"]),
+    "mbstd": ("... plus a minibatch-std channel in D", "chairs-tiny", _BLUR + ["disc_minibatch_std=4"]),
+    "triplane64": ("tri-planes at 64 px (chairs-tiny recipe, 32 samples, 64 px planes)", "chairs-tiny",
+                   ["resolution=64", "patch_size=64", "num_samples=32"]),
+    "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny", _BLUR + ["triplane.blob_fade=0.2"]),
 }
 MAIN_ROWS = ["mlp", "triplane"]
 ABLATION_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "no-opacity-prior",
@@ -137,9 +143,9 @@ def _row(name: str, work: Path, setting: str) -> dict:
     return {"row": name, "what": ROWS[name][0], "setting": setting, "iterations": train[-1]["step"] if train else 0,
             "images_seen": train[-1].get("images") if train else None,
             **{k: sil.get(k) for k in SIL_KEYS},
-            "kid": rep.get("kid"), "kid_std": rep.get("kid_std"), "fid": rep.get("fid"),
+            "kid": rep.get("kid_mean"), "kid_std": rep.get("kid_std"), "fid": rep.get("fid"),
             "precision": rep.get("precision"), "recall": rep.get("recall"),
-            "kid_chairs": rep_c.get("kid"), "fid_chairs": rep_c.get("fid"),
+            "kid_chairs": rep_c.get("kid_mean"), "fid_chairs": rep_c.get("fid"),
             "precision_chairs": rep_c.get("precision"), "recall_chairs": rep_c.get("recall"),
             "consistency_psnr": cons.get("psnr"),
             "s_per_it": s_it[len(s_it) // 2] if s_it else None,
@@ -177,12 +183,14 @@ def _curves(names: list[str], work: Path, path: Path) -> None:
     keys = [("kid", "KID (random-conv)"), ("sil_fake_semi_transparent", "semi-transparent fraction"),
             ("sil_fake_nn_iou", "nearest-real IoU"), ("sil_coverage", "coverage")]
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4))
-    for name in names:
+    colours = plt.get_cmap("tab20").colors
+    for i, name in enumerate(names):
         recs = [r for r in _records(work / "runs" / name) if "kid" in r]
         for ax, (k, title) in zip(axes, keys):
             pts = [(r["seconds"] / 60, r[k]) for r in recs if k in r]
             if pts:
-                ax.plot(*zip(*pts), marker=".", label=name)
+                ax.plot(*zip(*pts), marker=".", label=name, color=colours[(2 * i) % 20 if i < 10 else 2 * (i - 10) + 1],
+                        linewidth=2.5 if name in MAIN_ROWS else 1.2)
             ax.set_title(title)
             ax.set_xlabel("training minutes")
     axes[0].set_yscale("log")
@@ -254,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         "# Generator quality at a fixed budget (`bench/gan_quality.py`)", "",
         f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
         f"wall time of the benchmark {(time.time() - t0) / 60:.0f} min",
-        f"- command: `python bench/gan_quality.py --minutes {args.minutes:g}`",
+        f"- command: `python bench/gan_quality.py --minutes {args.minutes:g} --data {args.data}`",
         f"- data: {args.data} (the demo's collection); budget {args.minutes:g} min of training per row "
         "(evaluation excluded); seed " + str(args.seed),
         f"- feature spaces: {space}; {args.eval_n} EMA samples; silhouettes at 8 shared views (real masks ray-cast "

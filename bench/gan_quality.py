@@ -265,11 +265,14 @@ def main(argv: list[str] | None = None) -> int:
         f"- command: `python bench/gan_quality.py --minutes {args.minutes:g} --data {args.data}`",
         f"- data: {args.data} (the demo's collection); budget {args.minutes:g} min of training per row "
         "(evaluation excluded); seed " + str(args.seed),
-        f"- feature spaces: {space}; {args.eval_n} EMA samples; silhouettes at 8 shared views (real masks ray-cast "
-        "from the meshes)",
+        f"- feature spaces: {space} (weights made by `anerf make-chair-features` with its defaults); {args.eval_n} "
+        "EMA samples; silhouettes at 8 shared views (real masks ray-cast from the meshes)",
         "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
         "ablation with `ref` (the same recipe in the same setting), not with `triplane`", "",
-        _table(rows), "", "![curves](curves.png)", "",
+        _table(rows), "", "Rows:", "",
+        *[f"- `{r['row']}`: {r['what']} (`--preset {ROWS[r['row']][1]}"
+          + "".join(f" --set {x}" for x in ROWS[r['row']][2]) + "`)" for r in rows],
+        "", "![curves](curves.png)", "",
         "| row | identities (canonical view) | depth (opacity > 0.5) | real view / sample at its pose |",
         "|---|---|---|---|", *pictures, ""]
     (out / "README.md").write_text("\n".join(readme))

@@ -144,3 +144,33 @@ def test_pose_conditioned_discriminator_sees_the_pose():
     assert not torch.allclose(D(x, p1), D(x, p2))
     with pytest.raises(ValueError, match="needs c2w"):
         D(x)
+
+
+def test_blob_fades_out_with_the_run():
+    G = _generator(solid_start=True, res=32, samples=64)
+    G.blob_fade = 0.2
+    zs, _ = G.sample_latents(2, torch.Generator().manual_seed(0))
+    centre = torch.zeros(2, 1, 3)
+    with torch.no_grad():
+        full = G.density(zs, centre)
+        G.set_progress(0.1)
+        half = G.density(zs, centre)
+        G.set_progress(0.5)
+        gone = G.density(zs, centre)
+    assert G.decoder.blob_scale == 0.0
+    assert (full > half).all() and (half > gone).all() and (gone < 0.1).all()  # back to the empty bias
+
+
+def test_minibatch_std_lets_the_discriminator_see_a_batch_without_variety():
+    from anerf.models.discriminator import PatchDiscriminator
+
+    torch.manual_seed(0)
+    D = PatchDiscriminator(16, base_channels=8, max_channels=16, norm="none", minibatch_std=4)
+    one = torch.randn(1, 3, 16, 16)
+    same = one.expand(4, 3, 16, 16).contiguous()
+    varied = torch.cat([one, torch.randn(3, 3, 16, 16)])
+    # the first image's logit depends on the others in its group only through the std channel
+    assert not torch.allclose(D(same)[0], D(varied)[0])
+    assert D(torch.randn(6, 3, 16, 16)).shape == (6,)  # group size falls back to a divisor (3)
+    D0 = PatchDiscriminator(16, base_channels=8, max_channels=16, norm="none")
+    assert torch.allclose(D0(same)[0], D0(varied)[0])

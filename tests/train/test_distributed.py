@@ -130,3 +130,35 @@ def test_gan_run_of_one_process_resumes_on_two(tmp_path):
     for s in (4, 5):
         for key in ("last_d_loss", "last_g_loss"):
             assert two[s][key] == pytest.approx(one[s][key], rel=1e-4, abs=1e-6), (s, key)
+
+
+def test_triplane_two_ranks_match_one(tmp_path):
+    """The tri-plane recipe (full frames, the data's poses, priors) under torchrun equals one process."""
+    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+
+    data = tmp_path / "chairs"
+    prepare_collection(procedural_sources(2), data, PrepareOptions(
+        views=4, resolution=16, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}),
+        show_progress=False)
+    overrides = dict(perturb=False, density_noise=0.0, iters=3, eval_every=0, batch_size=4)
+    torch.set_num_threads(1)
+    from test_gan_recipe import _tiny_triplane
+
+    train(data, tmp_path / "single", _tiny_triplane(**overrides), progress=False)
+    _torchrun(textwrap.dedent(f"""
+        import torch
+        from test_gan_recipe import _tiny_triplane
+        from anerf.train.adversarial import train
+        torch.set_num_threads(1)
+        train({str(data)!r}, {str(tmp_path / 'multi')!r}, _tiny_triplane(**{overrides!r}), progress=False)
+    """), tmp_path)
+    one = [json.loads(x) for x in (tmp_path / "single" / "metrics.jsonl").read_text().splitlines()]
+    two = [json.loads(x) for x in (tmp_path / "multi" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3]
+    for a, b in zip(one, two):
+        for key in ("last_d_loss", "last_g_loss"):
+            assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-6), key
+    ra, _ = load_run(tmp_path / "single")
+    rb, _ = load_run(tmp_path / "multi")
+    for (name, p1), (_, p2) in zip(ra.G.state_dict().items(), rb.G.state_dict().items()):
+        torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)

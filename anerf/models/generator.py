@@ -28,50 +28,40 @@ from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_t
 from anerf.geometry.random import randint, randn
 from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
 
-__all__ = ["RadianceGenerator", "ema_update", "copy_for_ema"]
+__all__ = ["PosedGenerator", "RadianceGenerator", "ema_update", "copy_for_ema"]
 
 
-class RadianceGenerator(nn.Module):
-    """Latent-conditioned radiance field plus its cameras and renderer.
+class PosedGenerator(nn.Module):
+    """What every generator that renders from cameras shares: intrinsics, the pose prior and an optional
+    bank of real poses, the object box, the background, and rays clipped to the box.
+
+    Subclasses implement :meth:`render` (with :meth:`box_rays` and :meth:`images`) and
+    ``sample_latents``; :meth:`forward` maps rendered colour to the discriminator's ``[-1, 1]``.
 
     Args:
-        field: a :class:`~anerf.models.field.RadianceField` with ``shape_dim`` / ``appearance_dim`` set.
         intrinsics: pinhole intrinsics of the full output image (batch 1).
         pose_sampler: the pose prior (camera-to-world poses, OpenCV axes).
-        aabb: ``(2, 3)`` scene box the field lives in (rays are clipped to it).
-        settings: sampling along the rays (stratified / hierarchical; no occupancy grid: it
-            would differ per latent code).
+        aabb: ``(2, 3)`` box the object lives in (rays are clipped to it).
+        settings: sampling along the rays.
         background: ``(3,)`` colour behind the object, or ``None`` (black, no compositing).
         pose_bank_size: room for the collection's real poses (:meth:`set_pose_bank`); 0: poses from the prior.
     """
 
-    def __init__(self, field: nn.Module, intrinsics: Intrinsics, pose_sampler: PoseSampler, aabb: Tensor,
-                 settings: RenderSettings, background: Tensor | None = None, pose_bank_size: int = 0) -> None:
+    def __init__(self, intrinsics: Intrinsics, pose_sampler: PoseSampler, aabb: Tensor, settings: RenderSettings,
+                 background: Tensor | None = None, pose_bank_size: int = 0) -> None:
         super().__init__()
-        if settings.occupancy:
-            raise ValueError("RadianceGenerator: occupancy marching needs one fixed scene; use stratified sampling")
-        self.field = field
         self.intrinsics = intrinsics
         self.pose_sampler = pose_sampler
+        self.settings = settings
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
         self.register_buffer("background", None if background is None
                              else torch.as_tensor(background, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("pose_bank", torch.zeros(pose_bank_size, 4, 4))
-        self.settings = settings
-        self.shape_dim = int(getattr(field, "shape_dim", 0))
-        self.appearance_dim = int(getattr(field, "appearance_dim", 0))
 
     @property
     def resolution(self) -> tuple[int, int]:
         """``(height, width)`` of full images."""
         return self.intrinsics.height, self.intrinsics.width
-
-    # ------------------------------------------------------------------ sampling
-    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I)."""
-        device = self.aabb.device
-        z = randn((n, self.shape_dim + self.appearance_dim), generator, device)
-        return z[:, :self.shape_dim], z[:, self.shape_dim:]
 
     def set_pose_bank(self, poses: Tensor) -> None:
         """Draw training poses uniformly from these ``(N, 4, 4)`` real camera-to-world poses (the data decides)."""
@@ -82,6 +72,74 @@ class RadianceGenerator(nn.Module):
         if self.pose_bank.shape[0]:
             return self.pose_bank[randint(0, self.pose_bank.shape[0], (n,), generator, self.aabb.device)]
         return self.pose_sampler.sample(n, generator=generator, dtype=torch.float32).to(self.aabb.device)
+
+    def box_rays(self, c2w: Tensor, grid: Tensor | None = None):
+        """Rays of full images or patches, clipped to the box.
+
+        Args:
+            c2w: ``(B, 4, 4)`` camera-to-world poses.
+            grid: ``(B, K, K, 2)`` normalised patch coordinates (:func:`anerf.geometry.sample_patch_grid`),
+                or ``None`` for every pixel of the full image.
+
+        Returns:
+            ``origins, directions (B * N, 3)``, ``near, far (B * N,)`` (image-major), the rays (for
+            ``z_scale``) and the output size ``(h, w)``.
+        """
+        b = c2w.shape[0]
+        h, w = self.resolution
+        pixels = None
+        if grid is not None:
+            if grid.dim() != 4 or grid.shape[0] != b or grid.shape[-1] != 2:
+                raise ValueError(f"grid must be (B, K, K, 2) with B = {b}, got {tuple(grid.shape)}")
+            h, w = grid.shape[1], grid.shape[2]
+            pixels = patch_grid_to_pixels(grid, self.intrinsics.width, self.intrinsics.height).reshape(b, -1, 2)
+        rays = rays_from_intrinsics(self.intrinsics.to(c2w.device), c2w, pixels)  # (B, N)
+        origins, directions = rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3)
+        near, far, _ = intersect_aabb(origins, directions, self.aabb[0], self.aabb[1], min_near=0.0)
+        return origins, directions, near, far, rays, (h, w)
+
+    @staticmethod
+    def images(out: dict[str, Tensor], rays, size: tuple[int, int]) -> dict[str, Tensor]:
+        """Per-ray ``rgb / opacity / depth (t)`` -> ``rgb (B, 3, h, w)``, ``opacity (B, h, w)``, camera
+        z-depth ``(B, h, w)``, plus ``samples_evaluated``."""
+        h, w = size
+        b = rays.origins.shape[0]
+        return {"rgb": out["rgb"].reshape(b, h, w, 3).permute(0, 3, 1, 2),
+                "depth": (out["depth"] * rays.z_scale.reshape(-1)).reshape(b, h, w),
+                "opacity": out["opacity"].reshape(b, h, w), "samples_evaluated": out["samples_evaluated"]}
+
+    def forward(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None,
+                raw_noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
+        """Images ``(B, 3, h, w)`` in ``[-1, 1]`` (the discriminator's range); see ``render``."""
+        out = self.render(z_shape, z_app, c2w, grid, raw_noise_std=raw_noise_std, generator=generator)
+        return out["rgb"] * 2.0 - 1.0
+
+
+class RadianceGenerator(PosedGenerator):
+    """Latent-conditioned radiance field plus its cameras and renderer.
+
+    Args:
+        field: a :class:`~anerf.models.field.RadianceField` with ``shape_dim`` / ``appearance_dim`` set.
+        intrinsics, pose_sampler, aabb, background, pose_bank_size: see :class:`PosedGenerator`.
+        settings: sampling along the rays (stratified / hierarchical; no occupancy grid: it
+            would differ per latent code).
+    """
+
+    def __init__(self, field: nn.Module, intrinsics: Intrinsics, pose_sampler: PoseSampler, aabb: Tensor,
+                 settings: RenderSettings, background: Tensor | None = None, pose_bank_size: int = 0) -> None:
+        if settings.occupancy:
+            raise ValueError("RadianceGenerator: occupancy marching needs one fixed scene; use stratified sampling")
+        super().__init__(intrinsics, pose_sampler, aabb, settings, background, pose_bank_size)
+        self.field = field
+        self.shape_dim = int(getattr(field, "shape_dim", 0))
+        self.appearance_dim = int(getattr(field, "appearance_dim", 0))
+
+    # ------------------------------------------------------------------ sampling
+    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I)."""
+        device = self.aabb.device
+        z = randn((n, self.shape_dim + self.appearance_dim), generator, device)
+        return z[:, :self.shape_dim], z[:, self.shape_dim:]
 
     # ------------------------------------------------------------------ rendering
     def render(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None, *,
@@ -104,17 +162,8 @@ class RadianceGenerator(nn.Module):
             nothing is hit), ``opacity (B, h, w)``, ``samples_evaluated`` (scalar).
         """
         b = c2w.shape[0]
-        h, w = self.resolution
-        pixels = None
-        if grid is not None:
-            if grid.dim() != 4 or grid.shape[0] != b or grid.shape[-1] != 2:
-                raise ValueError(f"grid must be (B, K, K, 2) with B = {b}, got {tuple(grid.shape)}")
-            h, w = grid.shape[1], grid.shape[2]
-            pixels = patch_grid_to_pixels(grid, self.intrinsics.width, self.intrinsics.height).reshape(b, -1, 2)
-        rays = rays_from_intrinsics(self.intrinsics.to(c2w.device), c2w, pixels)  # (B, N)
+        origins, directions, near, far, rays, size = self.box_rays(c2w, grid)
         n = rays.origins.shape[1]
-        origins, directions = rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3)
-        near, far, _ = intersect_aabb(origins, directions, self.aabb[0], self.aabb[1], min_near=0.0)
         zs = z_shape[:, None, :].expand(b, n, z_shape.shape[-1]).reshape(b * n, -1) if self.shape_dim else None
         za = z_app[:, None, :].expand(b, n, z_app.shape[-1]).reshape(b * n, -1) if self.appearance_dim else None
         field = self.field
@@ -126,16 +175,7 @@ class RadianceGenerator(nn.Module):
             out = render_rays(field, origins, directions, near, far, settings, **kw)
         else:
             out = render_rays_chunked(field, origins, directions, near, far, settings, chunk=chunk, **kw)
-        rgb = out["rgb"].reshape(b, h, w, 3).permute(0, 3, 1, 2)
-        opacity = out["opacity"].reshape(b, h, w)
-        depth = (out["depth"] * rays.z_scale.reshape(-1)).reshape(b, h, w)
-        return {"rgb": rgb, "depth": depth, "opacity": opacity, "samples_evaluated": out["samples_evaluated"]}
-
-    def forward(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None,
-                raw_noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
-        """Images ``(B, 3, h, w)`` in ``[-1, 1]`` (the discriminator's range); see :meth:`render`."""
-        out = self.render(z_shape, z_app, c2w, grid, raw_noise_std=raw_noise_std, generator=generator)
-        return out["rgb"] * 2.0 - 1.0
+        return self.images(out, rays, size)
 
 
 def copy_for_ema(model: nn.Module) -> nn.Module:

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 __all__ = ["ModelSpec", "register_model", "available_models", "build_models", "build_generator",
-           "build_discriminator", "discriminator_resolution"]
+           "build_discriminator", "discriminator_resolution", "model_spec"]
 
 
 @dataclass(frozen=True)
@@ -53,18 +53,19 @@ def available_models() -> list[str]:
     return sorted(_MODELS)
 
 
-def _spec(name: str) -> ModelSpec:
+def model_spec(name: str) -> ModelSpec:
+    """The builders registered as ``name`` (``ValueError`` naming the known models otherwise)."""
     if name not in _MODELS:
         raise ValueError(f"unknown model {name!r}; choose one of {available_models()}")
     return _MODELS[name]
 
 
 def build_generator(config, derived: dict[str, Any]) -> nn.Module:
-    return _spec(config.model).build_generator(config, derived)
+    return model_spec(config.model).build_generator(config, derived)
 
 
 def build_discriminator(config) -> nn.Module:
-    return _spec(config.model).build_discriminator(config)
+    return model_spec(config.model).build_discriminator(config)
 
 
 def build_models(config, derived: dict[str, Any]) -> tuple[nn.Module, nn.Module]:

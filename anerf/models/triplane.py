@@ -34,13 +34,15 @@ images at a time.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
-from anerf.geometry.random import randint, randn
+from anerf.geometry import Intrinsics, PoseSampler
+from anerf.geometry.random import randn
+from anerf.models.generator import PosedGenerator
 from anerf.models.pipeline import RenderSettings, render_rays
 
 __all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "EMPTY_BIAS"]
@@ -170,7 +172,7 @@ class TriplaneDecoder(nn.Module):
         return sigma, rgb.transpose(1, 2)
 
 
-class TriplaneGenerator(nn.Module):
+class TriplaneGenerator(PosedGenerator):
     """Latent code + camera -> image through tri-planes; the interface of :class:`~anerf.models.generator.RadianceGenerator`.
 
     Args:
@@ -189,15 +191,10 @@ class TriplaneGenerator(nn.Module):
                  pose_sampler: PoseSampler, aabb: Tensor, settings: RenderSettings,
                  background: Tensor | None = None, shape_dim: int = 0, appearance_dim: int = 0,
                  latent: bool = True, pose_bank_size: int = 0, blob_fade: float | None = None) -> None:
-        super().__init__()
         if settings.occupancy or settings.num_importance:
             raise ValueError("TriplaneGenerator renders with stratified samples only (num_importance 0, no occupancy)")
+        super().__init__(intrinsics, pose_sampler, aabb, settings, background, pose_bank_size)
         self.synthesis, self.decoder = synthesis, decoder
-        self.intrinsics, self.pose_sampler, self.settings = intrinsics, pose_sampler, settings
-        self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
-        self.register_buffer("background", None if background is None
-                             else torch.as_tensor(background, dtype=torch.float32).reshape(3).clone())
-        self.register_buffer("pose_bank", torch.zeros(pose_bank_size, 4, 4))
         self.shape_dim, self.appearance_dim, self.latent = shape_dim, appearance_dim, latent
         self.blob_fade = blob_fade
 
@@ -207,26 +204,12 @@ class TriplaneGenerator(nn.Module):
         if self.blob_fade:
             self.decoder.blob_scale = max(0.0, 1.0 - progress / self.blob_fade)
 
-    @property
-    def resolution(self) -> tuple[int, int]:
-        return self.intrinsics.height, self.intrinsics.width
-
-    def set_pose_bank(self, poses: Tensor) -> None:
-        """Draw training poses from these ``(N, 4, 4)`` real camera-to-world poses (the data decides)."""
-        self.pose_bank = poses.detach().to(self.aabb).reshape(-1, 4, 4).clone()
-
     def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I) (zeros without a latent: one object)."""
         z = randn((n, self.shape_dim + self.appearance_dim), generator, self.aabb.device)
         if not self.latent:
             z = torch.zeros_like(z)
         return z[:, :self.shape_dim], z[:, self.shape_dim:]
-
-    def sample_poses(self, n: int, generator: torch.Generator | None = None) -> Tensor:
-        """``(n, 4, 4)`` poses: uniform over the pose bank when set, else from the pose prior."""
-        if self.pose_bank.shape[0]:
-            return self.pose_bank[randint(0, self.pose_bank.shape[0], (n,), generator, self.aabb.device)]
-        return self.pose_sampler.sample(n, generator=generator, dtype=torch.float32).to(self.aabb.device)
 
     def _field(self, planes: Tensor, z_app: Tensor | None, raw_noise_std: float, generator):
         lo, hi = self.aabb[0], self.aabb[1]
@@ -246,7 +229,7 @@ class TriplaneGenerator(nn.Module):
     def _render_images(self, z_shape, z_app, origins, directions, near, far, training, generator, noise):
         planes = self.synthesis(z_shape)
         field = self._field(planes, z_app if self.appearance_dim else None, noise if training else 0.0, generator)
-        settings = self.settings if training else _deterministic(self.settings)
+        settings = self.settings if training else replace(self.settings, perturb=False)
         return render_rays(field, origins, directions, near, far, settings, background=self.background,
                            generator=generator, training=training)
 
@@ -257,34 +240,18 @@ class TriplaneGenerator(nn.Module):
         ``opacity (B, h, w)``, ``samples_evaluated``; arguments as :meth:`RadianceGenerator.render`
         (``raw_noise_std``: density noise, training only)."""
         b = c2w.shape[0]
-        h, w = self.resolution
-        pixels = None
-        if grid is not None:
-            h, w = grid.shape[1], grid.shape[2]
-            pixels = patch_grid_to_pixels(grid, self.intrinsics.width, self.intrinsics.height).reshape(b, -1, 2)
-        rays = rays_from_intrinsics(self.intrinsics.to(c2w.device), c2w, pixels)
+        origins, directions, near, far, rays, size = self.box_rays(c2w, grid)
         n = rays.origins.shape[1]
-        origins, directions = rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3)
-        near, far, _ = intersect_aabb(origins, directions, self.aabb[0], self.aabb[1], min_near=0.0)
         per = b if chunk is None else max(1, chunk // n)  # whole images per chunk
         parts = []
         for s in range(0, b, per):
             e = min(b, s + per)
             rs = slice(s * n, e * n)
-            out = self._render_images(z_shape[s:e], z_app[s:e], origins[rs], directions[rs], near[rs], far[rs],
-                                      training, generator, raw_noise_std)
-            parts.append(out)
-        cat = {k: torch.cat([p[k] for p in parts]) for k in ("rgb", "opacity", "depth")}
-        rgb = cat["rgb"].reshape(b, h, w, 3).permute(0, 3, 1, 2)
-        opacity = cat["opacity"].reshape(b, h, w)
-        depth = (cat["depth"] * rays.z_scale.reshape(-1)).reshape(b, h, w)
-        evaluated = sum(p["samples_evaluated"] for p in parts)
-        return {"rgb": rgb, "depth": depth, "opacity": opacity, "samples_evaluated": evaluated}
-
-    def forward(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None,
-                raw_noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
-        """Images ``(B, 3, h, w)`` in ``[-1, 1]``."""
-        return self.render(z_shape, z_app, c2w, grid, raw_noise_std=raw_noise_std, generator=generator)["rgb"] * 2.0 - 1.0
+            parts.append(self._render_images(z_shape[s:e], z_app[s:e], origins[rs], directions[rs], near[rs],
+                                             far[rs], training, generator, raw_noise_std))
+        out = {k: torch.cat([p[k] for p in parts]) for k in ("rgb", "opacity", "depth")}
+        out["samples_evaluated"] = sum(p["samples_evaluated"] for p in parts)
+        return self.images(out, rays, size)
 
     def density(self, z_shape: Tensor, points: Tensor) -> Tensor:
         """``sigma (B, M)`` of ``points (B, M, 3)`` (world) for shape codes ``z_shape (B, D)`` (tests, meshing)."""
@@ -293,12 +260,6 @@ class TriplaneGenerator(nn.Module):
         planes = self.synthesis(z_shape)
         za = torch.zeros(points.shape[0], self.appearance_dim, device=points.device) if self.appearance_dim else None
         return self.decoder(sample_triplanes(planes, x), x, za)[0]
-
-
-def _deterministic(settings: RenderSettings) -> RenderSettings:
-    from dataclasses import replace
-
-    return replace(settings, perturb=False)
 
 
 def plane_resolution_for(image_resolution: int) -> int:

@@ -218,7 +218,9 @@ class _Evaluator:
         self.feature_space = feature_space
         # silhouettes (posed collections): real masks at shared poses, built once (ray casting, seconds)
         self.reference = None
-        if collection.poses is not None and config.model in ("anerf", "triplane"):
+        from anerf.models.registry import model_spec
+
+        if collection.poses is not None and model_spec(config.model).posed:
             from anerf.eval.silhouette import build_reference
 
             try:
@@ -348,8 +350,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     """
     from anerf.data.collections import load_collection
     from anerf.models.generator import copy_for_ema, ema_update
-    from anerf.models.losses import (d_loss_nonsaturating, g_loss_nonsaturating, logit_stats, opacity_binary_prior,
-                                     r1_penalty)
+    from anerf.models.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
+                                     opacity_binary_prior, r1_penalty)
     from anerf.train import distributed as dd
 
     out = Path(out)
@@ -378,8 +380,6 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                                      "world_size": info.world_size})
     G = build_generator(config, collection, derived).to(device)
     D = build_discriminator(config).to(device)
-    from anerf.models.registry import discriminator_resolution
-
     full = config.full_frames
     if config.d_pose_conditioned and collection.poses is None:
         raise ValueError(f"{data_path}: a pose-conditioned discriminator needs posed data")
@@ -468,8 +468,6 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     steps_this_call = 0
     first_dt = 0.0
     b, k = config.batch_size, config.patch_size
-    if full and discriminator_resolution(config) != config.resolution:
-        raise ValueError("full_frames: the discriminator must see the whole image")
     mine = dd.rank_slice(b, info)
     pose_cond = config.d_pose_conditioned
 
@@ -477,8 +475,6 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     coverage_target = derived.get("foreground_fraction") if config.coverage_prior > 0 else None
 
     def d_call(x, poses, blur):
-        from anerf.models.losses import gaussian_blur
-
         x = gaussian_blur(x, blur)
         return D(x, poses) if pose_cond else D(x)
     # a time budget: show the iterations and their rate, not an ETA for the placeholder iteration cap
@@ -542,8 +538,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         loss_g = g_loss_nonsaturating(g_logits)
         opacity = out.get("opacity")
         if opacity is not None:
-            fake_opacity["mean"] = float(opacity.detach().mean())
-            fake_opacity["semi"] = float(((opacity.detach() > 0.05) & (opacity.detach() < 0.95)).float().mean())
+            o = opacity.detach()
+            fake_opacity["mean"] = float(o.mean())
+            fake_opacity["semi"] = float(((o > 0.05) & (o < 0.95)).float().mean())
         if opacity_weight > 0 and opacity is not None:
             loss_g = loss_g + opacity_weight * opacity_binary_prior(opacity)
         if coverage_target is not None and opacity is not None:

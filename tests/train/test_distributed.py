@@ -39,31 +39,42 @@ CONFIG = dict(iters=3, perturb=False, density_noise=0.0, batch_size=4, eval_ever
               checkpoint_every=100)
 
 
-def test_gan_two_ranks_match_one(tmp_path):
-    data = _folder(tmp_path / "imgs", n=8)
-    cfg = _tiny(**CONFIG)
+def _one_and_two_ranks(data, tmp_path, factory: str, module: str, kwargs: dict) -> tuple[list[dict], list[dict]]:
+    """Train ``module.factory(**kwargs)`` in this process (``single``) and under torchrun with 2 ranks
+    (``multi``); returns both metrics logs."""
+    import importlib
+
     torch.set_num_threads(1)
-    train(data, tmp_path / "single", cfg, progress=False)
+    train(data, tmp_path / "single", getattr(importlib.import_module(module), factory)(**kwargs), progress=False)
     _torchrun(textwrap.dedent(f"""
         import torch
-        from test_adversarial import _tiny
+        from {module} import {factory}
         from anerf.train.adversarial import train
         torch.set_num_threads(1)
-        train({str(data)!r}, {str(tmp_path / 'multi')!r}, _tiny(**{CONFIG!r}), progress=False)
+        train({str(data)!r}, {str(tmp_path / 'multi')!r}, {factory}(**{kwargs!r}), progress=False)
     """), tmp_path)
-    one = [json.loads(x) for x in (tmp_path / "single" / "metrics.jsonl").read_text().splitlines()]
-    two = [json.loads(x) for x in (tmp_path / "multi" / "metrics.jsonl").read_text().splitlines()]
+    return [[json.loads(x) for x in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
+            for run in ("single", "multi")]
+
+
+def _assert_same_losses_and_weights(one: list[dict], two: list[dict], tmp_path, keys, modules=("G", "D")) -> None:
     assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3]
-    assert all(r["world_size"] == 2 for r in two)
     for a, b in zip(one, two):
-        for key in ("last_d_loss", "last_g_loss", "r1"):
+        for key in keys:
             assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-6), key
     ra, _ = load_run(tmp_path / "single")
     rb, _ = load_run(tmp_path / "multi")  # written by 2 ranks, loaded in 1
-    for (name, p1), (_, p2) in zip(ra.G.state_dict().items(), rb.G.state_dict().items()):
-        torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
-    for (name, p1), (_, p2) in zip(ra.D.state_dict().items(), rb.D.state_dict().items()):
-        torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
+    for module in modules:
+        for (name, p1), (_, p2) in zip(getattr(ra, module).state_dict().items(),
+                                       getattr(rb, module).state_dict().items()):
+            torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_gan_two_ranks_match_one(tmp_path):
+    data = _folder(tmp_path / "imgs", n=8)
+    one, two = _one_and_two_ranks(data, tmp_path, "_tiny", "test_adversarial", CONFIG)
+    assert all(r["world_size"] == 2 for r in two)
+    _assert_same_losses_and_weights(one, two, tmp_path, ("last_d_loss", "last_g_loss", "r1"))
 
 
 def test_fit_two_ranks_match_one(tmp_path):
@@ -141,24 +152,5 @@ def test_triplane_two_ranks_match_one(tmp_path):
         views=4, resolution=16, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}),
         show_progress=False)
     overrides = dict(perturb=False, density_noise=0.0, iters=3, eval_every=0, batch_size=4)
-    torch.set_num_threads(1)
-    from test_gan_recipe import _tiny_triplane
-
-    train(data, tmp_path / "single", _tiny_triplane(**overrides), progress=False)
-    _torchrun(textwrap.dedent(f"""
-        import torch
-        from test_gan_recipe import _tiny_triplane
-        from anerf.train.adversarial import train
-        torch.set_num_threads(1)
-        train({str(data)!r}, {str(tmp_path / 'multi')!r}, _tiny_triplane(**{overrides!r}), progress=False)
-    """), tmp_path)
-    one = [json.loads(x) for x in (tmp_path / "single" / "metrics.jsonl").read_text().splitlines()]
-    two = [json.loads(x) for x in (tmp_path / "multi" / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3]
-    for a, b in zip(one, two):
-        for key in ("last_d_loss", "last_g_loss"):
-            assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-6), key
-    ra, _ = load_run(tmp_path / "single")
-    rb, _ = load_run(tmp_path / "multi")
-    for (name, p1), (_, p2) in zip(ra.G.state_dict().items(), rb.G.state_dict().items()):
-        torch.testing.assert_close(p2, p1, rtol=1e-4, atol=1e-5, msg=name)
+    one, two = _one_and_two_ranks(data, tmp_path, "_tiny_triplane", "test_gan_recipe", overrides)
+    _assert_same_losses_and_weights(one, two, tmp_path, ("last_d_loss", "last_g_loss"), modules=("G",))

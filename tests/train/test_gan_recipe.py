@@ -137,12 +137,12 @@ def test_a_registered_model_trains_without_touching_the_trainer(chairs, tmp_path
     from anerf.models import registry
 
     def build(config, derived):
-        G = registry._spec("triplane").build_generator(config, derived)
+        G = registry.model_spec("triplane").build_generator(config, derived)
         G.decoder.blob_weight.requires_grad_(False)
         G.frozen_blob = True
         return G
 
-    registry.register_model("test-frozen-blob", registry.ModelSpec(build, registry._spec("triplane").build_discriminator,
+    registry.register_model("test-frozen-blob", registry.ModelSpec(build, registry.model_spec("triplane").build_discriminator,
                                                                    "test"), overwrite=True)
     try:
         cfg = _tiny_triplane(model="test-frozen-blob", iters=2, eval_every=0)

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = [
-    "opacity_binary_prior",
+    "opacity_binary_prior", "mode_seeking_loss",
     "gaussian_blur",
     "d_loss_nonsaturating", "g_loss_nonsaturating", "r1_penalty", "reconstruction_loss", "logit_stats",
 ]
@@ -162,6 +162,33 @@ def opacity_binary_prior(opacity: Tensor) -> Tensor:
     """
     o = _fp32("opacity", opacity)
     return (4.0 * o * (1.0 - o)).mean()
+
+
+def mode_seeking_loss(images: Tensor, codes: Tensor, eps: float = 1e-2) -> Tensor:
+    """Mode-seeking regulariser (MSGAN, Mao et al. 2019): small when distinct codes give distinct images.
+
+    The batch is split into halves paired ``i <-> i + B/2``; for each pair the ratio
+    ``r = mean |x_i - x_j| / mean |z_i - z_j|`` measures how far the images move per unit of
+    latent distance, and the loss is ``1 / (mean r + eps)``. A generator that maps every code to
+    the same image (mode collapse) has ``r = 0`` and the largest loss, so minimising it spreads the
+    samples; the reciprocal saturates once images differ, so it cannot drive them apart without bound.
+
+    Args:
+        images: ``(B, ...)`` generated images (any channels, e.g. RGB and opacity), ``B >= 2``.
+        codes: ``(B, D)`` the latent codes that made them.
+        eps: bounds the loss (at ``1 / eps``) and its gradient for a fully collapsed batch (MSGAN uses
+            1e-5; a collapsed batch then has gradients of 1e10).
+
+    Returns:
+        ``()`` float32 scalar; 0 for a batch of one (nothing to compare).
+    """
+    x, z = _fp32("images", images), _fp32("codes", codes)
+    half = x.shape[0] // 2
+    if half == 0:
+        return x.sum() * 0.0
+    dx = (x[:half] - x[half:2 * half]).abs().reshape(half, -1).mean(1)
+    dz = (z[:half] - z[half:2 * half]).abs().reshape(half, -1).mean(1)
+    return 1.0 / ((dx / dz.clamp_min(eps)).mean() + eps)
 
 
 def gaussian_blur(images: Tensor, sigma: float) -> Tensor:

@@ -199,3 +199,35 @@ def test_logit_stats():
     assert all(isinstance(v, float) and math.isfinite(v) for v in s.values())
     s16 = logit_stats(torch.full((3,), 1e30).bfloat16(), torch.full((2,), -1e30).bfloat16())
     assert s16["d_real"] == 1.0 and s16["d_fake"] == 0.0 and s16["accuracy"] == 1.0
+
+
+def test_mode_seeking_loss_closed_form():
+    # pairs (0, 2) and (1, 3): image L1 distances 0.5 and 0.25, code L1 distances 1 and 0.5 -> ratios 0.5, 0.5
+    images = torch.zeros(4, 1, 2, 2)
+    images[2] += 0.5
+    images[3] += 0.25
+    codes = torch.zeros(4, 2)
+    codes[2] += 1.0
+    codes[3] += 0.5
+    from anerf.models.losses import mode_seeking_loss
+
+    assert mode_seeking_loss(images, codes, eps=0.0).item() == pytest.approx(2.0)
+    # a collapsed batch costs the most, bounded by 1 / eps; a batch of one has nothing to compare
+    assert mode_seeking_loss(torch.ones(4, 1, 2, 2), codes, eps=1e-2).item() == pytest.approx(100.0)
+    assert mode_seeking_loss(images[:1], codes[:1]).item() == 0.0
+
+
+def test_mode_seeking_loss_gradient_spreads_images():
+    from anerf.models.losses import mode_seeking_loss
+
+    g = torch.Generator().manual_seed(0)
+    images = (0.5 + 0.01 * torch.randn(6, 3, 4, 4, generator=g)).requires_grad_(True)
+    codes = torch.randn(6, 8, generator=g)
+    loss = mode_seeking_loss(images, codes)
+    loss.backward()
+    with torch.no_grad():
+        stepped = images - 1e-4 * images.grad
+    spread = lambda x: (x[:3] - x[3:]).abs().mean().item()  # noqa: E731
+    assert torch.isfinite(images.grad).all()
+    assert spread(stepped) > spread(images)
+    assert mode_seeking_loss(stepped, codes).item() < loss.item()

@@ -2,13 +2,20 @@
 
 Every writer goes through a temporary file in the same folder and ``os.replace``, so a job
 killed mid-write never leaves a half-written file behind (resumable dataset preparation,
-checkpoints).
+checkpoints). The files get the mode an ordinary ``open(path, "w")`` would give (``0o666`` less
+the umask), not the temporary file's private ``0o600``. A job killed mid-write can leave its
+temporary file (``.NAME.XXXX.tmp``); :func:`remove_stale_temporaries` clears them on resume.
+
+Also here: the checks of an output path before work starts (:func:`check_writable_folder`,
+:func:`check_writable_file`), reading ``.npy`` arrays with errors that name the file
+(:func:`read_npy`), and strict JSON for printing (:func:`json_safe`).
 """
 
 from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -16,7 +23,31 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_save_npy", "atomic_save_image"]
+__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_save_npy", "atomic_save_image", "file_mode",
+           "remove_stale_temporaries", "UnwritableOutput", "check_writable_folder", "check_writable_file",
+           "UnreadableArray", "read_npy", "json_safe", "dumps_strict"]
+
+#: name pattern of the temporary files of the atomic writers: ``.NAME.XXXXXXXX.tmp``
+TEMPORARY_GLOB = ".*.tmp"
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where Linux shows it (``/proc/self/status``)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    old = os.umask(0o022)  # elsewhere: set and restore (not thread-safe, but brief)
+    os.umask(old)
+    return old
+
+
+def file_mode() -> int:
+    """The mode a new file gets from ``open(path, "w")``: ``0o666`` less the umask."""
+    return 0o666 & ~_umask()
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
@@ -28,6 +59,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
+            os.fchmod(f.fileno(), file_mode())  # mkstemp's 0o600 would survive the rename
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -55,3 +87,136 @@ def atomic_save_image(path: str | os.PathLike[str], image: np.ndarray) -> Path:
     path = Path(path)
     data = iio.imwrite("<bytes>", image, extension=path.suffix)
     return atomic_write_bytes(path, data)
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str], recursive: bool = True) -> list[Path]:
+    """Delete the temporary files (``.NAME.XXXX.tmp``) that killed atomic writes left in ``folder``.
+
+    Call it only where no other process is writing into ``folder`` (a run or dataset being resumed).
+    Returns the files removed.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed = []
+    for p in (folder.rglob(TEMPORARY_GLOB) if recursive else folder.glob(TEMPORARY_GLOB)):
+        if p.is_file() and not p.is_symlink():
+            try:
+                p.unlink()
+                removed.append(p)
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+class UnwritableOutput(ValueError):
+    """An output path that cannot be written (a file where a folder should be, no permission,
+    a read-only file system); raised before any work starts."""
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_writable_folder(path: str | os.PathLike[str], what: str = "--out") -> Path:
+    """Check that ``path`` is a folder this process can write into, or can be created; nothing is created.
+
+    Raises:
+        UnwritableOutput: naming ``what`` (the flag) and the reason.
+    """
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise UnwritableOutput(f"{what} {path}: is a file, not a folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise UnwritableOutput(f"{what} {path}: the folder is not writable ({_why(path)})")
+        return path
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        raise UnwritableOutput(f"{what} {path}: cannot be created, {base} is a file, not a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise UnwritableOutput(f"{what} {path}: cannot be created, {base} is not writable ({_why(base)})")
+    return path
+
+
+def check_writable_file(path: str | os.PathLike[str], what: str = "--out") -> Path:
+    """Check that the file ``path`` can be written (created or replaced atomically); nothing is created."""
+    path = Path(path)
+    if path.is_dir():
+        raise UnwritableOutput(f"{what} {path}: is a folder, not a file")
+    check_writable_folder(path.parent, what=f"{what} {path}: its folder")
+    return path
+
+
+def _why(path: Path) -> str:
+    """Read-only file system or permissions."""
+    try:
+        if os.statvfs(path).f_flag & os.ST_RDONLY:
+            return "read-only file system"
+    except (OSError, AttributeError):
+        pass
+    return "permission denied"
+
+
+class UnreadableArray(ValueError):
+    """A ``.npy`` file that holds no numeric array; ``path`` and ``reason`` as attributes."""
+
+    def __init__(self, path: str | os.PathLike[str], reason: str) -> None:
+        self.path, self.reason = Path(path), reason
+        super().__init__(f"{path}: {reason}")
+
+
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+def read_npy(path: str | os.PathLike[str]) -> np.ndarray:
+    """``np.load`` of a ``.npy`` file that holds plain numbers (never unpickles).
+
+    Raises:
+        UnreadableArray: naming the file: not a ``.npy`` file at all, Python objects instead of
+        numbers, a truncated or malformed array.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(_NPY_MAGIC))
+    except OSError as exc:
+        raise UnreadableArray(path, f"cannot be read ({exc.strerror or exc})") from exc
+    if head != _NPY_MAGIC:
+        what = "the file is empty" if not head else "no NumPy header: not a .npy file"
+        raise UnreadableArray(path, f"not a readable .npy array ({what})")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except ValueError as exc:
+        if "pickled" in str(exc) or "allow_pickle" in str(exc):
+            raise UnreadableArray(path, "not a readable .npy array (it holds pickled Python objects, not numbers)") \
+                from exc
+        raise UnreadableArray(path, f"not a readable .npy array (malformed: {exc})") from exc
+    except (OSError, EOFError) as exc:
+        raise UnreadableArray(path, f"not a readable .npy array (truncated or malformed: {exc})") from exc
+    if not isinstance(arr, np.ndarray):
+        raise UnreadableArray(path, "not a readable .npy array (not a single array)")
+    if arr.dtype.hasobject or arr.dtype.fields is not None:
+        raise UnreadableArray(path, f"not a readable .npy array (dtype {arr.dtype}, not plain numbers)")
+    return arr
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, +-inf) replaced by ``None``: strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, (np.floating, np.integer)):
+        return json_safe(value.item())
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def dumps_strict(obj: Any, **kwargs: Any) -> str:
+    """``json.dumps`` that never writes ``NaN`` / ``Infinity`` (they become ``null``)."""
+    return json.dumps(json_safe(obj), allow_nan=False, **kwargs)

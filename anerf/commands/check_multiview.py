@@ -16,6 +16,8 @@ import math
 import sys
 from typing import Any
 
+from anerf.commands.arg_types import float_in, nonnegative_float, positive_float, positive_int
+
 __all__ = ["add_arguments", "run"]
 
 
@@ -23,21 +25,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options on ``parser``."""
     parser.add_argument("dataset", metavar="DATASET",
                         help="dataset folder (transforms_{split}.json) or collection folder (index.json)")
-    parser.add_argument("--pairs", type=int, default=20, help="random view pairs per object")
+    parser.add_argument("--pairs", type=positive_int, default=20, help="random view pairs per object")
     parser.add_argument("--split", default="train", help="which transforms_{split}.json to read")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pair selection")
-    parser.add_argument("--max-median-px", type=float, default=0.05,
+    parser.add_argument("--max-median-px", type=nonnegative_float, default=0.05,
                         help="largest allowed median reprojection error (pixels)")
-    parser.add_argument("--max-depth-rel", type=float, default=1e-3,
+    parser.add_argument("--max-depth-rel", type=nonnegative_float, default=1e-3,
                         help="largest allowed median depth error, relative to the scene scale")
-    parser.add_argument("--min-visible-fraction", type=float, default=0.0,
+    parser.add_argument("--min-visible-fraction", type=float_in(0, 1, low_open=False, high_open=False), default=0.0,
                         help="also fail when fewer of the testable points than this are visible (0 = off)")
-    parser.add_argument("--scene-scale", type=float, default=None,
+    parser.add_argument("--scene-scale", type=positive_float, default=None,
                         help="scene length scale (default: the json's 'scene_scale' or 'aabb' bounding "
                              "radius, else 1.0 for normalised objects)")
-    parser.add_argument("--occlusion-tol", type=float, default=0.01,
+    parser.add_argument("--occlusion-tol", type=nonnegative_float, default=0.01,
                         help="visibility tolerance, relative to the scene scale")
-    parser.add_argument("--max-objects", type=int, default=None,
+    parser.add_argument("--max-objects", type=positive_int, default=None,
                         help="check at most this many objects of a collection")
     parser.add_argument("--no-colors", action="store_true", help="do not load images for the colour report")
 

@@ -25,18 +25,20 @@ from pathlib import Path
 
 import torch
 
+from anerf.commands.arg_types import nonnegative_float, nonnegative_int, positive_float, positive_int
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    parser.add_argument("--views", type=int, default=200, help="poses drawn per sampler")
+    parser.add_argument("--views", type=positive_int, default=200, help="poses drawn per sampler")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--radius", type=float, default=2.5, help="camera distance to the object")
-    parser.add_argument("--chairs", type=int, default=128, help="procedural chairs to render (0: skip)")
-    parser.add_argument("--chair-views", type=int, default=12, help="views per chair")
-    parser.add_argument("--res", type=int, default=64, help="chair image size")
+    parser.add_argument("--radius", type=positive_float, default=2.5, help="camera distance to the object")
+    parser.add_argument("--chairs", type=nonnegative_int, default=128, help="procedural chairs to render (0: skip)")
+    parser.add_argument("--chair-views", type=positive_int, default=12, help="views per chair")
+    parser.add_argument("--res", type=positive_int, default=64, help="chair image size")
     parser.add_argument("--preset", default="chairs-tiny", help="anerf train preset")
-    parser.add_argument("--minutes", type=float, default=10.0, help="training budget (0: no training)")
-    parser.add_argument("--samples", type=int, default=16, help="identities in the sample pictures")
+    parser.add_argument("--minutes", type=nonnegative_float, default=10.0, help="training budget (0: no training)")
+    parser.add_argument("--samples", type=positive_int, default=16, help="identities in the sample pictures")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

@@ -18,9 +18,10 @@ The report is printed and written to ``RUN/eval_<features>.json`` (or ``--json``
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+
+from anerf.commands.arg_types import int_at_least
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(or ANERF_CHAIR_FEATURES)")
     parser.add_argument("--inception-weights", default=None,
                         help="pt_inception-2015-12-05-6726825d.pth (or set ANERF_INCEPTION_WEIGHTS)")
-    parser.add_argument("--n", type=int, default=256, help="samples (and real images) compared")
+    parser.add_argument("--n", type=int_at_least(2), default=256, help="samples (and real images) compared")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
     parser.add_argument("--json", type=Path, default=None, help="where to write the report")
@@ -56,18 +57,26 @@ def _weights(args: argparse.Namespace) -> str | None:
 def run(args: argparse.Namespace) -> int:
     from anerf.data.parsers import DatasetError
     from anerf.eval.run_metrics import evaluate_run
-    from anerf.io import atomic_write_json
+    from anerf.io import atomic_write_json, check_writable_file, dumps_strict, json_safe
 
+    path = args.json or args.run / f"eval_{args.features}.json"
     try:
+        if not args.run.is_dir():
+            raise FileNotFoundError(f"{args.run}: no such run folder")
+        check_writable_file(path, what="--json" if args.json else "the report")  # before the work, not after
         weights = _weights(args)
         # evaluate_run's `inception_weights` carries the weights file of whichever space takes one
         report = evaluate_run(args.run, args.real, features=args.features, n=args.n,
                               inception_weights=weights, seed=args.seed, checkpoint=args.checkpoint)
-    except (ValueError, FileNotFoundError, DatasetError, RuntimeError) as exc:
+    except (ValueError, OSError, DatasetError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    path = args.json or args.run / f"eval_{args.features}.json"
-    atomic_write_json(path, report)
-    print(json.dumps(report, indent=2))
+    try:
+        atomic_write_json(path, json_safe(report))
+    except OSError as exc:
+        print(f"error: {path}: cannot write the report ({exc})", file=sys.stderr)
+        print(dumps_strict(report, indent=2))
+        return 2
+    print(dumps_strict(report, indent=2))
     print(f"-> {path}", file=sys.stderr)
     return 0

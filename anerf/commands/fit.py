@@ -7,15 +7,18 @@ Examples::
     anerf fit ../shared/data/llff_fern --preset fast --out runs/fern --minutes 15
     anerf fit ../shared/data/nerf_synthetic_lego --preset vanilla --out runs/lego --iters 2000 --downscale 8
 
-A rerun with the same options resumes from ``RUN/checkpoints/latest.pt``.
+A rerun with the same options resumes from ``RUN/checkpoints/latest.pt`` (a larger ``--iters`` /
+``--minutes`` extends a finished run; other options or other data are refused, exit 2). Ctrl-C
+(SIGINT) or SIGTERM writes a checkpoint and exits 130 / 143.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+
+from anerf.commands.arg_types import nonnegative_float, positive_float, positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,19 +30,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(NeRF paper defaults)")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     budget = parser.add_mutually_exclusive_group()
-    budget.add_argument("--iters", type=int, help="training iterations (default: the preset's)")
-    budget.add_argument("--minutes", type=float, help="wall-clock training budget")
-    parser.add_argument("--downscale", type=float, default=None, help="divide the Blender image size by this")
-    parser.add_argument("--rays", type=int, default=None, help="rays per batch")
-    parser.add_argument("--eval-every", type=int, default=None)
-    parser.add_argument("--eval-views", type=int, default=None)
+    budget.add_argument("--iters", type=positive_int, help="training iterations (default: the preset's; a rerun "
+                        "with more extends a finished run)")
+    budget.add_argument("--minutes", type=positive_float, help="wall-clock training budget (in all, over resumes)")
+    parser.add_argument("--downscale", type=positive_float, default=None, help="divide the Blender image size by this")
+    parser.add_argument("--rays", type=positive_int, default=None, help="rays per batch")
+    parser.add_argument("--eval-every", type=positive_int, default=None)
+    parser.add_argument("--eval-views", type=positive_int, default=None)
     parser.add_argument("--precision", choices=["fp32", "bf16"], default=None,
                         help="bf16: autocast of the field's matmuls (compositing, losses, optimiser fp32)")
     parser.add_argument("--compile", action="store_true", default=None,
                         help="torch.compile the field (pays on GPUs; measured slower on the 2-core CPU)")
     parser.add_argument("--background", choices=["auto", "white", "black", "random", "none"], default=None)
     parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--adversarial-weight", type=float, default=None,
+    parser.add_argument("--adversarial-weight", type=nonnegative_float, default=None,
                         help="weight of a patch-GAN loss on rendered vs real patches (0: plain NeRF)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (cuda:LOCAL_RANK under torchrun)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -75,13 +79,28 @@ def config_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from anerf.io import dumps_strict
     from anerf.train.fit import fit
 
     try:
         config = config_from_args(args)
         summary = fit(args.data, args.out, config, progress=not args.quiet, device=args.device)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # DatasetError, RunFolderError, UnwritableOutput, FileNotFoundError
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, dict)} | {"derived": summary["derived"]}))
+    except KeyboardInterrupt:  # a second Ctrl-C: stopped without a checkpoint
+        print("interrupted", file=sys.stderr)
+        return 130
+    print(dumps_strict({k: v for k, v in summary.items() if not isinstance(v, dict)} | {"derived": summary["derived"]}))
+    if summary.get("interrupted"):
+        print(f"interrupted by {summary['signal']}: checkpoint written; rerun the same command to resume",
+              file=sys.stderr)
+        return interrupted_exit_code(summary["signal"])
     return 0
+
+
+def interrupted_exit_code(signal_name: str | None) -> int:
+    """The shell's status of a run a signal stopped: 128 + its number (SIGINT 130, SIGTERM 143)."""
+    import signal
+
+    return 128 + int(signal.Signals[signal_name]) if signal_name else 130

@@ -19,22 +19,24 @@ import argparse
 import sys
 from pathlib import Path
 
+from anerf.commands.arg_types import int_at_least, nonnegative_int, positive_float, positive_int
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="weights file to write (e.g. out/chair_features.pt)")
-    parser.add_argument("--chairs", type=int, default=4000, help="procedural chairs rendered (a tenth held out)")
-    parser.add_argument("--views", type=int, default=3, help="views per chair (many chairs generalise better "
+    parser.add_argument("--chairs", type=int_at_least(2), default=4000, help="procedural chairs rendered (a tenth held out)")
+    parser.add_argument("--views", type=positive_int, default=3, help="views per chair (many chairs generalise better "
                         "than many views)")
-    parser.add_argument("--res", type=int, default=64, help="render size (the network's input is 64 px)")
-    parser.add_argument("--epochs", type=int, default=14)
+    parser.add_argument("--res", type=positive_int, default=64, help="render size (the network's input is 64 px)")
+    parser.add_argument("--epochs", type=positive_int, default=14)
     parser.add_argument("--seed", type=int, default=0, help="viewpoints, lights, split and initialisation")
-    parser.add_argument("--first-seed", type=int, default=100_000, help="first procedural chair seed")
-    parser.add_argument("--workers", type=int, default=2, help="rendering processes")
-    parser.add_argument("--batch-size", type=int, default=128)
-    parser.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (cosine decay)")
+    parser.add_argument("--first-seed", type=nonnegative_int, default=100_000, help="first procedural chair seed")
+    parser.add_argument("--workers", type=positive_int, default=2, help="rendering processes")
+    parser.add_argument("--batch-size", type=positive_int, default=128)
+    parser.add_argument("--lr", type=positive_float, default=2e-3, help="Adam learning rate (cosine decay)")
     parser.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto",
                         help="training arithmetic; auto: bf16 autocast where the CPU has AMX-bf16, else fp32")
-    parser.add_argument("--threads", type=int, default=1,
+    parser.add_argument("--threads", type=positive_int, default=1,
                         help="torch threads for training (1 was 2-4x faster than 2 on a shared 2-core machine)")
     parser.add_argument("--json", type=Path, default=None, help="also write the summary here")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -68,9 +70,12 @@ def print_summary(summary: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from anerf.eval.chair_features import train_chair_features
-    from anerf.io import atomic_write_json
+    from anerf.io import atomic_write_json, check_writable_file
 
     try:
+        check_writable_file(args.out)
+        if args.json is not None:
+            check_writable_file(args.json, what="--json")
         summary = train_chair_features(args.out, chairs=args.chairs, views=args.views, res=args.res,
                                        epochs=args.epochs, seed=args.seed, workers=args.workers,
                                        first_seed=args.first_seed, batch_size=args.batch_size, lr=args.lr,

@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from anerf.commands.arg_types import float_in, nonnegative_int, positive_int
 from anerf.commands.sampler_args import add_sampler_arguments, sampler_options_from_args
 
 
@@ -29,13 +30,13 @@ def _split(text: str) -> tuple[float, float, float]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--meshes", type=Path, help="a mesh file (or .zip) or a folder searched recursively")
-    src.add_argument("--procedural", type=int, metavar="N", help="N procedural chairs (seeds first..first+N-1)")
-    parser.add_argument("--first-seed", type=int, default=0, help="first procedural chair seed")
+    src.add_argument("--procedural", type=positive_int, metavar="N", help="N procedural chairs (seeds first..first+N-1)")
+    parser.add_argument("--first-seed", type=nonnegative_int, default=0, help="first procedural chair seed")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--views", type=int, default=100, help="views per object")
-    parser.add_argument("--res", type=int, default=64, help="image size (square)")
+    parser.add_argument("--views", type=positive_int, default=100, help="views per object")
+    parser.add_argument("--res", type=positive_int, default=64, help="image size (square)")
     add_sampler_arguments(parser)
-    parser.add_argument("--fov", type=float, default=None, help="horizontal field of view (deg); default fits "
+    parser.add_argument("--fov", type=float_in(0, 180), default=None, help="horizontal field of view (deg); default fits "
                         "the unit sphere at the nearest camera")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--split", type=_split, default=(0.8, 0.1, 0.1), help="train,val,test fractions")
@@ -46,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth-mode", choices=["raster_centred", "raycast", "raster"], default="raster_centred")
     parser.add_argument("--lighting", choices=["fixed", "camera", "flat"], default="fixed")
     parser.add_argument("--random-lighting", action="store_true", help="a random light setup per object")
-    parser.add_argument("--workers", type=int, default=1, help="processes rendering objects in parallel")
+    parser.add_argument("--workers", type=positive_int, default=1, help="processes rendering objects in parallel")
     parser.add_argument("--allow-failures", action="store_true", help="exit 0 even when some meshes failed")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -61,7 +62,10 @@ def run(args: argparse.Namespace) -> int:
         background=args.background, depth_format=args.depth_format, depth_mode=args.depth_mode,
         lighting=args.lighting, random_lighting=args.random_lighting,
     )
+    from anerf.io import check_writable_folder
+
     try:
+        check_writable_folder(args.out)
         options.validate()
         if args.procedural is not None:
             sources, single = procedural_sources(args.procedural, args.first_seed), False

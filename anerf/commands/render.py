@@ -13,13 +13,15 @@ import json
 import sys
 from pathlib import Path
 
+from anerf.commands.arg_types import positive_int
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="run folder written by anerf fit")
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--orbit", action="store_true", help="an orbit around the scene centre")
     what.add_argument("--poses", type=Path, help="a transforms_*.json whose cameras to render")
-    parser.add_argument("--frames", type=int, default=36, help="orbit frames")
+    parser.add_argument("--frames", type=positive_int, default=36, help="orbit frames")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--checkpoint", choices=["latest", "best"], default="best")
 
@@ -31,10 +33,15 @@ def run(args: argparse.Namespace) -> int:
     from anerf.config import config_from_dict
     from anerf.data.parsers import parse_blender
     from anerf.geometry import Cameras, orbit_poses, pose_angles
-    from anerf.io import atomic_save_image
+    from anerf.io import UnwritableOutput, atomic_save_image, check_writable_folder, dumps_strict
     from anerf.train.checkpoints import load_checkpoint
     from anerf.train.fit import NeRFModel, load_scene_data, render_views
 
+    try:
+        check_writable_folder(args.out)
+    except UnwritableOutput as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     cfg_path = args.run / "config.json"
     ckpt = args.run / "checkpoints" / f"{args.checkpoint}.pt"
     if not ckpt.is_file():
@@ -64,5 +71,5 @@ def run(args: argparse.Namespace) -> int:
         np.save(args.out / f"depth_{k:03d}.npy", depth[k].numpy().astype(np.float32))
     if args.orbit:
         iio.imwrite(args.out / "orbit.gif", list(frames), extension=".gif", duration=80, loop=0)
-    print(json.dumps({"frames": len(cams), "out": str(args.out), "samples_per_ray": spr}))
+    print(dumps_strict({"frames": len(cams), "out": str(args.out), "samples_per_ray": spr}))
     return 0

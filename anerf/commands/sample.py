@@ -13,29 +13,32 @@ prepared dataset ``real_poses.png`` (real views next to samples at those poses).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+
+from anerf.commands.arg_types import positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="run folder written by anerf train")
-    parser.add_argument("--n", type=int, default=16, help="identities")
+    parser.add_argument("--n", type=positive_int, default=16, help="identities")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of the latent codes")
     parser.add_argument("--orbit", dest="orbit", action="store_true", default=True, help="write orbit GIFs")
     parser.add_argument("--no-orbit", dest="orbit", action="store_false")
-    parser.add_argument("--frames", type=int, default=36, help="frames per orbit")
+    parser.add_argument("--frames", type=positive_int, default=36, help="frames per orbit")
     parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
     parser.add_argument("--raw", action="store_true", help="sample the raw generator instead of its EMA")
 
 
 def run(args: argparse.Namespace) -> int:
     from anerf.data.parsers import DatasetError
+    from anerf.io import check_writable_folder, dumps_strict
     from anerf.train.adversarial import load_run
     from anerf.train.samples import write_samples
 
     try:
+        check_writable_folder(args.out)
         r, meta = load_run(args.run, args.checkpoint)
         collection = None
         if meta.get("collection", {}).get("kind") == "prepared":
@@ -52,5 +55,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     written["step"] = meta["step"]
-    print(json.dumps({k: v for k, v in written.items() if k != "orbit_per_identity"}))
+    print(dumps_strict({k: v for k, v in written.items() if k != "orbit_per_identity"}))
     return 0

@@ -9,6 +9,8 @@ import argparse
 import json
 import math
 
+from anerf.commands.arg_types import positive_float
+
 
 def parse_pair(text: str) -> list[float]:
     parts = [float(x) for x in text.replace(",", " ").split()]
@@ -20,7 +22,7 @@ def parse_pair(text: str) -> list[float]:
 def add_sampler_arguments(parser: argparse.ArgumentParser, default: str | None = "sphere") -> None:
     parser.add_argument("--sampler", default=default,
                         help="pose sampler: sphere, hemisphere, ranges, gaussian, grafprior, chairs3d")
-    parser.add_argument("--radius", type=float, nargs="+", default=[2.5],
+    parser.add_argument("--radius", type=positive_float, nargs="+", default=[2.5],
                         help="camera distance, or two values for a range")
     parser.add_argument("--azimuth-range", type=parse_pair, help="ranges/gaussian: azimuth 'a0,a1' (deg)")
     parser.add_argument("--elevation-range", type=parse_pair, help="ranges/gaussian: elevation 'e0,e1' (deg)")

@@ -8,36 +8,44 @@ image folder (CelebA style: centre-cropped and resized). Examples::
     anerf train data/celeba --preset celeba64 --out runs/celeba
     anerf train data/chairs --preset chairs-tiny --model gan2d --out runs/chairs_2d --minutes 10
     anerf train data/chairs --preset chairs-tiny-mlp --out runs/chairs_mlp --minutes 10   # the GRAF-like MLP
+    anerf train data/chairs --model platonicgan --out runs/chairs_platonic --minutes 10   # its own recipe
+    anerf train data/chairs --model hologan --out runs/chairs_hologan --minutes 10
     anerf train data/chairs --preset chairs-tiny --set full_frames=false --set patch_size=16 --out runs/abl
 
-A rerun with the same options resumes from ``RUN/checkpoints/latest.pt``; Ctrl-C (SIGINT) or
-SIGTERM writes a checkpoint before stopping.
+A rerun with the same options resumes from ``RUN/checkpoints/latest.pt`` (a larger ``--iters`` /
+``--minutes`` extends a finished run; other options or other data are refused, exit 2); Ctrl-C
+(SIGINT) or SIGTERM writes a checkpoint before stopping and exits 130 / 143.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+
+from anerf.commands.arg_types import nonnegative_int, positive_float, positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="prepared dataset, rendered_chairs folder, or image folder")
-    parser.add_argument("--preset", default="chairs-tiny",
-                        help="chairs-tiny (tri-planes, CPU minutes), chairs-tiny-mlp (GRAF-like MLP, CPU), "
-                             "chairs64 (GRAF, GPU), chairs64-triplane (GPU), celeba64")
+    parser.add_argument("--preset", default=None,
+                        help="chairs-tiny (tri-planes, CPU minutes; the default), chairs-tiny-mlp (GRAF-like MLP, CPU), "
+                             "chairs64 (GRAF, GPU), chairs64-triplane (GPU), celeba64; the baselines' recipes "
+                             "chairs-tiny-platonicgan / chairs-tiny-hologan (CPU), chairs64-platonicgan / "
+                             "chairs64-hologan (GPU) -- the default for --model platonicgan / hologan")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     budget = parser.add_mutually_exclusive_group()
-    budget.add_argument("--iters", type=int, help="training iterations (default: the preset's)")
-    budget.add_argument("--minutes", type=float, help="wall-clock training budget")
+    budget.add_argument("--iters", type=positive_int, help="training iterations (default: the preset's; a rerun "
+                        "with more extends a finished run)")
+    budget.add_argument("--minutes", type=positive_float, help="wall-clock training budget (in all, over resumes)")
     from anerf.models.registry import available_models
 
     parser.add_argument("--model", choices=available_models(), default=None,
-                        help="generator: triplane (EG3D-style planes), anerf (GRAF-style MLP), gan2d (2D baseline)")
-    parser.add_argument("--batch-size", type=int, default=None)
-    parser.add_argument("--resolution", type=int, default=None, help="training image size")
-    parser.add_argument("--max-images", type=int, default=None, help="use at most this many real images")
+                        help="generator: triplane (EG3D-style planes), anerf (GRAF-style MLP), gan2d (2D baseline), "
+                             "platonicgan (voxel-grid baseline), hologan (rotated feature volume baseline)")
+    parser.add_argument("--batch-size", type=positive_int, default=None)
+    parser.add_argument("--resolution", type=positive_int, default=None, help="training image size")
+    parser.add_argument("--max-images", type=positive_int, default=None, help="use at most this many real images")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default=None,
                         help="bf16: autocast of the field's matmuls (compositing, losses, optimiser fp32)")
     parser.add_argument("--compile", action="store_true", default=None,
@@ -46,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-latent", action="store_true", help="ablation: one shared field, no latent code")
     parser.add_argument("--no-adversarial", action="store_true",
                         help="ablation (posed data): no discriminator, MSE to real views rendered at their poses")
-    parser.add_argument("--eval-every", type=int, default=None, help="KID / MMD every N steps (0: never)")
+    parser.add_argument("--eval-every", type=nonnegative_int, default=None, help="KID / MMD every N steps (0: never)")
     parser.add_argument("--features", default="random-conv", help="feature space of the training-time KID")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                         help="override a config value, e.g. --set triplane.solid_start=false --set blur_sigma=0 "
@@ -57,9 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    from anerf.config import apply_overrides, gan_preset
+    from anerf.config import MODEL_PRESETS, apply_overrides, gan_preset
 
-    config = gan_preset(args.preset)
+    preset = args.preset or MODEL_PRESETS.get(getattr(args, "model", None) or "", "chairs-tiny")
+    config = gan_preset(preset)
     apply_overrides(config, list(getattr(args, "overrides", None) or []))
     if args.minutes is not None:
         config.minutes = args.minutes
@@ -93,15 +102,23 @@ def config_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from anerf.data.parsers import DatasetError
+    from anerf.commands.fit import interrupted_exit_code
+    from anerf.io import dumps_strict
     from anerf.train.adversarial import train
 
     try:
         config = config_from_args(args)
         summary = train(args.data, args.out, config, progress=not args.quiet, device=args.device,
                         feature_space=args.features)
-    except (ValueError, FileNotFoundError, DatasetError) as exc:
+    except (ValueError, OSError) as exc:  # DatasetError, RunFolderError, UnwritableOutput, FileNotFoundError
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, dict)}))
+    except KeyboardInterrupt:  # a second Ctrl-C: stopped without a checkpoint
+        print("interrupted", file=sys.stderr)
+        return 130
+    print(dumps_strict({k: v for k, v in summary.items() if not isinstance(v, dict)}))
+    if summary.get("interrupted"):
+        print(f"interrupted by {summary['signal']}: checkpoint written; rerun the same command to resume",
+              file=sys.stderr)
+        return interrupted_exit_code(summary["signal"])
     return 0

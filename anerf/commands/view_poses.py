@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from anerf.commands.arg_types import float_in, positive_int
 from anerf.commands.sampler_args import add_sampler_arguments, sampler_options_from_args
 
 
@@ -32,9 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(poses_bounds.npy) or a prepared collection (index.json: first object)")
     parser.add_argument("--split", default="all", help="Blender split to draw: train, val, test or all")
     add_sampler_arguments(parser, default=None)
-    parser.add_argument("--views", type=int, default=200, help="poses drawn from --sampler")
+    parser.add_argument("--views", type=positive_int, default=200, help="poses drawn from --sampler")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--fov", type=float, default=45.0, help="sampler mode: field of view of the frustums (deg)")
+    parser.add_argument("--fov", type=float_in(0, 180), default=45.0, help="sampler mode: field of view of the frustums (deg)")
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
     parser.add_argument("--mesh", type=Path, help="draw this mesh's vertices")
     parser.add_argument("--glb", type=Path, help="also write the frustums (and --mesh) as a GLB to view interactively")
@@ -81,10 +82,16 @@ def run(args: argparse.Namespace) -> int:
     from anerf.geometry import Cameras, Intrinsics, make_pose_sampler, optical_axes_focus
     from anerf.viz.pose_plot import plot_poses
 
+    from anerf.data.meshes import MeshError
+    from anerf.io import check_writable_file, dumps_strict
+
     if (args.dataset is None) == (args.sampler is None):
         print("error: give either a DATASET or --sampler NAME", file=sys.stderr)
         return 2
     try:
+        check_writable_file(args.out)
+        if args.glb is not None:
+            check_writable_file(args.glb, what="--glb")
         if args.dataset is not None:
             cameras, title, bbox = _load_dataset(args.dataset, args.split)
         else:
@@ -102,7 +109,11 @@ def run(args: argparse.Namespace) -> int:
     if args.mesh is not None:
         from anerf.data.meshes import load_mesh, normalise_mesh
 
-        mesh = load_mesh(args.mesh)
+        try:
+            mesh = load_mesh(args.mesh)
+        except MeshError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         if args.normalise != "none":
             mesh, _ = normalise_mesh(mesh, mode=args.normalise)
         points = np.asarray(mesh.vertices)
@@ -115,5 +126,5 @@ def run(args: argparse.Namespace) -> int:
         from anerf.viz.pose_plot import export_poses_glb
 
         stats["glb"] = str(export_poses_glb(cameras, args.glb, mesh=mesh))
-    print(json.dumps({"out": str(args.out), "center": [round(c, 6) for c in center.tolist()], **stats}))
+    print(dumps_strict({"out": str(args.out), "center": [round(c, 6) for c in center.tolist()], **stats}))
     return 0

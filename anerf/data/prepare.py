@@ -42,7 +42,7 @@ import torch
 import anerf.data.parsers.chairs3d  # noqa: F401 - registers "chairs3d" also in spawned worker processes
 from anerf import __version__
 from anerf.geometry import Cameras, Intrinsics, make_pose_sampler, opencv_to_opengl, pose_angles
-from anerf.io import atomic_save_image, atomic_save_npy, atomic_write_json
+from anerf.io import atomic_save_image, atomic_save_npy, atomic_write_json, remove_stale_temporaries
 
 __all__ = [
     "PrepareOptions",
@@ -408,6 +408,35 @@ def _check_options(out: Path, options: PrepareOptions, sources: Iterable[MeshSou
     atomic_write_json(path, record)
 
 
+def _die_with_parent(parent_pid: int) -> None:
+    """Initializer of the worker processes: they end when the parent does, even on ``kill -9``.
+
+    Linux: ``PR_SET_PDEATHSIG`` (SIGKILL when the parent dies); everywhere: a thread that watches
+    the parent's pid (the executor's own watch only notices between tasks, a render takes seconds).
+    """
+    import os
+    import signal
+    import threading
+
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:  # the parent died before the call above
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
 def _prepare_worker(source: MeshSource, out_dir: str, options: PrepareOptions) -> dict[str, Any]:
     try:
         return prepare_object(source, out_dir, options)
@@ -449,6 +478,7 @@ def prepare_collection(
     if single_object_layout and len(sources) != 1:
         raise ValueError("single_object_layout needs exactly one source")
     _check_options(out, options, sources)
+    remove_stale_temporaries(out)  # half-written files of a killed run (resuming: nobody else writes here)
     ensure_gl_platform()  # pick EGL / OSMesa once; worker processes inherit the choice
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []
@@ -462,7 +492,10 @@ def prepare_collection(
         import multiprocessing as mp
 
         # spawn: a forked child must not inherit the parent's GL state
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        import os
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                 initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(_prepare_worker, s, str(out / s.id), options) for s in sources]
             for fut in tqdm(as_completed(futures), total=len(futures), desc="objects", unit="obj",
                             disable=not show_progress):

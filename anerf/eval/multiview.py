@@ -82,6 +82,7 @@ from kornia.geometry.depth import depth_to_3d_v2
 from anerf.geometry.cameras import Cameras, Intrinsics
 from anerf.geometry.conventions import invert_pose
 from anerf.geometry.poses import make_pose_sampler, poses_looking_at, spherical_to_cartesian
+from anerf.io import UnreadableArray, read_npy
 
 __all__ = [
     "ReprojectionResult",
@@ -600,7 +601,10 @@ def _resolve(base: Path, rel: str, exts: Sequence[str]) -> Path | None:
 def _read_depth(path: Path, unit_scale: float | None, file: Path, field_name: str) -> np.ndarray:
     """``(H, W)`` float32 metric depth from a float ``.npy`` or a 16-bit PNG of ``unit_scale`` metres per unit."""
     if path.suffix.lower() == ".npy":
-        arr = np.load(path)
+        try:
+            arr = read_npy(path)
+        except UnreadableArray as exc:
+            raise _dataset_error(path, exc.reason) from exc
         if not np.issubdtype(arr.dtype, np.floating):
             raise _dataset_error(path, f"expected a float depth array, got dtype {arr.dtype}")
         arr = arr.astype(np.float32)

@@ -22,7 +22,6 @@ import contextlib
 import json
 import math
 import resource
-import signal
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -34,8 +33,9 @@ from tqdm import tqdm
 
 from anerf.config import GanConfig, gan_config_from_dict
 from anerf.geometry import Intrinsics, sample_image_patches, sample_patch_grid
-from anerf.io import atomic_save_image, atomic_write_json
-from anerf.train.checkpoints import latest_checkpoint, load_checkpoint, save_checkpoint
+from anerf.io import atomic_save_image
+from anerf.train.checkpoints import load_checkpoint
+from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
 
 __all__ = ["build_generator", "build_discriminator", "train", "load_run", "patch_scale_bounds", "density_noise_at",
            "GanRun"]
@@ -310,25 +310,6 @@ def _save_grid(path: Path, images: torch.Tensor, cols: int) -> None:
     atomic_save_image(path, (image_grid(arr, cols=cols) * 255 + 0.5).astype(np.uint8))
 
 
-@contextlib.contextmanager
-def _stop_on_signals(flag: dict):
-    """SIGINT / SIGTERM set ``flag["stop"]``; the loop checkpoints and returns."""
-    def handler(signum, frame):  # noqa: ARG001
-        flag["stop"] = True
-
-    previous = {}
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, handler)
-    except ValueError:  # not the main thread: no handlers
-        previous = {}
-    try:
-        yield
-    finally:
-        for sig, h in previous.items():
-            signal.signal(sig, h)
-
-
 # ----------------------------------------------------------------------------- training
 def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress: bool = True,
           device: str | torch.device = "cpu", feature_space: str = "random-conv",
@@ -358,26 +339,21 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     info = dist_info if dist_info is not None else dd.init_distributed(device)
     device = info.device if info.enabled else torch.device(device)
     main = info.is_main
-    cfg_path = out / "config.json"
-    if cfg_path.is_file():
-        saved = gan_config_from_dict(json.loads(cfg_path.read_text())["config"])
-        if saved.to_dict() != config.to_dict():
-            diff = [k for k in config.to_dict() if config.to_dict()[k] != saved.to_dict().get(k)]
-            raise ValueError(f"{out} holds a run with another config (differs in: {', '.join(diff)}); "
-                             "use the same options to resume, or another --out")
+    folder = RunFolder(out, "gan", gan_config_from_dict, info)
+    folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
     if config.patch_size > config.resolution:
         raise ValueError(f"patch_size {config.patch_size} exceeds the resolution {config.resolution}")
     dd.rank_slice(config.batch_size, info)  # the global batch must split evenly
 
     torch.manual_seed(config.seed)
     collection = load_collection(data_path, config.resolution, max_images=config.max_images)
+    fingerprint = data_fingerprint(collection)
+    folder.check_data(fingerprint)
     derived = derive_settings(config, collection)
+    folder.start({"config": config.to_dict(), "derived": derived, "data": str(Path(data_path).resolve()),
+                  "collection": collection.describe(), "world_size": info.world_size}, fingerprint)
     if main:
-        (out / "checkpoints").mkdir(parents=True, exist_ok=True)
         (out / "samples").mkdir(exist_ok=True)
-        atomic_write_json(cfg_path, {"kind": "gan", "config": config.to_dict(), "derived": derived,
-                                     "data": str(data_path), "collection": collection.describe(),
-                                     "world_size": info.world_size})
     G = build_generator(config, collection, derived).to(device)
     D = build_discriminator(config).to(device)
     full = config.full_frames
@@ -405,9 +381,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
 
     step, elapsed, best_kid = 0, 0.0, math.inf
     planned: int | None = planned_images(config)  # fixed after PLAN_WARMUP_STEPS timed steps for a time budget
-    ckpt = latest_checkpoint(out / "checkpoints")
-    if ckpt is not None:
-        state = load_checkpoint(ckpt)
+    state = folder.resume()  # metrics.jsonl cut back to the checkpoint's step
+    if state is not None:
         G.load_state_dict(state["G"])
         D.load_state_dict(state["D"])
         G_ema.load_state_dict(state["G_ema"])
@@ -420,22 +395,17 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         planned = state.get("planned_images", planned)
 
     def checkpoint(is_best: bool = False) -> None:
-        if not main:
-            return
-        save_checkpoint(out / "checkpoints", {
+        folder.save({
             "G": G.state_dict(), "D": D.state_dict(), "G_ema": G_ema.state_dict(), "opt_g": opt_g.state_dict(),
             "opt_d": opt_d.state_dict(), "generator": gen.get_state(), "render_generator": render_gen.get_state(),
             "world_size": info.world_size, "step": step, "elapsed": elapsed, "best_kid": best_kid,
             "planned_images": planned,
             "config": config.to_dict(), "derived": derived}, best=is_best)
 
-    metrics_path = out / "metrics.jsonl"
-
     def log(rec: dict) -> None:
         if not main:
             return
-        with metrics_path.open("a") as fh:
-            fh.write(json.dumps(rec) + "\n")
+        folder.log(rec)
         if on_log:
             on_log(rec)
 
@@ -461,7 +431,6 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if config.precision == "bf16"
                 else contextlib.nullcontext())
     budget = config.minutes * 60.0 if config.minutes is not None else math.inf
-    stop = {"stop": False}
     last: dict[str, Any] = {}
     acc: dict[str, float] = {}
     n_acc, t_acc = 0, 0.0
@@ -478,17 +447,11 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         x = gaussian_blur(x, blur)
         return D(x, poses) if pose_cond else D(x)
     # a time budget: show the iterations and their rate, not an ETA for the placeholder iteration cap
-    total = None if config.minutes is not None and config.iters >= 10**8 else config.iters
-    bar = tqdm(total=total, initial=step, desc="train", unit="it", disable=not (progress and main))
+    bar = tqdm(total=progress_total(config), initial=step, desc="train", unit="it", disable=not (progress and main))
 
-    def should_stop() -> bool:
-        flag = step >= config.iters or elapsed >= budget or stop["stop"] or (
-            max_steps is not None and steps_this_call >= max_steps)
-        if info.enabled:  # rank 0's clock decides for everyone, so all ranks stop at the same step
-            t = torch.tensor([float(flag)], device=device)
-            torch.distributed.broadcast(t, src=0)
-            flag = bool(t.item())
-        return flag
+    def should_stop() -> bool:  # rank 0's clock and signals decide for everyone: all ranks stop at the same step
+        return not folder.keep_going(not (step >= config.iters or elapsed >= budget or stop.requested or (
+            max_steps is not None and steps_this_call >= max_steps)))
 
     def batch_latents():
         zs, za = G.sample_latents(b, gen)
@@ -568,7 +531,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         raise ValueError(f"{data_path}: --no-adversarial needs posed data (a prepared dataset or 3D Chairs); "
                          f"this is a {collection.kind} collection without camera poses")
 
-    with _stop_on_signals(stop):
+    with stop_on_signals() as stop:  # SIGINT / SIGTERM: checkpoint and stop
         while not should_stop():
             t0 = time.perf_counter()
             progress = min(1.0, step * b / planned) if planned else 0.0
@@ -609,10 +572,10 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             for key, val in zip(("d_loss", "g_loss", "r1", "d_real", "d_fake"), values.tolist()):
                 acc[key] = acc.get(key, 0.0) + val
             bar.update(1)
-            finished = step >= config.iters or elapsed >= budget or stop["stop"] or (
+            finished = step >= config.iters or elapsed >= budget or stop.requested or (
                 max_steps is not None and steps_this_call >= max_steps)
             # an interrupted run checkpoints at once (a scheduler's grace period is short); no final eval
-            eval_now = config.eval_every > 0 and (step % config.eval_every == 0 or finished) and not stop["stop"]
+            eval_now = config.eval_every > 0 and (step % config.eval_every == 0 or finished) and not stop.requested
             if step % config.log_every == 0 or eval_now or finished:
                 rec = {"step": step, "seconds": round(elapsed, 3), **{kk: v / n_acc for kk, v in acc.items()},
                        "it_per_s": n_acc / max(t_acc, 1e-9), "s_per_it": t_acc / n_acc, "patch_scale_min": s_min,
@@ -643,4 +606,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     checkpoint()
     samples()
     return {**last, "step": step, "seconds": elapsed, "best_kid": best_kid, "derived": derived,
-            "interrupted": stop["stop"]}
+            "interrupted": stop.requested, "signal": stop.name}
+
+
+def data_fingerprint(collection) -> dict[str, Any]:
+    """What a resumed run checks its data against: the collection's description, its path aside."""
+    return {k: v for k, v in collection.describe().items() if k != "source"}

@@ -41,9 +41,9 @@ from tqdm import tqdm
 
 from anerf.config import FitConfig, config_from_dict
 from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
-from anerf.io import atomic_save_image, atomic_write_json
+from anerf.io import atomic_save_image
 from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
-from anerf.train.checkpoints import latest_checkpoint, load_checkpoint, save_checkpoint
+from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
 
 __all__ = ["SceneData", "load_scene_data", "NeRFModel", "fit", "render_views"]
 
@@ -100,6 +100,8 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
     test_file = _first_existing(folder, ["transforms_test.json", "transforms_val.json"])
     kw = {"skip_missing_images": True, "downscale": downscale}
     train = parse_blender(train_file, **kw)
+    if len(train) == 0:
+        _no_images(train_file)
     test = parse_blender(test_file, **kw) if test_file is not None and test_file != train_file else train
     if len(test) == 0:
         test = train
@@ -120,6 +122,18 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
     data = SceneData("blender", train.cameras, test.cameras, img_tr, img_te, box, has_alpha, depth_dir, center,
                      radius, path)
     return data, background
+
+
+def _no_images(train_file: Path) -> None:
+    """Raise the error of a transforms file none of whose frames has its image on disk."""
+    from anerf.data.parsers import DatasetError
+
+    frames = json.loads(train_file.read_text()).get("frames") or []
+    if not frames:
+        raise DatasetError(train_file, "lists no frames")
+    first = (train_file.parent / str(frames[0].get("file_path", "?"))).as_posix()
+    raise DatasetError(train_file, f"none of its {len(frames)} frames has its image file (the first: {first}); "
+                                   "nothing to fit")
 
 
 def _targets(images: torch.Tensor, background: str) -> torch.Tensor:
@@ -367,23 +381,18 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     main = info.is_main
     mine = dd.rank_slice(config.rays_per_batch, info)
     out = Path(out)
-    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    cfg_path = out / "config.json"
-    if cfg_path.is_file():
-        saved = config_from_dict(json.loads(cfg_path.read_text())["config"])
-        if saved.to_dict() != config.to_dict():
-            diff = [k for k in config.to_dict() if config.to_dict()[k] != saved.to_dict().get(k)]
-            raise ValueError(f"{out} holds a run with another config (differs in: {', '.join(diff)}); "
-                             "use the same options to resume, or another --out")
+    folder = RunFolder(out, "fit", config_from_dict, info)
+    folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
 
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     data, background = load_scene_data(data_path, config.downscale, config.background,
                                        max_test_views=config.eval_views)
+    fingerprint = data_fingerprint(data)
+    folder.check_data(fingerprint)
     derived = _derive(config, data)
-    if main:
-        atomic_write_json(cfg_path, {"config": config.to_dict(), "derived": derived, "data": str(data_path),
-                                     "background": background})
+    folder.start({"config": config.to_dict(), "derived": derived, "data": str(Path(data_path).resolve()),
+                  "background": background}, fingerprint)
     model = NeRFModel.from_derived(config, derived, data).to(device)
     dd.broadcast_module(model, info)
     if config.compile:
@@ -409,9 +418,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                                    data.train, lambda cams, px: _rays_at_pixels(cams, px, data),
                                    patch_size=config.adversarial_patch, batch=config.adversarial_batch, device=device)
     step, elapsed, best = 0, 0.0, -math.inf
-    ckpt = latest_checkpoint(out / "checkpoints")
-    if ckpt is not None:
-        state = load_checkpoint(ckpt)
+    state = folder.resume()  # metrics.jsonl cut back to the checkpoint's step
+    if state is not None:
         model.load_state_dict(state["model"])
         optim.load_state_dict(state["optim"])
         if adversary is not None:
@@ -424,119 +432,117 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         return (config.lr if base is None else base) * 0.1 ** (s / config.lr_decay_steps)
 
     def checkpoint(is_best: bool) -> None:
-        if not main:
-            return
-        save_checkpoint(out / "checkpoints", {"model": model.state_dict(), "optim": optim.state_dict(),
+        folder.save({"model": model.state_dict(), "optim": optim.state_dict(),
                                               "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                                               "step": step, "elapsed": elapsed, "best_psnr": best,
                                               "config": config.to_dict(), "derived": derived,
-                                              "adversary": None if adversary is None else adversary.state_dict()},
-                        best=is_best)
+                    "adversary": None if adversary is None else adversary.state_dict()}, best=is_best)
 
-    metrics_path = out / "metrics.jsonl"
     last: dict[str, Any] = {}
     budget = config.minutes * 60.0 if config.minutes is not None else math.inf
-    total = None if config.minutes is not None and config.iters >= 10**8 else config.iters
-    bar = tqdm(total=total, initial=step, desc="fit", unit="it", disable=not (progress and main))
+    bar = tqdm(total=progress_total(config), initial=step, desc="fit", unit="it", disable=not (progress and main))
 
-    def keep_going() -> bool:
-        flag = step < config.iters and elapsed < budget
-        if info.enabled:  # rank 0's clock decides, so every rank stops at the same step
-            t = torch.tensor([float(flag)], device=device)  # on the device: NCCL has no CPU tensors
-            torch.distributed.broadcast(t, src=0)
-            flag = bool(t.item())
-        return flag
+    def keep_going() -> bool:  # rank 0's clock and signals decide, so every rank stops at the same step
+        return folder.keep_going(step < config.iters and elapsed < budget and not stop.requested)
 
     rays_since, time_since, samples_since = 0, 0.0, 0.0
     loss_acc, loss_n = 0.0, 0
     pending_evals = sorted(s for s in config.eval_at_seconds if s > elapsed)
-    while keep_going():
-        t0 = time.perf_counter()
-        # this rank's slice of the global batch, drawn on the CPU generator
-        idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)[mine].to(device)
-        target = targets[idx]
-        bg = None
-        if background == "white":
-            bg = torch.ones(3, device=device)
-        elif background == "black":
-            bg = torch.zeros(3, device=device)
-        elif background == "random":
-            bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine].to(device)
-            if target.shape[-1] == 4:  # premultiplied + alpha
-                target = target[:, :3] + (1 - target[:, 3:]) * bg
-        if model.occupancy is not None:
-            scale = derived["step_size"]
-            fld = model.field
-            model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
-                                   update_every=config.occupancy.update_every)
-        for g in optim.param_groups:
-            g["lr"] = lr_at(step, g.get("base_lr"))
-        if model.kind == "grid" and config.grid.c2f_steps > 0:
-            model.field.set_progress(min(1.0, step / config.grid.c2f_steps))
-        res = model.render(o[idx], d[idx], n[idx], f[idx], bg, generator=gen, training=True)
-        loss = torch.mean((res["rgb"] - target[:, :3]) ** 2)
-        if "rgb_coarse" in res:
-            loss = loss + torch.mean((res["rgb_coarse"] - target[:, :3]) ** 2)
-        photometric = loss
-        reg = model.regularization(config, gen)
-        if reg is not None:
-            loss = loss + reg
-        if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
-            patch = adversary.sample(gen)
-            bg_patch = (None if background == "none" else bg if bg is not None and bg.dim() == 1
-                        else torch.ones(3, device=device))
-            patch_rgb = model.render(patch["origins"], patch["directions"], patch["near"], patch["far"], bg_patch,
-                                     generator=gen, training=True)["rgb"]
-            loss = loss + adversary.generator_loss(patch_rgb)
-        optim.zero_grad(set_to_none=True)
-        loss.backward()
-        dd.average_gradients(model, info)
-        optim.step()
-        if adversary is not None:
-            adversary.discriminator_step(patch["real"], patch_rgb)
-        step += 1
-        dt = time.perf_counter() - t0
-        elapsed += dt
-        rays_since += len(idx)
-        time_since += dt
-        samples_since += float(res["samples_evaluated"])
-        loss_acc += float(photometric.detach())
-        loss_n += 1
-        bar.update(1)
-        log_now = step % config.log_every == 0 or step >= config.iters or elapsed >= budget
-        crossed = [s for s in pending_evals if elapsed >= s]
-        pending_evals = [s for s in pending_evals if elapsed < s]
-        eval_now = step % config.eval_every == 0 or step >= config.iters or elapsed >= budget or bool(crossed)
-        if log_now or eval_now:
-            rec = {"step": step, "seconds": round(elapsed, 3), "train_loss": loss_acc / max(loss_n, 1),
-                   "train_psnr": float(-10 * math.log10(max(loss_acc / max(loss_n, 1), 1e-12))),
-                   "rays_per_s": rays_since / max(time_since, 1e-9),
-                   "samples_per_ray": samples_since / max(rays_since, 1), "lr": lr_at(step)}
+    with stop_on_signals() as stop:  # SIGINT / SIGTERM: checkpoint and stop
+        while keep_going():
+            t0 = time.perf_counter()
+            # this rank's slice of the global batch, drawn on the CPU generator
+            idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)[mine].to(device)
+            target = targets[idx]
+            bg = None
+            if background == "white":
+                bg = torch.ones(3, device=device)
+            elif background == "black":
+                bg = torch.zeros(3, device=device)
+            elif background == "random":
+                bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine].to(device)
+                if target.shape[-1] == 4:  # premultiplied + alpha
+                    target = target[:, :3] + (1 - target[:, 3:]) * bg
             if model.occupancy is not None:
-                rec["occupied_fraction"] = model.occupancy.fraction_occupied()
-            rec["world_size"] = info.world_size
-            if eval_now and main:
-                rec.update(_evaluate(model, data, background, config.render_chunk))
-            if main:
-                with metrics_path.open("a") as fh:
-                    fh.write(json.dumps(rec) + "\n")
-            bar.set_postfix(psnr=f"{rec.get('test_psnr', rec['train_psnr']):.2f}", rays_s=f"{rec['rays_per_s']:.0f}")
-            last = rec
-            if on_log:
-                on_log(rec)
-            rays_since, time_since, samples_since, loss_acc, loss_n = 0, 0.0, 0.0, 0.0, 0
-            if eval_now and main:
-                is_best = rec["test_psnr"] > best
-                best = max(best, rec["test_psnr"])
-                checkpoint(is_best)
-        elif step % config.checkpoint_every == 0:
-            checkpoint(False)
+                scale = derived["step_size"]
+                fld = model.field
+                model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
+                                       update_every=config.occupancy.update_every)
+            for g in optim.param_groups:
+                g["lr"] = lr_at(step, g.get("base_lr"))
+            if model.kind == "grid" and config.grid.c2f_steps > 0:
+                model.field.set_progress(min(1.0, step / config.grid.c2f_steps))
+            res = model.render(o[idx], d[idx], n[idx], f[idx], bg, generator=gen, training=True)
+            loss = torch.mean((res["rgb"] - target[:, :3]) ** 2)
+            if "rgb_coarse" in res:
+                loss = loss + torch.mean((res["rgb_coarse"] - target[:, :3]) ** 2)
+            photometric = loss
+            reg = model.regularization(config, gen)
+            if reg is not None:
+                loss = loss + reg
+            if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
+                patch = adversary.sample(gen)
+                bg_patch = (None if background == "none" else bg if bg is not None and bg.dim() == 1
+                            else torch.ones(3, device=device))
+                patch_rgb = model.render(patch["origins"], patch["directions"], patch["near"], patch["far"], bg_patch,
+                                         generator=gen, training=True)["rgb"]
+                loss = loss + adversary.generator_loss(patch_rgb)
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            dd.average_gradients(model, info)
+            optim.step()
+            if adversary is not None:
+                adversary.discriminator_step(patch["real"], patch_rgb)
+            step += 1
+            dt = time.perf_counter() - t0
+            elapsed += dt
+            rays_since += len(idx)
+            time_since += dt
+            samples_since += float(res["samples_evaluated"])
+            loss_acc += float(photometric.detach())
+            loss_n += 1
+            bar.update(1)
+            log_now = step % config.log_every == 0 or step >= config.iters or elapsed >= budget or stop.requested
+            crossed = [s for s in pending_evals if elapsed >= s]
+            pending_evals = [s for s in pending_evals if elapsed < s]
+            # an interrupted run checkpoints at once (a scheduler's grace period is short); no evaluation
+            eval_now = (step % config.eval_every == 0 or step >= config.iters or elapsed >= budget
+                        or bool(crossed)) and not stop.requested
+            if log_now or eval_now:
+                rec = {"step": step, "seconds": round(elapsed, 3), "train_loss": loss_acc / max(loss_n, 1),
+                       "train_psnr": float(-10 * math.log10(max(loss_acc / max(loss_n, 1), 1e-12))),
+                       "rays_per_s": rays_since / max(time_since, 1e-9),
+                       "samples_per_ray": samples_since / max(rays_since, 1), "lr": lr_at(step)}
+                if model.occupancy is not None:
+                    rec["occupied_fraction"] = model.occupancy.fraction_occupied()
+                rec["world_size"] = info.world_size
+                if eval_now and main:
+                    rec.update(_evaluate(model, data, background, config.render_chunk))
+                folder.log(rec)
+                bar.set_postfix(psnr=f"{rec.get('test_psnr', rec['train_psnr']):.2f}", rays_s=f"{rec['rays_per_s']:.0f}")
+                last = rec
+                if on_log:
+                    on_log(rec)
+                rays_since, time_since, samples_since, loss_acc, loss_n = 0, 0.0, 0.0, 0.0, 0
+                if eval_now and main:
+                    is_best = rec["test_psnr"] > best
+                    best = max(best, rec["test_psnr"])
+                    checkpoint(is_best)
+            elif step % config.checkpoint_every == 0:
+                checkpoint(False)
     bar.close()
-    if step == 0 or not last:
+    if stop.requested or step == 0 or not last:
         checkpoint(False)
-    if config.final_renders and main:
+    if config.final_renders and main and not stop.requested:
         _write_renders(model, data, background, config, out)
-    return {**last, "derived": derived, "best_test_psnr": best}
+    return {**last, "step": step, "derived": derived, "best_test_psnr": best, "interrupted": stop.requested,
+            "signal": stop.name}
+
+
+def data_fingerprint(data: SceneData) -> dict[str, Any]:
+    """What a resumed fit checks its data against: the kind, the view counts and the image size."""
+    return {"kind": data.kind, "train_views": len(data.train), "test_views": len(data.test),
+            "height": int(data.train.height), "width": int(data.train.width), "alpha": bool(data.has_alpha)}
 
 
 def _write_renders(model, data, background, config, out: Path, max_views: int = 4) -> None:

@@ -43,13 +43,18 @@ def test_fit_learns_logs_and_resumes(tiny_dataset, tmp_path):
     saved = json.loads((run / "config.json").read_text())
     assert config_from_dict(saved["config"]).to_dict() == _tiny_config(30).to_dict()
 
-    # resume: a longer budget continues from step 30 instead of starting over
-    fit(tiny_dataset, run, _tiny_config(30), progress=False)  # nothing left to do
-    cfg45 = _tiny_config(30)
+    # resume: nothing left to do; another config is refused; a longer budget extends the run
+    fit(tiny_dataset, run, _tiny_config(30), progress=False)
+    other = _tiny_config(30)
+    other.lr = 1e-2
     with pytest.raises(ValueError, match="another config"):
-        fit(tiny_dataset, run, _tiny_config(45), progress=False)
-    state = torch.load(run / "checkpoints/latest.pt", weights_only=False)
-    assert state["step"] == 30 and cfg45.iters == 30
+        fit(tiny_dataset, run, other, progress=False)
+    assert torch.load(run / "checkpoints/latest.pt", weights_only=False)["step"] == 30
+    fit(tiny_dataset, run, _tiny_config(45), progress=False)
+    assert torch.load(run / "checkpoints/latest.pt", weights_only=False)["step"] == 45
+    steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert steps == sorted(set(steps)) and steps[-1] == 45  # every step logged once
+    assert json.loads((run / "config.json").read_text())["config"]["iters"] == 45
 
 
 def test_same_seed_same_curve(tiny_dataset, tmp_path):

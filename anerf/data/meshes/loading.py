@@ -98,6 +98,9 @@ def load_mesh(
         raise MeshError(f"{name}: mesh file not found")
     if p.stat().st_size == 0:
         raise MeshError(f"{name}: mesh file is empty (0 bytes)")
+    kind = _not_a_mesh(p)
+    if kind is not None:
+        raise MeshError(f"{name}: not a mesh file, the content is {kind} (renamed?)")
 
     # Warn ourselves: trimesh only logs missing materials at debug level.
     try:
@@ -135,6 +138,29 @@ def load_mesh(
         mesh.apply_transform(Y_UP_TO_Z_UP)
     mesh.metadata["file_path"] = str(p.resolve())
     return mesh
+
+
+#: leading bytes of common non-mesh files (a picture renamed .stl would send trimesh down its text
+#: decoding path, which ends in an unrelated ModuleNotFoundError)
+_FOREIGN_MAGIC = ((b"\x89PNG\r\n\x1a\n", "a PNG image"), (b"\xff\xd8\xff", "a JPEG image"),
+                  (b"GIF87a", "a GIF image"), (b"GIF89a", "a GIF image"), (b"II*\x00", "a TIFF image"),
+                  (b"MM\x00*", "a TIFF image"), (b"v/1\x01", "an OpenEXR image"), (b"%PDF-", "a PDF document"),
+                  (b"\x93NUMPY", "a NumPy array"))
+
+
+def _not_a_mesh(path: Path) -> str | None:
+    """What the file is when its first bytes show a known non-mesh format, else ``None``."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+    except OSError:
+        return None  # trimesh reports it
+    for magic, kind in _FOREIGN_MAGIC:
+        if head.startswith(magic):
+            return kind
+    if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
+        return "a WebP image"
+    return None
 
 
 def rotate_y_up_to_z_up(mesh: trimesh.Trimesh) -> trimesh.Trimesh:

@@ -42,6 +42,7 @@ from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, _make_intrin
 from anerf.geometry.cameras import Cameras
 from anerf.geometry.conventions import check_poses, invert_pose
 from anerf.geometry.poses import average_pose, optical_axes_focus
+from anerf.io import UnreadableArray, read_npy
 
 __all__ = ["parse_llff", "llff_average_pose", "llff_to_opencv_rotation"]
 
@@ -159,9 +160,9 @@ def parse_llff(
     if not file.is_file():
         raise DatasetError(file, "file does not exist")
     try:
-        arr = np.load(file, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise DatasetError(file, f"not a readable .npy array ({exc})") from exc
+        arr = read_npy(file)
+    except UnreadableArray as exc:
+        raise DatasetError(file, exc.reason) from exc
     if arr.ndim != 2 or arr.shape[1] != 17 or arr.shape[0] < 1:
         raise DatasetError(file, f"expected an (N, 17) array (3x5 pose|hwf + near, far per image), "
                                  f"got shape {arr.shape}", field="poses_bounds")

@@ -1,0 +1,305 @@
+"""The run folder of ``anerf fit`` and ``anerf train``: one implementation for both trainers.
+
+``RUN/`` holds ``config.json`` (the run's config, the values derived from the data, the data's path
+and a fingerprint of it), ``metrics.jsonl`` (one line per logged step), ``checkpoints/latest.pt`` and
+``best.pt`` (atomic) and the trainer's pictures. :class:`RunFolder` owns all of that:
+
+* **before any work** (:meth:`RunFolder.check`): the folder can be written; it is new, empty, or
+  a run of the same trainer; a foreign ``config.json`` or an unrelated folder is refused; a run
+  with another config is refused, naming the fields -- except the **budget** fields
+  (:data:`BUDGET_FIELDS`): a finished run is extended by a rerun with a larger ``--iters`` /
+  ``--minutes``; a run started on other data is refused (the path here, the data's fingerprint in
+  :meth:`RunFolder.check_data` once the data is loaded). A refusal leaves the folder untouched;
+* :meth:`RunFolder.start` writes ``config.json`` and removes the temporary files of writes a kill
+  interrupted; :meth:`RunFolder.resume` loads the latest checkpoint and cuts ``metrics.jsonl`` back
+  to its step, so a resumed run logs every step once;
+* :meth:`RunFolder.log`, :meth:`RunFolder.save`: rank 0 writes, the other ranks do not;
+* :meth:`RunFolder.keep_going`: rank 0's decision to go on (its clock, its signals) for every rank;
+* :func:`stop_on_signals`: SIGINT / SIGTERM ask the loop to checkpoint and stop (a second one
+  interrupts at once); :attr:`StopRequest.exit_code` is the shell's ``128 + signal`` (130, 143);
+* :func:`progress_total`: the bar's total (none for a time budget).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from anerf.io import (UnwritableOutput, atomic_write_bytes, atomic_write_json, check_writable_file,
+                      check_writable_folder, remove_stale_temporaries)
+
+__all__ = ["BUDGET_FIELDS", "RunFolderError", "RunFolder", "StopRequest", "stop_on_signals", "progress_total",
+           "config_differences"]
+
+#: config fields that bound the run's length only: changing them resumes (extends) the run
+BUDGET_FIELDS = ("iters", "minutes")
+
+#: what ``config.json``'s ``kind`` says for each trainer, and the command that writes it
+KINDS = {"fit": "anerf fit", "gan": "anerf train"}
+
+#: sub-folders a run writes; a folder holding only these, empty, counts as empty
+_RUN_SUBFOLDERS = ("checkpoints", "samples", "renders")
+
+
+class RunFolderError(ValueError):
+    """The run folder cannot be used for this run (checked before any work; the folder is untouched)."""
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """JSON round trip (tuples become lists), so configs compare as ``config.json`` holds them."""
+    return json.loads(json.dumps(value))
+
+
+def config_differences(new: dict[str, Any], old: dict[str, Any], ignore: tuple[str, ...] = BUDGET_FIELDS
+                       ) -> list[str]:
+    """Dotted names of the fields where two config dicts differ, ``ignore`` left out."""
+    a, b = _flatten(_plain(new)), _flatten(_plain(old))
+    return [k for k in sorted(set(a) | set(b)) if k not in ignore and a.get(k, "<absent>") != b.get(k, "<absent>")]
+
+
+def _same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+@dataclass
+class StopRequest:
+    """Set by SIGINT / SIGTERM: the signal's number (``None``: no stop asked)."""
+
+    signum: int | None = None
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def name(self) -> str | None:
+        return None if self.signum is None else signal.Signals(self.signum).name
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's status of a process the signal stopped: ``128 + signum`` (SIGINT 130, SIGTERM 143)."""
+        return 0 if self.signum is None else 128 + int(self.signum)
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[StopRequest]:
+    """SIGINT / SIGTERM set the yielded :class:`StopRequest`; the loop checkpoints and returns. A second
+    signal raises ``KeyboardInterrupt`` at once. The previous handlers come back on exit (in a thread
+    other than the main one no handler is installed)."""
+    stop = StopRequest()
+
+    def handler(signum, frame):  # noqa: ARG001
+        if stop.requested:
+            raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: stopping without a checkpoint")
+        stop.signum = signum
+
+    previous = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread: no handlers
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+        previous = {}
+    try:
+        yield stop
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+
+def progress_total(config: Any) -> int | None:
+    """The progress bar's total: the iterations, or none for a time budget (its iteration cap is a placeholder)."""
+    return None if config.minutes is not None and config.iters >= 10**8 else config.iters
+
+
+class RunFolder:
+    """One run folder (``kind`` ``"fit"`` or ``"gan"``) as a trainer uses it; see the module docstring.
+
+    Args:
+        out: the folder.
+        kind: the trainer (``config.json``'s ``kind``).
+        from_dict: rebuilds the trainer's config from ``config.json``'s ``config`` (fills defaults).
+        dist_info: a :class:`~anerf.train.distributed.DistInfo`; only its rank 0 writes.
+    """
+
+    def __init__(self, out: str | os.PathLike[str], kind: str, from_dict: Callable[[dict], Any],
+                 dist_info: Any = None) -> None:
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {sorted(KINDS)}, got {kind!r}")
+        self.out = Path(out)
+        self.kind = kind
+        self.from_dict = from_dict
+        self.info = dist_info
+        self.main = dist_info is None or dist_info.is_main
+        self.config_path = self.out / "config.json"
+        self.checkpoints = self.out / "checkpoints"
+        self.metrics_path = self.out / "metrics.jsonl"
+        self.saved: dict[str, Any] | None = None  # config.json of the run being resumed
+
+    # ------------------------------------------------------------------ checks (nothing written)
+    def check(self, config: Any, data_path: str | os.PathLike[str]) -> None:
+        """Check the folder before any work: writable, ours, the same config (budget aside) and data path.
+
+        Raises:
+            RunFolderError: naming the folder and what is wrong (``--out`` for the CLI).
+        """
+        out = self.out
+        try:
+            check_writable_folder(out)
+            if out.is_dir():
+                for sub in _RUN_SUBFOLDERS:
+                    if (out / sub).exists():
+                        check_writable_folder(out / sub, what=f"--out {out}: its")
+                for f in (self.config_path, self.metrics_path):
+                    if f.exists():
+                        check_writable_file(f, what=f"--out {out}: its")
+                        if not os.access(f, os.R_OK):
+                            raise UnwritableOutput(f"--out {out}: its {f.name} is not readable")
+        except UnwritableOutput as exc:
+            raise RunFolderError(str(exc)) from None
+        if not self.config_path.is_file():
+            self._check_no_foreign_content()
+            return
+        saved = self._read_config()
+        self._check_config(saved, config)
+        if saved.get("data") is not None and not _same_path(saved["data"], data_path):
+            raise RunFolderError(f"{out} holds a run on other data ({saved['data']}, not {data_path}); resume it "
+                                 "with the same data, or use another --out")
+        self.saved = saved
+
+    def _check_no_foreign_content(self) -> None:
+        """A folder without ``config.json`` must be empty (or hold only empty run sub-folders)."""
+        if not self.out.is_dir():
+            return
+        entries = sorted(p.name for p in self.out.iterdir())
+        foreign = [n for n in entries if not (n in _RUN_SUBFOLDERS and (self.out / n).is_dir()
+                                              and not any((self.out / n).iterdir()))]
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+            raise RunFolderError(f"{self.out} is not a run folder (no config.json) and is not empty (it holds "
+                                 f"{shown}); use a new or empty --out")
+
+    def _read_config(self) -> dict[str, Any]:
+        path, cmd = self.config_path, KINDS[self.kind]
+        try:
+            saved = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise RunFolderError(f"{path} is not a run's config.json ({type(exc).__name__}: {exc}); this folder "
+                                 f"was not written by {cmd}: use another --out") from None
+        if not isinstance(saved, dict) or not isinstance(saved.get("config"), dict):
+            raise RunFolderError(f"{path} was not written by anerf fit or anerf train (no 'config' section); "
+                                 "use another --out")
+        kind = saved.get("kind", "fit" if "derived" in saved else None)  # fit runs wrote no kind before
+        if kind != self.kind:
+            other = KINDS.get(kind)
+            raise RunFolderError(f"{self.out} holds " + (f"an {other} run" if other else f"a run of kind {kind!r}")
+                                 + f", not an {cmd} run; use another --out")
+        return saved
+
+    def _check_config(self, saved: dict[str, Any], config: Any) -> None:
+        try:
+            old = self.from_dict(saved["config"]).to_dict()
+        except (TypeError, ValueError, KeyError) as exc:
+            raise RunFolderError(f"{self.config_path}: its config cannot be read ({exc}); written by another "
+                                 "version? Use another --out") from None
+        diff = config_differences(config.to_dict(), old)
+        if diff:
+            raise RunFolderError(f"{self.out} holds a run with another config (differs in: {', '.join(diff)}); "
+                                 "use the same options to resume (a larger --iters / --minutes extends it), or "
+                                 "another --out")
+
+    def check_data(self, fingerprint: dict[str, Any]) -> None:
+        """Refuse a resume whose data no longer looks like the run's (image counts, sizes, ...)."""
+        if self.saved is None:
+            return
+        old = self.saved.get("data_fingerprint")
+        if old is None:
+            return  # written before fingerprints
+        new = _plain(fingerprint)
+        if old != new:
+            keys = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+            what = ", ".join(f"{k} {old.get(k)!r} then, {new.get(k)!r} now" for k in keys[:4])
+            raise RunFolderError(f"{self.out} holds a run on other data: {self.saved.get('data')} has changed since "
+                                 f"({what}); use another --out")
+
+    # ------------------------------------------------------------------ writes (rank 0)
+    def start(self, record: dict[str, Any], fingerprint: dict[str, Any] | None = None) -> None:
+        """Write ``config.json`` (``kind``, the record, the fingerprint) and clear stale temporary files."""
+        if not self.main:
+            return
+        if self.saved is not None:
+            remove_stale_temporaries(self.out)
+        content = {"kind": self.kind, **record}
+        if fingerprint is not None:
+            content["data_fingerprint"] = _plain(fingerprint)
+        atomic_write_json(self.config_path, content)
+        self.checkpoints.mkdir(parents=True, exist_ok=True)
+
+    def resume(self) -> dict[str, Any] | None:
+        """The latest checkpoint's state (``None`` for a new run); ``metrics.jsonl`` is cut back to its step."""
+        from anerf.train.checkpoints import latest_checkpoint, load_checkpoint
+
+        ckpt = latest_checkpoint(self.checkpoints)
+        state = load_checkpoint(ckpt) if ckpt is not None else None
+        if self.main:
+            self._cut_metrics(None if state is None else int(state["step"]))
+        return state
+
+    def _cut_metrics(self, step: int | None) -> None:
+        """Keep the records up to ``step`` (none without a checkpoint); a torn last line goes too."""
+        if not self.metrics_path.is_file():
+            return
+        lines = self.metrics_path.read_text().splitlines(keepends=True)
+        keep = []
+        for line in lines:
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if step is not None and isinstance(rec, dict) and isinstance(rec.get("step"), int) and rec["step"] <= step:
+                keep.append(line if line.endswith("\n") else line + "\n")
+        if keep != lines:
+            atomic_write_bytes(self.metrics_path, "".join(keep).encode())
+
+    def log(self, record: dict[str, Any]) -> None:
+        """Append one record to ``metrics.jsonl`` (rank 0)."""
+        if not self.main:
+            return
+        with self.metrics_path.open("a") as fh:
+            fh.write(json.dumps(record) + "\n")
+
+    def save(self, state: dict[str, Any], best: bool = False) -> None:
+        """``checkpoints/latest.pt`` (and ``best.pt``), atomically (rank 0)."""
+        if not self.main:
+            return
+        from anerf.train.checkpoints import save_checkpoint
+
+        save_checkpoint(self.checkpoints, state, best=best)
+
+    # ------------------------------------------------------------------ every rank
+    def keep_going(self, flag: bool) -> bool:
+        """Rank 0's ``flag`` on every rank (its clock and its signals decide), so all stop at the same step."""
+        info = self.info
+        if info is None or not info.enabled:
+            return flag
+        import torch
+
+        t = torch.tensor([float(flag)], device=info.device)  # on the device: NCCL has no CPU tensors
+        torch.distributed.broadcast(t, src=0)
+        return bool(t.item())

@@ -45,7 +45,8 @@ from anerf.geometry.random import randn
 from anerf.models.generator import PosedGenerator
 from anerf.models.pipeline import RenderSettings, render_rays
 
-__all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "EMPTY_BIAS"]
+__all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "plane_total_variation",
+           "EMPTY_BIAS"]
 
 #: raw density outside the initial blob: softplus(-4) = 0.018 per box unit, a ray through the whole
 #: box (length 2 to 3.5) stays 96-94 % transparent, and the gradient sigmoid(-4) = 0.018 is alive
@@ -70,6 +71,17 @@ def sample_triplanes(planes: Tensor, points: Tensor) -> Tensor:
     feats = F.grid_sample(planes.reshape(b * 3, f, p, p), coords.reshape(b * 3, m, 1, 2), mode="bilinear",
                           padding_mode="zeros", align_corners=False)  # (B*3, F, M, 1)
     return feats.reshape(b, 3, f, m).sum(1)
+
+
+def plane_total_variation(planes: Tensor) -> Tensor:
+    """Mean squared difference of neighbouring texels of ``(B, 3, F, P, P)`` planes (both axes), a scalar.
+
+    The smoothness term of K-Planes / TensoRF: the D only ever sees the first surface a ray meets,
+    so features inside and around an object are unconstrained and, from a random start, vary texel
+    to texel; with jittered samples that variation shows as colour bands across every surface."""
+    dx = planes[..., :, 1:] - planes[..., :, :-1]
+    dy = planes[..., 1:, :] - planes[..., :-1, :]
+    return dx.pow(2).mean() + dy.pow(2).mean()
 
 
 class TriplaneSynthesis(nn.Module):
@@ -104,6 +116,24 @@ class TriplaneSynthesis(nn.Module):
             c, size = c_out, size * 2
         self.blocks = nn.Sequential(*blocks)
         self.out = nn.Conv2d(c, 3 * features, 3, padding=1)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """He initialisation for LeakyReLU(0.2) (zero biases), and an output layer scaled so the three
+        planes' summed features have about unit variance per channel.
+
+        PyTorch's default init shrinks activations by about sqrt(3) per layer: through these seven
+        layers the planes started at std 0.04 and varied with the code by 0.001, so every code gave
+        the same object and the first thousand steps went into growing the features (to std 47).
+        With this init different codes give different planes from the first step."""
+        for m in self.modules():
+            if isinstance(m, (nn.Linear, nn.Conv2d)):
+                nn.init.kaiming_normal_(m.weight, a=0.2, nonlinearity="leaky_relu")
+                nn.init.zeros_(m.bias)
+        # linear output: Var(out) = fan_in Var(w) E[h^2]; He-init layers keep E[h^2] near 1, so
+        # std 1 / sqrt(3 fan_in) gives each plane variance 1/3 and their sum variance 1
+        fan_in = self.out.in_channels * 9
+        nn.init.normal_(self.out.weight, std=1.0 / math.sqrt(3.0 * fan_in))
 
     def forward(self, z_shape: Tensor) -> Tensor:
         b = z_shape.shape[0]
@@ -185,18 +215,22 @@ class TriplaneGenerator(PosedGenerator):
         background: ``(3,)`` colour behind the object, or ``None``.
         pose_bank_size: room for the collection's real poses (:meth:`set_pose_bank`); 0: none.
         blob_fade: fade the initial blob out over this fraction of the run (:meth:`set_progress`); None: keep it.
+        plane_tv: weight of :func:`plane_total_variation`; training renders report ``weight * TV`` of
+            their planes as ``regularizer`` (the trainer adds it to G's loss); 0: none.
     """
 
     def __init__(self, synthesis: TriplaneSynthesis, decoder: TriplaneDecoder, intrinsics: Intrinsics,
                  pose_sampler: PoseSampler, aabb: Tensor, settings: RenderSettings,
                  background: Tensor | None = None, shape_dim: int = 0, appearance_dim: int = 0,
-                 latent: bool = True, pose_bank_size: int = 0, blob_fade: float | None = None) -> None:
+                 latent: bool = True, pose_bank_size: int = 0, blob_fade: float | None = None,
+                 plane_tv: float = 0.0) -> None:
         if settings.occupancy or settings.num_importance:
             raise ValueError("TriplaneGenerator renders with stratified samples only (num_importance 0, no occupancy)")
         super().__init__(intrinsics, pose_sampler, aabb, settings, background, pose_bank_size)
         self.synthesis, self.decoder = synthesis, decoder
         self.shape_dim, self.appearance_dim, self.latent = shape_dim, appearance_dim, latent
         self.blob_fade = blob_fade
+        self.plane_tv = float(plane_tv)
 
     def set_progress(self, progress: float) -> None:
         """The run's fraction of planned images: with ``blob_fade`` the initial blob fades out linearly
@@ -230,8 +264,11 @@ class TriplaneGenerator(PosedGenerator):
         planes = self.synthesis(z_shape)
         field = self._field(planes, z_app if self.appearance_dim else None, noise if training else 0.0, generator)
         settings = self.settings if training else replace(self.settings, perturb=False)
-        return render_rays(field, origins, directions, near, far, settings, background=self.background,
-                           generator=generator, training=training)
+        out = render_rays(field, origins, directions, near, far, settings, background=self.background,
+                          generator=generator, training=training)
+        if training and self.plane_tv > 0:
+            out["regularizer"] = self.plane_tv * plane_total_variation(planes) * planes.shape[0]  # summed over images
+        return out
 
     def render(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None, *,
                raw_noise_std: float = 0.0, generator: torch.Generator | None = None, training: bool = True,
@@ -251,7 +288,10 @@ class TriplaneGenerator(PosedGenerator):
                                              far[rs], training, generator, raw_noise_std))
         out = {k: torch.cat([p[k] for p in parts]) for k in ("rgb", "opacity", "depth")}
         out["samples_evaluated"] = sum(p["samples_evaluated"] for p in parts)
-        return self.images(out, rays, size)
+        images = self.images(out, rays, size)
+        if "regularizer" in parts[0]:  # the per-image mean over the whole batch
+            images["regularizer"] = sum(p["regularizer"] for p in parts) / b
+        return images
 
     def density(self, z_shape: Tensor, points: Tensor) -> Tensor:
         """``sigma (B, M)`` of ``points (B, M, 3)`` (world) for shape codes ``z_shape (B, D)`` (tests, meshing)."""

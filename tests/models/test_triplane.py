@@ -174,3 +174,35 @@ def test_minibatch_std_lets_the_discriminator_see_a_batch_without_variety():
     assert D(torch.randn(6, 3, 16, 16)).shape == (6,)  # group size falls back to a divisor (3)
     D0 = PatchDiscriminator(16, base_channels=8, max_channels=16, norm="none")
     assert torch.allclose(D0(same)[0], D0(varied)[0])
+
+
+def test_synthesis_init_gives_each_code_its_own_planes():
+    # He init + a scaled output layer: summed features of unit order that differ between codes
+    # (PyTorch's default init gave std 0.04 and a between-code std of 0.001 at the demo's size)
+    torch.manual_seed(0)
+    syn = TriplaneSynthesis(64, features=16, plane_resolution=32, base_channels=128, mapping_width=128)
+    with torch.no_grad():
+        summed = syn(torch.randn(16, 64)).sum(1)  # (B, F, P, P)
+    assert 0.2 < summed.std().item() < 2.0
+    assert summed.std(0).mean().item() > 0.2
+
+
+def test_plane_total_variation_closed_form_and_regularizer():
+    from anerf.models.triplane import plane_total_variation
+
+    flat = torch.ones(2, 3, 4, 8, 8)
+    assert plane_total_variation(flat).item() == 0.0
+    # a checkerboard of +-1: every neighbour differs by 2 along both axes -> 4 + 4
+    i = torch.arange(8)
+    board = ((i[:, None] + i[None, :]) % 2 * 2 - 1).float().expand(1, 3, 1, 8, 8)
+    assert plane_total_variation(board).item() == pytest.approx(8.0)
+    G = _generator()
+    G.plane_tv = 0.5
+    zs, za = G.sample_latents(3, torch.Generator().manual_seed(0))
+    c2w = G.sample_poses(3, torch.Generator().manual_seed(1))
+    out = G.render(zs, za, c2w, chunk=256)  # one image per chunk: the regularizer is the batch mean
+    expected = 0.5 * plane_total_variation(G.synthesis(zs))
+    torch.testing.assert_close(out["regularizer"], expected)
+    out["regularizer"].backward()
+    assert G.synthesis.out.weight.grad.abs().sum() > 0
+    assert "regularizer" not in G.render(zs, za, c2w, training=False)

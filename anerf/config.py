@@ -13,7 +13,7 @@ from dataclasses import field as dc_field
 from typing import Any
 
 __all__ = ["FieldConfig", "OccupancyConfig", "GridConfig", "FitConfig", "FIT_PRESETS", "fit_preset", "config_from_dict",
-           "GanConfig", "TriplaneConfig", "GAN_PRESETS", "gan_preset", "gan_config_from_dict", "apply_overrides"]
+           "GanConfig", "TriplaneConfig", "PlatonicConfig", "HologanConfig", "GAN_PRESETS", "gan_preset", "gan_config_from_dict", "apply_overrides"]
 
 
 @dataclass
@@ -188,6 +188,34 @@ class TriplaneConfig:
 
 
 @dataclass
+class PlatonicConfig:
+    """Platonic GAN voxel generator (``model = "platonicgan"``, :mod:`anerf.models.platonicgan`).
+
+    The paper's grid is 64^3 from a 200-d code; 32^3 here is the CPU size (one voxel per pixel
+    footprint at 32 px), 64 for GPUs (``chairs64-platonicgan``)."""
+
+    grid_resolution: int = 32  # voxels per axis: 4 * 2^k (3D transposed convs from 4^3)
+    base_channels: int = 128  # channels of the 4^3 start, halved per upsampling (floor 16)
+    projection: str = "emission_absorption"  # or "absorption_only", "visual_hull" (the paper's three)
+    density_bias: float = -1.0  # raw density offset: softplus(-1) = 0.31 per box unit at initialisation
+
+
+@dataclass
+class HologanConfig:
+    """HoloGAN generator (``model = "hologan"``, :mod:`anerf.models.hologan`).
+
+    The paper (64 px): a 4^3 x 512 constant, 3D deconvs to 16^3 x 64, two 3D convs after the
+    rotation, projection to 16^2 x 1024, 2D deconvs to 64 px. CPU size at 32 px: 4^3 x 128 ->
+    16^3 x 32, projection to 16^2 x 256, one 2D deconv to 32 px."""
+
+    base_channels: int = 128  # channels of the learned 4^3 constant
+    volume_resolution: int = 16  # side of the rotated feature volume (4 * 2^k)
+    volume_channels: int = 32  # channels of the rotated volume
+    projection_channels: int = 256  # channels after the projection unit's 1 x 1 conv
+    image_channels: int = 64  # channels at the output resolution (doubled per coarser 2D level, capped)
+
+
+@dataclass
 class GanConfig:
     """Adversarial training of the 3D-aware generator (``anerf train``); GRAF defaults.
 
@@ -242,6 +270,12 @@ class GanConfig:
     lr_d: float = 1e-4
     r1_weight: float = 10.0  # loss += r1_weight * E ||grad_x D(x)||^2 (GAN_stability / GRAF convention)
     r1_every: int = 1  # lazy R1: every k-th D step, weight x k
+    # D steps only while D's accuracy on the step's real + fake batch (logit > 0 real, < 0 fake) is at most
+    # this (Platonic GAN's recipe; None: every step); the accuracy is all-reduced, so every rank agrees
+    d_accuracy_gate: float | None = None
+    g_steps: int = 1  # G steps per D step (HoloGAN: 2), each on fresh latents and poses
+    platonic: PlatonicConfig = dc_field(default_factory=PlatonicConfig)
+    hologan: HologanConfig = dc_field(default_factory=HologanConfig)
     batch_size: int = 8
     ema_decay: float = 0.999
     # EG3D / StyleGAN2 EMA in images: half-life min(ema_kimg * 1000, ema_rampup * images seen); None: ema_decay
@@ -332,8 +366,73 @@ def _chairs64_triplane() -> GanConfig:
     return cfg
 
 
+def _chairs_tiny_platonicgan() -> GanConfig:
+    # Platonic GAN (Henzler et al. 2019) at CPU size on the demo's collection. Kept from the paper: 3D
+    # transposed convs z -> voxels, emission-absorption rendering, a DCGAN-like D, Adam (0.5, 0.9),
+    # lr_g 2.5e-3, lr_d 1e-5, D updated only while its accuracy is <= 0.6 (as the issue states the recipe).
+    # Adapted: 32^3 voxels and 32 px instead of 64 (CPU), a 4^3 x 128 start (base_channels 128: 256 cost 0.3 s
+    # per G forward + backward at batch 8 on one busy core, 128 about half); images rendered along our own pinhole rays through
+    # the box (trilinear reads, 48 stratified samples: ~1 per voxel) instead of the paper's orthographic
+    # rotate-and-sum; softplus density (DESIGN numerics) instead of a sigmoid; pixel norm instead of batch norm
+    # in G (batch statistics would tie a sample to its batch, its chunking and the rank split); D without batch
+    # norm (the shared PatchDiscriminator, norm "none"); batch 8; one code of 64 + 16 dims (the demo's split,
+    # concatenated) instead of 200; poses from the collection's pose prior; no R1, no density noise, no
+    # priors; the loop's EMA generator (EG3D ramp, as the demo) is what samples and metrics see.
+    return GanConfig(
+        preset="chairs-tiny-platonicgan", model="platonicgan", resolution=32, full_frames=True, patch_size=32,
+        min_scale=1.0, max_scale=1.0, shape_dim=64, appearance_dim=16, num_samples=48,
+        platonic=PlatonicConfig(grid_resolution=32, base_channels=128), density_noise=0.0,
+        pose_source="prior", disc_channels=64, disc_max_channels=256, disc_norm="none",
+        optimizer="adam", adam_betas=(0.5, 0.9), lr_g=2.5e-3, lr_d=1e-5, r1_weight=0.0, d_accuracy_gate=0.6,
+        batch_size=8, ema_kimg=5.0, ema_rampup=0.05, log_every=20, sample_every=200, eval_every=250,
+        eval_samples=128, checkpoint_every=200)
+
+
+def _chairs_tiny_hologan() -> GanConfig:
+    # HoloGAN (Nguyen-Phuoc et al. 2019) at CPU size. Kept: a learned 4^3 constant, 3D deconvs with AdaIN
+    # from z, rigid rotation of the feature volume by the camera's azimuth / elevation (trilinear), the
+    # projection unit (depth folded into channels, 1 x 1 conv), 2D deconvs with AdaIN, a spectral-norm +
+    # instance-norm D, Adam 1e-4 (0.5, 0.999), two G steps per D step, poses from the collection's prior.
+    # Adapted: 32 px, a 16^3 x 32 volume from a 4^3 x 128 constant, one 2D deconv (HologanConfig); no
+    # style discriminator and no latent-reconstruction (identity) loss; batch 8; one 80-d code; the
+    # loop's EMA generator (EG3D ramp, as the demo) for samples and metrics; no R1.
+    return GanConfig(
+        preset="chairs-tiny-hologan", model="hologan", resolution=32, full_frames=True, patch_size=32,
+        min_scale=1.0, max_scale=1.0, shape_dim=64, appearance_dim=16, density_noise=0.0, pose_source="prior",
+        disc_channels=64, disc_max_channels=256, disc_norm="spectral+instance",
+        optimizer="adam", adam_betas=(0.5, 0.999), lr_g=1e-4, lr_d=1e-4, r1_weight=0.0, g_steps=2,
+        batch_size=8, ema_kimg=5.0, ema_rampup=0.05, log_every=20, sample_every=200, eval_every=250,
+        eval_samples=128, checkpoint_every=200)
+
+
+def _chairs64_platonicgan() -> GanConfig:
+    # The paper's size for GPUs: 64 px, 64^3 voxels, 96 samples per ray (not run here)
+    cfg = _chairs_tiny_platonicgan()
+    cfg.preset, cfg.resolution, cfg.patch_size, cfg.num_samples = "chairs64-platonicgan", 64, 64, 96
+    cfg.platonic = PlatonicConfig(grid_resolution=64, base_channels=256)
+    cfg.disc_max_channels, cfg.batch_size = 512, 32
+    cfg.iters, cfg.eval_every, cfg.sample_every, cfg.checkpoint_every, cfg.eval_samples = 200_000, 2000, 1000, 1000, 1000
+    return cfg
+
+
+def _chairs64_hologan() -> GanConfig:
+    # The paper's size for GPUs: 64 px, 4^3 x 512 constant, 16^3 x 64 volume, 1024 projection channels
+    cfg = _chairs_tiny_hologan()
+    cfg.preset, cfg.resolution, cfg.patch_size = "chairs64-hologan", 64, 64
+    cfg.hologan = HologanConfig(base_channels=512, volume_resolution=16, volume_channels=64,
+                                projection_channels=1024, image_channels=64)
+    cfg.shape_dim, cfg.appearance_dim, cfg.disc_max_channels, cfg.batch_size = 128, 0, 512, 32
+    cfg.iters, cfg.eval_every, cfg.sample_every, cfg.checkpoint_every, cfg.eval_samples = 200_000, 2000, 1000, 1000, 1000
+    return cfg
+
+
+#: the preset ``anerf train --model NAME`` uses when no ``--preset`` is given (models with a recipe of their own)
+MODEL_PRESETS = {"platonicgan": "chairs-tiny-platonicgan", "hologan": "chairs-tiny-hologan"}
+
 GAN_PRESETS = {"chairs64": _chairs64, "chairs64-triplane": _chairs64_triplane, "chairs-tiny": _chairs_tiny,
-               "chairs-tiny-mlp": _chairs_tiny_mlp, "celeba64": _celeba64}
+               "chairs-tiny-mlp": _chairs_tiny_mlp, "celeba64": _celeba64,
+               "chairs-tiny-platonicgan": _chairs_tiny_platonicgan, "chairs-tiny-hologan": _chairs_tiny_hologan,
+               "chairs64-platonicgan": _chairs64_platonicgan, "chairs64-hologan": _chairs64_hologan}
 
 
 def gan_preset(name: str) -> GanConfig:
@@ -354,7 +453,9 @@ def gan_config_from_dict(d: dict[str, Any]) -> GanConfig:
     if unknown:
         raise ValueError(f"config has unknown keys: {sorted(unknown)}")
     tri = TriplaneConfig(**d.pop("triplane", {}))
-    return GanConfig(field=fld, triplane=tri, **d)
+    plat = PlatonicConfig(**d.pop("platonic", {}))
+    holo = HologanConfig(**d.pop("hologan", {}))
+    return GanConfig(field=fld, triplane=tri, platonic=plat, hologan=holo, **d)
 
 
 def _parse_value(text: str, current: Any) -> Any:

@@ -6,22 +6,28 @@ On the procedural chair collection (the demo's: 128 chairs x 12 views, 64 px ren
 at the ``chairs-tiny`` presets' 32 px) and on one rendered scene (the trade-off benchmark's
 chair, 64 px, 100 / 20 views):
 
-* Table 1 analogue: ANeRF vs the 2D GAN (Mescheder et al. 2018 ResNet + R1), same data,
-  resolution, batch and wall-clock budget: FID / KID / MMD / precision / recall in the offline
-  ``random-conv`` feature space (and Inception FID when ``--inception-weights`` is given), and
-  3D consistency (ANeRF only);
+* Table 1 analogue: ANeRF (the demo's tri-plane preset and the GRAF-like MLP) vs the paper's
+  baselines -- the 2D GAN (Mescheder et al. 2018 ResNet + R1), Platonic GAN and HoloGAN (their
+  CPU-size presets) -- same data, resolution and wall-clock budget: FID / KID / MMD / precision /
+  recall in the offline ``random-conv`` feature space (plus the ``chairs`` feature space with
+  ``--chair-features``, Inception FID with ``--inception-weights``), silhouette metrics and 3D
+  consistency (null for models without opacity / depth: the 2D GAN and HoloGAN);
 * Table 2 analogue: time per epoch (one pass over the real images at the run's batch size)
-  and peak memory of both;
+  and peak memory of each;
 * Table 3 analogue: ANeRF without positional encoding, without latent conditioning, without
   adversarial training (reconstruction at the real poses);
 * Figure 6 analogue: supervised NeRF (``fast`` preset) with and without adversarial
   regularisation (``anerf fit --adversarial-weight W``): test MSE / PSNR per iteration and
   the iterations to reach MSE 6e-3.
 
-Every run is its own ``anerf`` process (peak memory per run), one after the other. Tables
+Every run is its own ``anerf`` process (peak memory per run), one after the other; GAN runs train
+without the in-training evaluation (``--eval-every 0``: the peak memory and the clock are the
+training's) and are evaluated afterwards by ``anerf eval`` in a process of their own. Tables
 (markdown + CSV) and plots go to ``--out``, each headed with the machine, the command, the
 budget and the feature space; ``README.md`` there holds them all. Work folders (datasets,
-runs) go to ``--work`` and are reused: a rerun resumes or skips finished runs.
+runs) go to ``--work`` and are reused: a rerun resumes or skips finished runs. With ``--only``,
+rows of the previous ``results.json`` that were not rerun are kept (each row names its date and
+budget).
 """
 
 from __future__ import annotations
@@ -47,13 +53,18 @@ GAN_RUNS = {
     "anerf": ("ANeRF, GRAF-like MLP (chairs-tiny-mlp)", ["--preset", "chairs-tiny-mlp"]),
     "anerf-triplane": ("ANeRF, tri-planes (chairs-tiny, the demo's)", ["--preset", "chairs-tiny"]),
     "gan2d": ("2D GAN (ResNet, R1)", ["--preset", "chairs-tiny-mlp", "--model", "gan2d"]),
+    "platonicgan": ("Platonic GAN (chairs-tiny-platonicgan)", ["--preset", "chairs-tiny-platonicgan"]),
+    "hologan": ("HoloGAN (chairs-tiny-hologan)", ["--preset", "chairs-tiny-hologan"]),
     "no-pe": ("ANeRF without positional encoding", ["--preset", "chairs-tiny-mlp", "--no-positional-encoding"]),
     "no-latent": ("ANeRF without latent conditioning", ["--preset", "chairs-tiny-mlp", "--no-latent"]),
     "no-adversarial": ("ANeRF without adversarial training", ["--preset", "chairs-tiny-mlp", "--no-adversarial"]),
     "anerf-bf16": ("ANeRF (chairs-tiny-mlp), bf16 autocast of the field",
                    ["--preset", "chairs-tiny-mlp", "--precision", "bf16"]),
 }
-PRECISION_RUNS = ("anerf", "anerf-bf16")  # the precision trade, same budget (issue: --precision defaults)
+PRECISION_RUNS = ("anerf", "anerf-bf16")
+#: the rows of Tables 1 and 2, in this order (ANeRF's two generators first, then the paper's baselines)
+TABLE1_RUNS = ("anerf-triplane", "anerf", "gan2d", "platonicgan", "hologan")
+BASELINES = ("gan2d", "platonicgan", "hologan")  # the precision trade, same budget (issue: --precision defaults)
 MSE_TARGET = 6e-3
 
 
@@ -77,8 +88,9 @@ def _median(values: list[float]) -> float:
 def _header(args: argparse.Namespace, features: str) -> str:
     return (f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, "
             f"{'CUDA' if _has_cuda() else 'CPU only'}; torch threads per run: {args.threads}\n"
-            f"- command: `python tools/reproduce.py --budget-minutes {args.budget_minutes:g} --out {args.out}`\n"
-            f"- budget: {args.budget_minutes:g} min of training per run (evaluation excluded)\n"
+            f"- command: `python tools/reproduce.py {' '.join(sys.argv[1:])}`\n"
+            f"- budget: {args.budget_minutes:g} min of training per run (evaluation excluded); with --only, rows "
+            f"kept from an earlier call name their own date and budget\n"
             f"- feature space: {features}\n")
 
 
@@ -105,14 +117,25 @@ def _write_table(path: Path, rows: list[dict], columns: list[tuple[str, str, str
     return "\n".join(lines)
 
 
+def _eval_report(run: Path, chairs: Path, args: argparse.Namespace, log: Path, features: str = "random-conv",
+                 weights: str | None = None) -> dict:
+    report = run / f"eval_{features}.json"
+    if not report.is_file():
+        extra = [] if weights is None else ["--feature-weights", weights]
+        _anerf("eval", str(run), "--real", str(chairs), "--n", str(args.eval_n), "--features", features, *extra,
+               "--json", str(report), log=log)
+    return json.loads(report.read_text())
+
+
 def gan_experiments(args: argparse.Namespace, work: Path) -> list[dict]:
     from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
 
-    chairs = work / "chairs"
-    prepare_collection(procedural_sources(128), chairs,
-                       PrepareOptions(views=12, resolution=64, sampler="chairs3d",
-                                      sampler_options={"radius": 2.5, "mode": "continuous"}),
-                       workers=2, show_progress=False)
+    chairs = Path(args.chairs) if args.chairs else work / "chairs"
+    if not args.chairs:
+        prepare_collection(procedural_sources(128), chairs,
+                           PrepareOptions(views=12, resolution=64, sampler="chairs3d",
+                                          sampler_options={"radius": 2.5, "mode": "continuous"}),
+                           workers=2, show_progress=False)
     from anerf.data.collections import load_collection
 
     n_images = len(load_collection(chairs, 32))
@@ -125,11 +148,20 @@ def gan_experiments(args: argparse.Namespace, work: Path) -> list[dict]:
         log.parent.mkdir(parents=True, exist_ok=True)
         print(f"[reproduce] train {name} ({args.budget_minutes:g} min)", flush=True)
         _anerf("train", str(chairs), "--out", str(run), "--minutes",
-               str(args.budget_minutes), "--quiet", *extra, log=log)
-        report = run / "eval_random-conv.json"
-        if not report.is_file():
-            _anerf("eval", str(run), "--real", str(chairs), "--n", str(args.eval_n), "--json", str(report), log=log)
-        rec = json.loads(report.read_text())
+               str(args.budget_minutes), "--eval-every", "0", "--quiet", *extra, log=log)
+        rec = _eval_report(run, chairs, args, log)
+        if args.chair_features:
+            rec["chairs_fid"] = _eval_report(run, chairs, args, log, "chairs", args.chair_features)["fid"]
+        if args.samples:  # anerf sample's pictures; the small PNGs are copied next to the tables
+            import shutil
+
+            pics = work / "samples" / name
+            if not (pics / "summary.json").is_file():
+                _anerf("sample", str(run), "--n", "16", "--frames", "12", "--out", str(pics), log=log)
+            (args.out / "samples").mkdir(parents=True, exist_ok=True)
+            for pic in ("identities", "depth", "orbit_strip", "real_poses"):
+                if (pics / f"{pic}.png").is_file():
+                    shutil.copyfile(pics / f"{pic}.png", args.out / "samples" / f"{name}_{pic}.png")
         if args.inception_weights:
             inc = run / "eval_inception.json"
             if not inc.is_file():
@@ -142,12 +174,19 @@ def gan_experiments(args: argparse.Namespace, work: Path) -> list[dict]:
         s_it = _median([r["s_per_it"] for r in train])
         kid_curve = [(r["seconds"], r["kid"]) for r in recs if "kid" in r]
         cons = rec.get("consistency") or {}
-        rows.append({"name": name, "what": what, "steps": train[-1]["step"], "s_per_it": s_it,
+        sil = rec.get("silhouette") or {}
+        gate = [r["d_updated"] for r in train if "d_updated" in r]
+        rows.append({"name": name, "what": what, "date": str(datetime.date.today()),
+                     "budget_minutes": args.budget_minutes, "steps": train[-1]["step"], "s_per_it": s_it,
                      "epoch_s": s_it * n_images / cfg["batch_size"], "peak_mb": max(r["peak_memory_mb"] for r in train),
                      "fid": rec["fid"], "kid": rec["kid_mean"], "kid_std": rec["kid_std"], "mmd": rec["mmd"],
                      "precision": rec["precision"], "recall": rec["recall"],
                      "inception_fid": rec.get("inception_fid"), "consistency_psnr": cons.get("psnr"),
                      "consistency_valid": cons.get("valid_fraction"), "kid_step0": kid_curve[0][1] if kid_curve else None,
+                     "chairs_fid": rec.get("chairs_fid"), "sil_fake_nn_iou": sil.get("fake_nn_iou"),
+                     "sil_semi": sil.get("fake_semi_transparent"), "sil_coverage": sil.get("coverage"),
+                     "d_update_fraction": sum(gate) / len(gate) if gate else None,
+                     "final_d_real": train[-1].get("d_real"), "final_d_fake": train[-1].get("d_fake"),
                      "kid_curve": kid_curve, "n_images": n_images, "batch": cfg["batch_size"]})
     return rows
 
@@ -228,6 +267,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nerf-eval-every", type=int, default=50, help="test evaluation interval of the NeRF runs")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads per run")
     p.add_argument("--only", nargs="*", default=None, help="subset of runs: " + " ".join([*GAN_RUNS, "nerf"]))
+    p.add_argument("--chairs", default=None,
+                   help="an already prepared chair collection to reuse (e.g. out/demo/chairs; same options)")
+    p.add_argument("--chair-features", default=None,
+                   help="weights of the chairs feature space (anerf make-chair-features) for a second FID")
+    p.add_argument("--samples", action="store_true",
+                   help="anerf sample each GAN run; identities / depth / orbit strip / real-pose PNGs to OUT/samples")
     args = p.parse_args(argv)
     os.environ["OMP_NUM_THREADS"] = str(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -235,28 +280,67 @@ def main(argv: list[str] | None = None) -> int:
 
     gan_rows = gan_experiments(args, args.work) if not args.only or set(args.only) & set(GAN_RUNS) else []
     nerf_rows = nerf_experiments(args, args.work) if not args.only or "nerf" in args.only else []
+    previous = args.out / "results.json"
+    if args.only and previous.is_file():  # keep the rows this call did not rerun
+        old = json.loads(previous.read_text())
+        date, budget = old.get("date"), old.get("budget_minutes")
+        md = args.out / "results.md"
+        if date is None and md.is_file():  # files written before rows carried their date: the header's
+            import re
+
+            text = md.read_text()
+            found_date, found_budget = re.search(r"date: ([0-9-]+)", text), re.search(r"budget: ([0-9.]+) min", text)
+            date = found_date.group(1) if found_date else None
+            budget = float(found_budget.group(1)) if found_budget else None
+        for r in old.get("gan", []):
+            r.setdefault("date", date)
+            r.setdefault("budget_minutes", budget)
+        done = {r["name"] for r in gan_rows}
+        gan_rows = [r for r in old.get("gan", []) if r["name"] not in done] + gan_rows
+        if "nerf" not in args.only:
+            nerf_rows = old.get("nerf", [])
+    gan_rows.sort(key=lambda r: list(GAN_RUNS).index(r["name"]) if r["name"] in GAN_RUNS else len(GAN_RUNS))
     features = "random-conv (fixed-seed random network; not comparable with published FIDs)" + (
         "; Inception FID with the given weights" if args.inception_weights else "")
     parts = [f"# Reproduction of the paper's tables at CPU scale\n\n{_header(args, features)}"]
-    main_rows = [r for r in gan_rows if r["name"] in ("anerf", "gan2d")]
-    abl_rows = [r for r in gan_rows if r["name"] not in ("gan2d", "anerf-bf16")]
+    main_rows = sorted((r for r in gan_rows if r["name"] in TABLE1_RUNS), key=lambda r: TABLE1_RUNS.index(r["name"]))
+    abl_rows = [r for r in gan_rows if r["name"] in ("anerf", "no-pe", "no-latent", "no-adversarial")]
     prec_rows = [r for r in gan_rows if r["name"] in PRECISION_RUNS]
-    cols_metrics = [("name", "run", "s"), ("steps", "iterations", "d"), ("fid", "FID", ".3f"),
+    cols_metrics = [("name", "run", "s"), ("date", "measured", "s"), ("budget_minutes", "budget (min)", "g"),
+                    ("steps", "iterations", "d"), ("fid", "FID", ".3f"),
                     ("kid", "KID", ".4f"), ("kid_std", "KID std", ".4f"), ("mmd", "MMD", ".4f"),
                     ("precision", "precision", ".3f"), ("recall", "recall", ".3f"),
                     ("inception_fid", "Inception FID", ".2f"), ("consistency_psnr", "3D consistency PSNR (dB)", ".2f"),
                     ("consistency_valid", "consistency valid fraction", ".3f")]
+    cols_table1 = [*cols_metrics, ("chairs_fid", "FID (chairs features)", ".3f"),
+                   ("sil_fake_nn_iou", "silhouette IoU to nearest real", ".3f"),
+                   ("sil_semi", "semi-transparent fraction", ".3f"), ("sil_coverage", "silhouette coverage", ".3f")]
     if main_rows:
-        parts.append("## Table 1 analogue: ANeRF vs 2D GAN (procedural chairs, 32 px)\n\n"
-                     + _write_table(args.out / "table1.csv", main_rows, cols_metrics))
+        parts.append("## Table 1 analogue: ANeRF vs the baselines (procedural chairs, 32 px)\n\n"
+                     + _write_table(args.out / "table1.csv", main_rows, cols_table1))
         parts.append("## Table 2 analogue: time per epoch and peak memory\n\n" + _write_table(
             args.out / "table2.csv", main_rows,
-            [("name", "run", "s"), ("n_images", "images", "d"), ("batch", "batch", "d"),
+            [("name", "run", "s"), ("date", "measured", "s"), ("budget_minutes", "budget (min)", "g"),
+             ("n_images", "images", "d"), ("batch", "batch", "d"),
              ("s_per_it", "s / iteration (median)", ".3f"), ("epoch_s", "s / epoch", ".1f"),
              ("peak_mb", "peak memory (MB, process RSS)", ".0f")]))
     if abl_rows:
         parts.append("## Table 3 analogue: ablations of ANeRF\n\n"
                      + _write_table(args.out / "table3.csv", abl_rows, [("what", "variant", "s"), *cols_metrics[1:]]))
+    if main_rows:
+        best = min((r for r in main_rows if r["name"] in BASELINES), key=lambda r: r["fid"], default=None)
+        cheapest = [r for r in main_rows if r["name"] in BASELINES]
+        lines = []
+        for r in (x for x in main_rows if x["name"] in ("anerf-triplane", "anerf")):
+            if best is not None:
+                lines.append(f"- {r['name']}: FID {100 * (1 - r['fid'] / best['fid']):+.0f} % lower than the best "
+                             f"baseline ({best['name']}, {best['fid']:.3f} vs {r['fid']:.3f})")
+            for bl in cheapest:
+                lines.append(f"  - vs {bl['name']}: {bl['epoch_s'] / r['epoch_s']:.2f}x faster per epoch, "
+                             f"{100 * (1 - r['peak_mb'] / bl['peak_mb']):+.0f} % less peak memory")
+        parts.append("## The paper's claims, computed from Tables 1 and 2 (positive: ANeRF better)\n\n"
+                     "Paper: FID 57 % lower than the best baseline on chairs; 2.0-2.6x faster per epoch; 43 % less "
+                     "memory.\n\n" + "\n".join(lines))
     if len(prec_rows) == 2:
         parts.append("## Precision: fp32 vs bf16 autocast of the field, same budget\n\n" + _write_table(
             args.out / "precision.csv", prec_rows,
@@ -272,7 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in _plots(args.out, gan_rows, nerf_rows):
         parts.append(f"![{name}]({name})")
     (args.out / "results.md").write_text("\n\n".join(parts) + "\n")
-    (args.out / "results.json").write_text(json.dumps({"gan": gan_rows, "nerf": nerf_rows}, indent=2))
+    (args.out / "results.json").write_text(json.dumps({"gan": gan_rows, "nerf": nerf_rows, "date": str(datetime.date.today()),
+                                                       "budget_minutes": args.budget_minutes}, indent=2))
     print(f"[reproduce] tables -> {args.out / 'results.md'}")
     return 0
 

@@ -6,7 +6,8 @@ compare only within one): FID, KID (mean and std over subsets), Gaussian MMD, pr
 recall; plus **3D consistency**: each sample rendered from a pose and from the same pose turned
 by ``delta_deg`` of azimuth about the target, the first view warped into the second with the
 generator's own depth (:func:`anerf.eval.generator_consistency.warp_consistency`), the masked
-photometric error averaged. A 2D generator has no depth: consistency is reported as ``None``.
+photometric error averaged. A 2D generator (and HoloGAN, whose projection unit forms pixels without
+a depth) has no depth: consistency is reported as ``None``.
 **Silhouettes** (:mod:`anerf.eval.silhouette`): when the real collection is posed and real masks
 at shared poses can be built (prepared data: ray-cast from the meshes; 3D Chairs: its images),
 ``"silhouette"`` holds the five opacity / shape numbers and ``"silhouette_setup"`` the views and
@@ -36,7 +37,8 @@ def _features(name: str, weights: str | None):
 
 def generator_consistency(G, n: int = 16, delta_deg: float = 15.0, seed: int = 0, chunk: int = 16384
                           ) -> dict[str, Any] | None:
-    """Mean photometric agreement of ``n`` samples seen from two poses ``delta_deg`` apart (None for 2D)."""
+    """Mean photometric agreement of ``n`` samples seen from two poses ``delta_deg`` apart (None for 2D models
+    and for posed models that render no depth, such as HoloGAN)."""
     from anerf.eval.generator_consistency import warp_consistency
     from anerf.geometry import Cameras, look_at, pose_angles, spherical_to_cartesian
 
@@ -51,6 +53,8 @@ def generator_consistency(G, n: int = 16, delta_deg: float = 15.0, seed: int = 0
     c2w_b = look_at(eye, target.expand_as(eye), up=torch.tensor(G.pose_sampler.up, dtype=c2w.dtype))
     with torch.no_grad():
         a = G.render(zs, za, c2w, None, training=False, chunk=chunk)
+        if a["depth"] is None or a["opacity"] is None:  # posed but depthless (HoloGAN): nothing to warp with
+            return None
         b = G.render(zs, za, c2w_b, None, training=False, chunk=chunk)
     rep = warp_consistency(a["rgb"].permute(0, 2, 3, 1), a["depth"], Cameras(G.intrinsics, c2w),
                            b["rgb"].permute(0, 2, 3, 1), b["depth"], Cameras(G.intrinsics, c2w_b),
@@ -81,7 +85,7 @@ def generator_silhouettes(G, collection, n: int = 128, views: int = 8, seed: int
     except (ValueError, OSError) as exc:  # DatasetError is a ValueError
         return None, {"skipped": str(exc)}
     if metrics is None:
-        return None, {"skipped": "the generator renders no opacity"}
+        return None, {"skipped": "the generator renders no opacity (HoloGAN: pixels from a projection unit)"}
     return metrics, {**reference.setup(), "fakes_per_view": per_view, "fakes": per_view * reference.poses.shape[0]}
 
 

@@ -3,7 +3,7 @@
 A model registers two builders: ``build_generator(config, derived) -> nn.Module`` and
 ``build_discriminator(config) -> nn.Module``. ``config`` is a :class:`~anerf.config.GanConfig`
 (each model reads its own section: ``field`` for the MLP, ``triplane`` for the tri-planes,
-``gan2d_channels`` for the 2D baseline); ``derived`` holds what the data decided (pose prior,
+``gan2d_channels`` for the 2D baseline, ``platonic`` / ``hologan`` for those baselines); ``derived`` holds what the data decided (pose prior,
 field of view, box, background, bands, view dependence, pose bank size; see
 :func:`anerf.train.adversarial.derive_settings`). The trainer only calls :func:`build_models`
 and owns the loop, so a new generator plugs in with :func:`register_model` and no edit to it.
@@ -148,9 +148,40 @@ def _gan2d_discriminator(config) -> nn.Module:
     return ResNetDiscriminator(resolution=config.patch_size, base_channels=config.gan2d_channels)
 
 
+def _build_platonicgan(config, derived) -> nn.Module:
+    from anerf.models.pipeline import RenderSettings
+    from anerf.models.platonicgan import PlatonicGenerator, VoxelSynthesis
+
+    p = config.platonic
+    shape_dim, app_dim = config.shape_dim, config.appearance_dim
+    synthesis = VoxelSynthesis(shape_dim + app_dim, grid_resolution=p.grid_resolution, base_channels=p.base_channels)
+    intr, sampler, aabb, bg = _camera(config, derived)
+    settings = RenderSettings(num_samples=config.num_samples, num_importance=0, perturb=config.perturb)
+    return PlatonicGenerator(synthesis, intr, sampler, aabb, settings, background=bg, shape_dim=shape_dim,
+                             appearance_dim=app_dim, projection=p.projection, density_bias=p.density_bias,
+                             pose_bank_size=int(derived.get("pose_bank_size", 0)))
+
+
+def _build_hologan(config, derived) -> nn.Module:
+    from anerf.models.hologan import HoloGenerator, HoloSynthesis
+
+    h = config.hologan
+    shape_dim, app_dim = config.shape_dim, config.appearance_dim
+    synthesis = HoloSynthesis(shape_dim + app_dim, resolution=config.resolution, base_channels=h.base_channels,
+                              volume_resolution=h.volume_resolution, volume_channels=h.volume_channels,
+                              projection_channels=h.projection_channels, image_channels=h.image_channels)
+    intr, sampler, aabb, _ = _camera(config, derived)
+    return HoloGenerator(synthesis, intr, sampler, aabb, shape_dim=shape_dim, appearance_dim=app_dim,
+                         pose_bank_size=int(derived.get("pose_bank_size", 0)))
+
+
 register_model("anerf", ModelSpec(_build_anerf, _patch_discriminator,
                                   "GRAF-style radiance MLP conditioned on shape / appearance codes"))
 register_model("triplane", ModelSpec(_build_triplane, _patch_discriminator,
                                      "EG3D-style tri-planes from the shape code, tiny density / colour decoders"))
 register_model("gan2d", ModelSpec(_build_gan2d, _gan2d_discriminator, "2D ResNet GAN baseline (no camera)",
                                   posed=False))
+register_model("platonicgan", ModelSpec(_build_platonicgan, _patch_discriminator,
+                                        "Platonic GAN baseline: 3D deconvs to a voxel grid, emission-absorption rendering"))
+register_model("hologan", ModelSpec(_build_hologan, _patch_discriminator,
+                                    "HoloGAN baseline: rotated 3D feature volume, projection unit, 2D deconvs (no depth)"))

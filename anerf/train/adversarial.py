@@ -441,6 +441,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     pose_cond = config.d_pose_conditioned
 
     fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
+    d_gate: dict[str, float] = {}  # D's accuracy and whether it stepped, last step (d_accuracy_gate only)
     coverage_target = derived.get("foreground_fraction") if config.coverage_prior > 0 else None
 
     def d_call(x, poses, blur):
@@ -470,27 +471,38 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         grid = sample_patch_grid(b, k, s_min, s_max, generator=gen).to(device)[mine]
         return sample_image_patches(images, grid), poses, idx, grid
 
-    def adversarial_step(s_min, s_max, noise, blur, opacity_weight):
-        """One D step and one G step (Algorithm 1); returns the losses and the D logits."""
+    def adversarial_step(s_min, s_max, noise, blur, opacity_weight, d_step: bool = True):
+        """One D step (``d_step``; skipped while D's accuracy exceeds ``d_accuracy_gate``) and one G step
+        (Algorithm 1); returns the losses and the D logits (zeros for D without ``d_step``)."""
+        loss_d = r1 = torch.zeros((), device=device)
+        d_real = d_fake = torch.zeros(1, device=device)
         # ---- D step
-        real, real_poses, _, _ = real_batch()
-        zs, za, poses, grid_fake = batch_latents()
-        with torch.no_grad(), autocast:
-            fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
-        do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
-        real.requires_grad_(do_r1)
-        D.requires_grad_(True)
-        d_real = d_call(real, real_poses, blur)
-        d_fake = d_call(fake, poses, blur)
-        loss_d = d_loss_nonsaturating(d_real, d_fake)
-        r1 = torch.zeros((), device=device)
-        if do_r1:
-            r1 = r1_penalty(d_real, real)
-            loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
-        opt_d.zero_grad(set_to_none=True)
-        loss_d.backward()
-        dd.average_gradients(D, info)
-        opt_d.step()
+        if d_step:
+            real, real_poses, _, _ = real_batch()
+            zs, za, poses, grid_fake = batch_latents()
+            with torch.no_grad(), autocast:
+                fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
+            do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
+            real.requires_grad_(do_r1)
+            D.requires_grad_(True)
+            d_real = d_call(real, real_poses, blur)
+            d_fake = d_call(fake, poses, blur)
+            loss_d = d_loss_nonsaturating(d_real, d_fake)
+            if do_r1:
+                r1 = r1_penalty(d_real, real)
+                loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
+            update_d = True
+            if config.d_accuracy_gate is not None:  # Platonic GAN: D learns only while it is not winning
+                accuracy = torch.tensor([logit_stats(d_real.detach(), d_fake.detach())["accuracy"]],
+                                        dtype=torch.float64, device=device)
+                accuracy = float(dd.all_reduce_mean(accuracy, info).item())  # one decision for every rank
+                update_d = accuracy <= config.d_accuracy_gate
+                d_gate.update(d_accuracy=accuracy, d_updated=float(update_d))
+            if update_d:
+                opt_d.zero_grad(set_to_none=True)
+                loss_d.backward()
+                dd.average_gradients(D, info)
+                opt_d.step()
         # ---- G step
         zs, za, poses, grid_fake = batch_latents()
         D.requires_grad_(False)
@@ -543,6 +555,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                 _set_pe_progress(g, pe_progress_at(config, step, progress), progress)
             if config.adversarial:
                 loss_g, loss_d, r1, d_real, d_fake = adversarial_step(s_min, s_max, noise, blur, opacity_weight)
+                for _ in range(max(1, config.g_steps) - 1):  # HoloGAN: more G steps per D step
+                    loss_g = adversarial_step(s_min, s_max, noise, blur, opacity_weight, d_step=False)[0]
             else:
                 loss_g = reconstruction_step(s_min, s_max, noise)
                 loss_d = r1 = torch.zeros((), device=device)
@@ -581,7 +595,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                        "it_per_s": n_acc / max(t_acc, 1e-9), "s_per_it": t_acc / n_acc, "patch_scale_min": s_min,
                        "density_noise": noise, "images": step * b, "planned_images": planned, "progress": progress,
                        "blur_sigma": blur, "ema_decay": ema_decay, "opacity_prior": opacity_weight,
-                       **{f"train_opacity_{kk}": v for kk, v in fake_opacity.items()},
+                       **{f"train_opacity_{kk}": v for kk, v in fake_opacity.items()}, **d_gate,
                        "peak_memory_mb": round(_peak_memory_mb(device), 1),
                        "world_size": info.world_size}
                 # the last step's raw values too: a resumed run must reproduce them exactly

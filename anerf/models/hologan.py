@@ -120,7 +120,8 @@ class HoloSynthesis(nn.Module):
             raise ValueError(f"latent_dim must be positive, got {latent_dim}")
         k = _levels("volume_resolution", volume_resolution, 4)
         m = _levels("resolution", resolution, volume_resolution)  # 2D upsamplings
-        self.latent_dim, self.resolution, self.volume_resolution = int(latent_dim), int(resolution), int(volume_resolution)
+        self.latent_dim, self.resolution = int(latent_dim), int(resolution)
+        self.volume_resolution = int(volume_resolution)
         w3 = [max(volume_channels, base_channels // 2 ** i) for i in range(k)] + [volume_channels]
         self.const = nn.Parameter(torch.randn(1, w3[0], 4, 4, 4))
         self.const_style = AdaIN(w3[0], latent_dim)

@@ -8,9 +8,9 @@ Written from the paper's description. The generator is a stack of 3D transposed 
 with widths ``C0, C0 / 2, ...`` (at least 16). The paper's DCGAN-style stack normalises with batch
 norm; batch statistics would make a sample depend on the others of its batch (renders would change
 with the chunking, and 2 ranks would differ from 1), so each voxel's feature vector is normalised
-on its own instead (ProGAN's pixel norm, ``x / sqrt(mean_c x^2 + 1e-8)``). The grid spans the object box; voxel ``[d, h, w]`` sits at
-the box point ``lo + (hi - lo) * ((w, h, d) + 0.5) / N`` (x along ``W``, y along ``H``, z along ``D``:
-``F.grid_sample``'s order). Density ``sigma = softplus(raw + density_bias)`` per box unit, colour
+on its own instead (ProGAN's pixel norm, ``x / sqrt(mean_c x^2 + 1e-8)``). The grid spans the
+object box; voxel ``[d, h, w]`` sits at the box point ``lo + (hi - lo) * ((w, h, d) + 0.5) / N``
+(x along ``W``, y along ``H``, z along ``D``: ``F.grid_sample``'s order). Density ``sigma = softplus(raw + density_bias)`` per box unit, colour
 ``sigmoid(raw)``.
 
 Images are formed along our own pinhole camera rays (the paper rotates the grid and projects it

@@ -182,3 +182,23 @@ def test_prepare_resume_removes_stale_temporaries(tmp_path):
         p.write_bytes(b"half a file")  # what a kill -9 mid-write leaves
     assert main(args) == 0
     assert not any(p.exists() for p in stale) and not list((tmp_path / "ds").rglob(".*.tmp"))
+
+
+def test_prepare_with_few_views_writes_no_empty_split(tmp_path, capsys):
+    ds = tmp_path / "ds"
+    assert main(["prepare", "--procedural", "1", "--views", "2", "--res", "8", "--out", str(ds), "--quiet"]) == 0
+    obj = ds / "chair_00000"
+    assert (obj / "transforms_train.json").is_file()
+    for split in ("val", "test"):  # 2 views at 0.8 / 0.1 / 0.1: both go to train
+        assert not (obj / f"transforms_{split}.json").exists()
+    assert main(["view-poses", str(ds), "--out", str(tmp_path / "p.png")]) == 0
+    assert main(["fit", str(obj), "--preset", "fast", "--out", str(tmp_path / "run"), "--iters", "1",
+                 "--rays", "64", "--quiet"]) == 0
+    assert "error" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("override", ["batch_size=0", "iters=0", "lr_g=nan", "minutes=-1", "eval_every=-1"])
+def test_train_set_overrides_are_checked_too(override, tmp_path, capsys):
+    assert main(["train", str(tmp_path / "D"), "--out", str(tmp_path / "R"), "--set", override, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert override.split("=")[0] in err and "Traceback" not in err and not (tmp_path / "R").exists()

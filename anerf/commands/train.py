@@ -98,7 +98,30 @@ def config_from_args(args: argparse.Namespace):
     if config.full_frames:
         config.patch_size = config.resolution
         config.min_scale = config.max_scale = 1.0
+    _check_numbers(config)
     return config
+
+
+#: config numbers that must be >= the bound (``--set`` can reach all of them; the flags are checked by argparse)
+_AT_LEAST = {"iters": 1, "batch_size": 1, "resolution": 1, "patch_size": 1, "num_samples": 1, "log_every": 1,
+             "sample_every": 1, "checkpoint_every": 1, "eval_every": 0, "eval_samples": 2, "render_chunk": 1}
+_POSITIVE = ("lr_g", "lr_d", "max_scale", "min_scale")
+
+
+def _check_numbers(config) -> None:
+    """Refuse nonsense numbers that came in through ``--set`` (or a preset) before any work."""
+    import math
+
+    for key, low in _AT_LEAST.items():
+        value = getattr(config, key, None)
+        if value is not None and (not isinstance(value, int) or value < low):
+            raise ValueError(f"{key} must be an integer >= {low}, got {value!r} (--set {key}=...)")
+    for key in _POSITIVE:
+        value = getattr(config, key, None)
+        if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{key} must be a number > 0, got {value!r} (--set {key}=...)")
+    if config.minutes is not None and not (math.isfinite(config.minutes) and config.minutes > 0):
+        raise ValueError(f"minutes must be a number > 0, got {config.minutes!r} (--set minutes=...)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ renders RGBA, metric z-depth and masks with :class:`~anerf.data.render.MeshRende
 the views into train / val / test and writes::
 
     OBJECT/
-      transforms_train.json  transforms_val.json  transforms_test.json
+      transforms_train.json  transforms_val.json  transforms_test.json   (a split without views: no file)
       train/r_000.png   train/r_000_depth.npy (or .png)   train/r_000_mask.png   ...
       manifest.json     # written last: the object is complete
 
@@ -359,6 +359,9 @@ def prepare_object(
     if options.depth_format == "png16":
         common["depth_unit_scale_factor"] = 1.0 / options.depth_png_scale
     for split in SPLITS:
+        if not plan[split]:  # too few views for this split: no file (parsers refuse a split without frames)
+            (out_dir / f"transforms_{split}.json").unlink(missing_ok=True)
+            continue
         frames = []
         for view, files in plan[split]:
             frames.append({

@@ -189,8 +189,8 @@ def test_prepare_with_few_views_writes_no_empty_split(tmp_path, capsys):
     assert main(["prepare", "--procedural", "1", "--views", "2", "--res", "8", "--out", str(ds), "--quiet"]) == 0
     obj = ds / "chair_00000"
     assert (obj / "transforms_train.json").is_file()
-    for split in ("val", "test"):  # 2 views at 0.8 / 0.1 / 0.1: both go to train
-        assert not (obj / f"transforms_{split}.json").exists()
+    for split in obj.glob("transforms*.json"):  # 2 views at 0.8 / 0.1 / 0.1: no split file without frames
+        assert json.loads(split.read_text())["frames"], split.name
     assert main(["view-poses", str(ds), "--out", str(tmp_path / "p.png")]) == 0
     assert main(["fit", str(obj), "--preset", "fast", "--out", str(tmp_path / "run"), "--iters", "1",
                  "--rays", "64", "--quiet"]) == 0

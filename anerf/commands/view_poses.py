@@ -59,9 +59,13 @@ def _load_dataset(path: Path, split: str):
     if path.is_dir() and (path / "poses_bounds.npy").is_file():
         scene = parse_llff(path)
         return scene.cameras, f"LLFF {path.name} (recentred)", None
-    files = [path] if path.is_file() else (
-        sorted(path.glob("transforms_*.json")) + sorted(path.glob("transforms.json")) if split == "all"
-        else [path / f"transforms_{split}.json"])
+    if path.is_file():
+        files = [path]
+    elif split == "all":  # nerfstudio's transforms.json lists every view once; else every split's file
+        files = [path / "transforms.json"] if (path / "transforms.json").is_file() else sorted(
+            path.glob("transforms_*.json"))
+    else:
+        files = [path / f"transforms_{split}.json"]
     if not files:
         raise ValueError(f"{path}: no transforms_*.json or poses_bounds.npy found")
     with warnings.catch_warnings():  # the viewer needs cameras only; missing images do not matter

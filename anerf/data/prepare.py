@@ -1,21 +1,42 @@
-"""Meshes to training views: a nerfstudio / Blender compatible dataset per object.
+"""Meshes to training views: a dataset per object that nerfstudio and nerf-pytorch load unchanged.
 
 For each object (a mesh file, or a procedural chair from a seed) this samples camera poses,
 renders RGBA, metric z-depth and masks with :class:`~anerf.data.render.MeshRenderer`, splits
 the views into train / val / test and writes::
 
     OBJECT/
-      transforms_train.json  transforms_val.json  transforms_test.json   (a split without views: no file)
+      transforms.json                                                    (nerfstudio: every view)
+      transforms_train.json  transforms_val.json  transforms_test.json   (Blender / NeRF-Synthetic)
       train/r_000.png   train/r_000_depth.npy (or .png)   train/r_000_mask.png   ...
       manifest.json     # written last: the object is complete
 
-``transforms_*.json`` hold ``camera_angle_x`` and nerfstudio's ``fl_x fl_y cx cy w h``
-(nerfstudio puts pixel centres at +0.5, so ``cx = cx_ours + 0.5``), and per frame
-``file_path``, ``transform_matrix`` (camera-to-world in OpenGL axes, as Blender and nerfstudio
-expect), ``depth_file_path`` and ``mask_path``. Depth is metric z-depth with 0 for background,
-exact at pixel centres (the renderer's ``raster_centred`` or ``raycast`` mode), as float32
-``.npy`` or as a 16-bit PNG in ``1 / depth_png_scale`` units recorded as
-``depth_unit_scale_factor`` (nerfstudio's name: multiply the PNG value to get depth).
+The readers' rules the files follow (tested in ``tests/data/test_prepare_readers.py``):
+
+* ``transforms.json`` is what nerfstudio's ``nerfstudio-data`` parser opens for a folder: one
+  frame per view, ``file_path`` *with* its extension relative to the folder, the file-level
+  ``fl_x fl_y cx cy w h`` (nerfstudio puts pixel centres at +0.5, so ``cx = cx_ours + 0.5``),
+  ``camera_model``, and ``train_filenames`` / ``val_filenames`` / ``test_filenames`` (the split
+  lists nerfstudio honours instead of re-splitting).
+* ``transforms_{split}.json`` are what nerfstudio's ``blender-data`` parser and nerf-pytorch's
+  ``load_blender_data`` open: ``camera_angle_x`` and ``file_path`` *without* extension
+  (both append ``.png``). Our :func:`~anerf.data.parsers.parse_blender` reads both forms.
+* ``transform_matrix`` is camera-to-world in OpenGL axes, as Blender and nerfstudio expect.
+* No split is empty (both readers fail on ``"frames": []``, nerf-pytorch needs all three files):
+  with at least one view per split available each split gets its own views; with fewer views
+  (``--views 1`` or ``2``, or a zero fraction) a split lists views of another split, which the
+  manifest records under ``"shared_views"``.
+* Depth (``depth_file_path``) is z-depth with 0 for background, exact at pixel centres (the
+  renderer's ``raster_centred`` or ``raycast`` mode), stored in **millimetres of world units**:
+  float32 ``.npy`` or 16-bit PNG (``1 / depth_png_scale`` world units per PNG unit). nerfstudio
+  multiplies both kinds by its ``depth_unit_scale_factor`` (default ``1e-3``), so with the
+  defaults it reads world units; every transforms file records the factor as
+  ``depth_unit_scale_factor`` (our readers apply it) and, when it is not ``1e-3``, the nerfstudio
+  flag to pass (``nerfstudio_depth_flag``).
+* Masks: ``mask_path`` (Blender files) is *ours*: 255 = object, 0 = background. nerfstudio reads
+  ``mask_path`` as "0 = ignore this pixel", which would drop the background from training, so
+  ``transforms.json`` names the same file ``foreground_mask_path`` (nerfstudio ignores the key;
+  the images' alpha channel already carries the silhouette). Neither nerfstudio's Blender parser
+  nor nerf-pytorch reads masks.
 
 A collection (a folder of meshes, or N procedural chairs) gets one folder per object and an
 ``index.json``. Every file is written atomically and views already on disk are not rendered
@@ -53,10 +74,17 @@ __all__ = [
     "prepare_collection",
     "auto_fov",
     "TOOL_VERSION",
+    "DATASET_FORMAT",
+    "depth_unit_scale_factor",
     "MESH_EXTENSIONS",
 ]
 
-TOOL_VERSION = f"anerf-prepare {__version__} (format 1)"
+#: format 2: depth in millimetres, ``transforms.json``, Blender ``file_path`` without extension, no empty split
+DATASET_FORMAT = 2
+TOOL_VERSION = f"anerf-prepare {__version__} (format {DATASET_FORMAT})"
+#: stored depth units per world unit of ``.npy`` depth (nerfstudio's default ``depth_unit_scale_factor`` is 1e-3)
+NPY_DEPTH_SCALE = 1000.0
+NERFSTUDIO_DEFAULT_DEPTH_UNIT = 1e-3
 MESH_EXTENSIONS = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf", ".zip")
 SPLITS = ("train", "val", "test")
 
@@ -190,14 +218,43 @@ def _object_seed(seed: int, object_id: str) -> int:
     return (seed * 1_000_003 + zlib.crc32(object_id.encode())) % (2**63)
 
 
-def _split_views(n: int, fractions: tuple[float, float, float], generator: torch.Generator) -> dict[str, list[int]]:
-    order = torch.randperm(n, generator=generator).tolist()
+def _split_counts(n: int, fractions: tuple[float, float, float]) -> list[int]:
+    """Views of each split: the rounded fractions, then at least one per split with a positive
+    fraction while ``n`` allows (taken from the largest split)."""
     n_train = int(round(fractions[0] * n))
     n_val = int(round(fractions[1] * n))
     if n_train + n_val > n:
         n_val = n - n_train
-    parts = {"train": order[:n_train], "val": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
-    return {k: sorted(v) for k, v in parts.items()}
+    counts = [n_train, n_val, n - n_train - n_val]
+    wanted = [i for i in range(3) if fractions[i] > 0]
+    if n >= len(wanted):
+        for i in wanted:
+            if counts[i] == 0:
+                j = max(range(3), key=lambda k: counts[k])
+                counts[j] -= 1
+                counts[i] += 1
+    return counts
+
+
+def _split_views(n: int, fractions: tuple[float, float, float], generator: torch.Generator
+                 ) -> tuple[dict[str, list[int]], dict[str, list[int]]]:
+    """``(own, shared)``: the views each split renders, and those it lists from other splits.
+
+    A split left without views of its own (fewer views than splits, or a zero fraction) lists
+    the views of the test split, else val, else train: no split is ever empty.
+    """
+    order = torch.randperm(n, generator=generator).tolist()
+    counts = _split_counts(n, fractions)
+    own, start = {}, 0
+    for split, c in zip(SPLITS, counts):
+        own[split] = sorted(order[start:start + c])
+        start += c
+    shared: dict[str, list[int]] = {s: [] for s in SPLITS}
+    for split in SPLITS:
+        if not own[split]:
+            donor = next(d for d in ("test", "val", "train") if own[d])
+            shared[split] = list(own[donor])
+    return own, shared
 
 
 def _load_source(source: MeshSource, options: PrepareOptions):
@@ -236,9 +293,22 @@ def _renderer(options: PrepareOptions):
 
 
 def _frame_files(split: str, k: int, options: PrepareOptions) -> dict[str, str]:
+    """A view's files on disk (with extensions), relative to the object's folder."""
     depth_ext = ".npy" if options.depth_format == "npy" else ".png"
     return {"file_path": f"{split}/r_{k:03d}.png", "depth_file_path": f"{split}/r_{k:03d}_depth{depth_ext}",
             "mask_path": f"{split}/r_{k:03d}_mask.png"}
+
+
+def depth_unit_scale_factor(options: PrepareOptions) -> float:
+    """World units per stored depth unit (nerfstudio's ``depth_unit_scale_factor``)."""
+    return 1.0 / (NPY_DEPTH_SCALE if options.depth_format == "npy" else options.depth_png_scale)
+
+
+def _blender_frame_paths(files: dict[str, str]) -> dict[str, str]:
+    """Blender / NeRF-Synthetic form: ``./`` prefix, ``file_path`` without extension (readers append .png)."""
+    out = {k: f"./{v}" for k, v in files.items()}
+    out["file_path"] = out["file_path"][: -len(".png")]
+    return out
 
 
 def _image_array(rgba: np.ndarray, background: str) -> np.ndarray:
@@ -253,8 +323,8 @@ def _image_array(rgba: np.ndarray, background: str) -> np.ndarray:
 
 def _write_view(out_dir: Path, files: dict[str, str], rgba: np.ndarray, depth: np.ndarray, mask: np.ndarray,
                 options: PrepareOptions) -> None:
-    if options.depth_format == "npy":
-        atomic_save_npy(out_dir / files["depth_file_path"], depth.astype(np.float32))
+    if options.depth_format == "npy":  # millimetres: nerfstudio's default unit (module docstring)
+        atomic_save_npy(out_dir / files["depth_file_path"], (depth.astype(np.float64) * NPY_DEPTH_SCALE).astype(np.float32))
     else:
         units = np.round(depth.astype(np.float64) * options.depth_png_scale)
         if units.max() > 65535:
@@ -308,7 +378,7 @@ def prepare_object(
     gen = torch.Generator().manual_seed(_object_seed(options.seed, source.id))
     sampler = make_pose_sampler(options.sampler, **options.sampler_options)
     c2w = sampler.sample(options.views, generator=gen, dtype=torch.float64)
-    splits = _split_views(options.views, options.split, gen)
+    splits, shared = _split_views(options.views, options.split, gen)
     fov = options.fov_deg if options.fov_deg is not None else auto_fov(options.sampler_options)
     intr = Intrinsics.from_fov(math.radians(fov), options.resolution, options.resolution, dtype=torch.float64)
     cameras = Cameras(intr, c2w)
@@ -322,14 +392,18 @@ def prepare_object(
     # every view's split-local index and files, then render only those not yet on disk
     todo = []
     plan: dict[str, list[tuple[int, dict[str, str]]]] = {s: [] for s in SPLITS}
+    home: dict[int, dict[str, str]] = {}
     for split in SPLITS:
         for k, view in enumerate(splits[split]):
             files = _frame_files(split, k, options)
             plan[split].append((view, files))
+            home[view] = files
             if not _view_done(out_dir, files):
                 todo.append((view, files))
             elif progress:
                 progress(1)
+    for split in SPLITS:  # a split without views of its own lists another split's files
+        plan[split] += [(view, home[view]) for view in shared[split]]
     for start in range(0, len(todo), options.chunk):
         batch = todo[start:start + options.chunk]
         idx = torch.tensor([v for v, _ in batch])
@@ -356,21 +430,24 @@ def prepare_object(
         "scene_scale": 1.0,
         "object_id": source.id,
     }
-    if options.depth_format == "png16":
-        common["depth_unit_scale_factor"] = 1.0 / options.depth_png_scale
-    for split in SPLITS:
-        if not plan[split]:  # too few views for this split: no file (parsers refuse a split without frames)
-            (out_dir / f"transforms_{split}.json").unlink(missing_ok=True)
-            continue
-        frames = []
-        for view, files in plan[split]:
-            frames.append({
-                **{k: f"./{v}" for k, v in files.items()},
-                "transform_matrix": c2w_gl[view].tolist(),
-                "view_index": view,
-                "azimuth": float(azimuth[view]), "elevation": float(elevation[view]), "radius": float(radius[view]),
-            })
+    unit = depth_unit_scale_factor(options)
+    common["depth_unit_scale_factor"] = unit
+    if not math.isclose(unit, NERFSTUDIO_DEFAULT_DEPTH_UNIT, rel_tol=1e-12):
+        common["nerfstudio_depth_flag"] = f"nerfstudio-data --depth-unit-scale-factor {unit!r}"
+
+    def frame(view: int, paths: dict[str, str]) -> dict[str, Any]:
+        return {**paths, "transform_matrix": c2w_gl[view].tolist(), "view_index": view,
+                "azimuth": float(azimuth[view]), "elevation": float(elevation[view]), "radius": float(radius[view])}
+
+    for split in SPLITS:  # Blender / NeRF-Synthetic: one file per split, never empty
+        frames = [frame(view, _blender_frame_paths(files)) for view, files in plan[split]]
         atomic_write_json(out_dir / f"transforms_{split}.json", {**common, "frames": frames})
+    # nerfstudio: every view once, with the split lists (mask under a key nerfstudio does not read)
+    ns_frames = [frame(view, {"file_path": home[view]["file_path"], "depth_file_path": home[view]["depth_file_path"],
+                              "foreground_mask_path": home[view]["mask_path"]})
+                 for view in sorted(home)]
+    split_lists = {f"{split}_filenames": [files["file_path"] for _, files in plan[split]] for split in SPLITS}
+    atomic_write_json(out_dir / "transforms.json", {**common, **split_lists, "frames": ns_frames})
 
     manifest = {
         "tool_version": TOOL_VERSION,
@@ -386,10 +463,13 @@ def prepare_object(
         "options": options.to_dict(),
         "lights": None if lights is None else {k: np.asarray(v).tolist() for k, v in asdict(lights).items()},
         "views": {s: len(plan[s]) for s in SPLITS},
+        "shared_views": {s: len(shared[s]) for s in SPLITS if shared[s]},
         "depth": {"kind": "z-depth", "background": 0.0, "mode": options.depth_mode,
-                  "format": options.depth_format,
+                  "format": options.depth_format, "depth_unit_scale_factor": unit,
                   "note": "exact at pixel centres" if options.depth_mode in ("raster_centred", "raycast")
                   else "one MSAA sample, offset from the pixel centre"},
+        "masks": "mask_path / foreground_mask_path: 255 = object, 0 = background (nerfstudio's mask_path means "
+                 "0 = ignore the pixel, so transforms.json does not use that key)",
     }
     atomic_write_json(out_dir / "manifest.json", manifest)  # last: marks the object complete
     return {**result, "status": "ok", "seconds": time.perf_counter() - t0}
@@ -403,6 +483,10 @@ def _check_options(out: Path, options: PrepareOptions, sources: Iterable[MeshSou
         import json
 
         old = json.loads(path.read_text())
+        old_format = str(old.get("tool_version", "")).rpartition("(format ")[2].rstrip(")")
+        if old_format != str(DATASET_FORMAT):
+            raise ValueError(f"{out} was prepared in dataset format {old_format or '?'} ({old.get('tool_version')}), "
+                             f"this is format {DATASET_FORMAT} (depth units, file names); use another --out")
         if old.get("options") != record["options"]:
             diff = sorted(k for k in set(old.get("options", {})) | set(record["options"])
                           if old.get("options", {}).get(k) != record["options"].get(k))

@@ -599,7 +599,8 @@ def _resolve(base: Path, rel: str, exts: Sequence[str]) -> Path | None:
 
 
 def _read_depth(path: Path, unit_scale: float | None, file: Path, field_name: str) -> np.ndarray:
-    """``(H, W)`` float32 metric depth from a float ``.npy`` or a 16-bit PNG of ``unit_scale`` metres per unit."""
+    """``(H, W)`` float32 metric depth from a float ``.npy`` or a 16-bit PNG of ``unit_scale`` metres per unit
+    (absent: 1 for ``.npy``, nerfstudio's 1e-3 for PNG)."""
     if path.suffix.lower() == ".npy":
         try:
             arr = read_npy(path)
@@ -607,7 +608,8 @@ def _read_depth(path: Path, unit_scale: float | None, file: Path, field_name: st
             raise _dataset_error(path, exc.reason) from exc
         if not np.issubdtype(arr.dtype, np.floating):
             raise _dataset_error(path, f"expected a float depth array, got dtype {arr.dtype}")
-        arr = arr.astype(np.float32)
+        # a float .npy is in world units unless the file says otherwise (ours: millimetres, factor 1e-3)
+        arr = arr.astype(np.float32) * np.float32(1.0 if unit_scale is None else unit_scale)
     else:
         import imageio.v3 as iio
 
@@ -657,8 +659,9 @@ def load_depth_views(dataset_dir: str | Path, split: str = "train", indices: Seq
 
     Cameras come from :func:`~anerf.data.parsers.parse_blender` (OpenGL ``transform_matrix``
     converted to OpenCV axes, nerfstudio ``cx - 0.5``); per frame ``depth_file_path`` (float
-    ``.npy`` metric z-depth, or a 16-bit PNG times ``depth_unit_scale_factor``, default 1e-3)
-    and optional ``mask_path`` (8-bit PNG, 255 = object) are read from the same json.
+    ``.npy`` or 16-bit PNG z-depth times ``depth_unit_scale_factor``; absent, 1 for ``.npy`` and 1e-3 for
+    PNG) and optional ``mask_path`` / ``foreground_mask_path`` (8-bit PNG, 255 = object) are read from the
+    same json.
 
     Args:
         dataset_dir: the dataset folder (or its transforms file).
@@ -693,7 +696,7 @@ def load_depth_views(dataset_dir: str | Path, split: str = "train", indices: Seq
         if d.shape != (scene.height, scene.width):
             raise _dataset_error(path, f"depth is {d.shape[1]}x{d.shape[0]}, cameras are {scene.width}x{scene.height}")
         m = d > 0
-        mrel = frame.get("mask_path")
+        mrel = frame.get("mask_path", frame.get("foreground_mask_path"))  # ours: 255 = object
         if isinstance(mrel, str):
             mpath = _resolve(base, mrel, (".png",))
             if mpath is None:

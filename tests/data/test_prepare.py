@@ -46,7 +46,8 @@ def test_procedural_dataset_loads_back_with_exact_cameras(tmp_path):
     # the cameras the parser reads are the sampled cameras, in our conventions
     gen = torch.Generator().manual_seed(manifest["object_seed"])
     c2w = make_pose_sampler("hemisphere", radius=2.5).sample(10, generator=gen, dtype=torch.float64)
-    frames = json.loads((tmp_path / "transforms_train.json").read_text())["frames"]
+    meta = json.loads((tmp_path / "transforms_train.json").read_text())
+    frames = meta["frames"]
     train = scenes["train"]
     for k, frame in enumerate(frames):
         torch.testing.assert_close(train.cameras.c2w[k].double(), c2w[frame["view_index"]], atol=1e-6, rtol=0)
@@ -54,8 +55,8 @@ def test_procedural_dataset_loads_back_with_exact_cameras(tmp_path):
     assert train.cameras.intrinsics.fx[0].item() == pytest.approx(16 / math.tan(fov / 2), rel=1e-6)
     assert train.cameras.intrinsics.cx[0].item() == pytest.approx(15.5)  # ours: (W - 1) / 2
     # images, depth and masks agree with each other
-    rgba = iio.imread(tmp_path / frames[0]["file_path"])
-    depth = np.load(tmp_path / frames[0]["depth_file_path"])
+    rgba = iio.imread(tmp_path / (frames[0]["file_path"] + ".png"))  # Blender form: no extension
+    depth = np.load(tmp_path / frames[0]["depth_file_path"]) * np.float32(meta["depth_unit_scale_factor"])
     mask = iio.imread(tmp_path / frames[0]["mask_path"]) > 127
     assert rgba.shape == (32, 32, 4) and depth.shape == (32, 32) and depth.dtype == np.float32
     assert mask.any() and (depth[mask] > 0).all() and (depth[~mask] == 0).all()
@@ -122,7 +123,7 @@ def test_depth_png16_round_trip(tmp_path):
     assert meta["depth_unit_scale_factor"] == pytest.approx(1e-3)
     f = meta["frames"][0]
     d16 = iio.imread(tmp_path / "png" / f["depth_file_path"]).astype(np.float64) * meta["depth_unit_scale_factor"]
-    d32 = np.load(tmp_path / "npy" / f["depth_file_path"].replace(".png", ".npy"))
+    d32 = np.load(tmp_path / "npy" / f["depth_file_path"].replace(".png", ".npy")) * 1e-3  # millimetres
     assert np.abs(d16 - d32).max() <= 0.5e-3 + 1e-6
 
 

@@ -13,6 +13,11 @@ Intrinsics, in order of precedence (a frame's own key overrides the file-level k
   absent, the principal point is centred: ``cx = (W - 1) / 2``.
 * ``w``, ``h`` -- absent (NeRF-Synthetic), the size is read from the first image on disk.
 
+``file_path`` may carry the image's extension (nerfstudio) or not (Blender / NeRF-Synthetic:
+``./train/r_0`` means ``./train/r_0.png``). A nerfstudio ``transforms.json`` with
+``train_filenames`` / ``val_filenames`` / ``test_filenames`` gives the frames of each split, as
+nerfstudio reads them (see ``split_lists`` of :func:`parse_blender`).
+
 Distortion coefficients (``k1, k2, k3, k4, p1, p2``) are recorded in ``metadata`` and ignored
 (with a warning when non-zero): :class:`~anerf.geometry.cameras.Cameras` are pinhole.
 """
@@ -121,6 +126,7 @@ def parse_blender(
     height: int | None = None,
     dtype: torch.dtype = torch.float32,
     rotation_atol: float = 1e-3,
+    split_lists: bool | None = None,
 ) -> ParsedScene:
     """Parse a Blender / NeRF-Synthetic or nerfstudio transforms file.
 
@@ -135,6 +141,10 @@ def parse_blender(
         width, height: target size instead of ``downscale`` (one given: the other keeps the aspect).
         dtype: floating dtype of the cameras (poses are parsed in float64 first).
         rotation_atol: tolerance of the rotation check (orthonormality, ``det = +1``).
+        split_lists: keep only the frames the file's ``{split}_filenames`` lists (nerfstudio's split
+            lists; a file without that key keeps every frame). Default: when ``path`` is a folder
+            read through its ``transforms.json`` (no ``transforms_{split}.json``); a file path keeps
+            all its frames.
 
     Returns:
         A :class:`ParsedScene` of ``B`` cameras (OpenCV axes); ``near``/``far`` are ``None``
@@ -296,4 +306,26 @@ def parse_blender(
         names=names, source=file, missing_images=missing, metadata=metadata,
         view_data={"frame_index": list(range(len(frames)))},
     )
+    if split_lists is None:
+        split_lists = Path(path).is_dir() and file.name == "transforms.json"
+    key = f"{split}_filenames"
+    if split_lists and key in meta:
+        scene = scene.subset(_split_indices(meta[key], names, file, key))
+        scene.metadata["split"] = split
     return scene.available() if skip_missing_images else scene
+
+
+def _split_indices(listed: Any, names: list[str], file: Path, key: str) -> list[int]:
+    """Frame indices whose ``file_path`` is in nerfstudio's split list ``listed`` (``./`` ignored, as pathlib does)."""
+    if not isinstance(listed, list) or not all(isinstance(x, str) for x in listed):
+        raise DatasetError(file, "expected a list of file paths", field=key)
+    wanted = {Path(x).as_posix() for x in listed}
+    have = [Path(n).as_posix() for n in names]
+    unmatched = sorted(wanted - set(have))
+    if unmatched:
+        raise DatasetError(file, f"{len(unmatched)} listed files are no frame's file_path (first: {unmatched[0]})",
+                           field=key)
+    keep = [i for i, n in enumerate(have) if n in wanted]
+    if not keep:
+        raise DatasetError(file, "the split lists no frames", field=key)
+    return keep

@@ -88,7 +88,7 @@ def _median(values: list[float]) -> float:
 def _header(args: argparse.Namespace, features: str) -> str:
     return (f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, "
             f"{'CUDA' if _has_cuda() else 'CPU only'}; torch threads per run: {args.threads}\n"
-            f"- command: `python tools/reproduce.py {' '.join(sys.argv[1:])}`\n"
+            f"- command: `python tools/reproduce.py {args.command}`\n"
             f"- budget: {args.budget_minutes:g} min of training per run (evaluation excluded); with --only, rows "
             f"kept from an earlier call name their own date and budget\n"
             f"- feature space: {features}\n")
@@ -226,7 +226,7 @@ def _plots(out: Path, gan_rows: list[dict], nerf_rows: list[dict]) -> list[str]:
         for r in gan_rows:
             if r["kid_curve"]:
                 s, k = zip(*r["kid_curve"])
-                ax.plot(s, k, marker=".", label=r["name"])
+                ax.plot(s, k, marker=".", label=f"{r['name']} ({r.get('date')})")
         ax.set_yscale("log")
         ax.set_xlabel("training seconds")
         ax.set_ylabel("KID (random-conv features)")
@@ -271,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="an already prepared chair collection to reuse (e.g. out/demo/chairs; same options)")
     p.add_argument("--chair-features", default=None,
                    help="weights of the chairs feature space (anerf make-chair-features) for a second FID")
+    p.add_argument("--tables-only", action="store_true",
+                   help="no runs: rewrite the tables of OUT/results.json with this version of the tool")
     p.add_argument("--samples", action="store_true",
                    help="anerf sample each GAN run; identities / depth / orbit strip / real-pose PNGs to OUT/samples")
     args = p.parse_args(argv)
@@ -278,11 +280,18 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     args.work.mkdir(parents=True, exist_ok=True)
 
-    gan_rows = gan_experiments(args, args.work) if not args.only or set(args.only) & set(GAN_RUNS) else []
-    nerf_rows = nerf_experiments(args, args.work) if not args.only or "nerf" in args.only else []
+    args.command = " ".join(sys.argv[1:] if argv is None else argv)
+    if args.tables_only:
+        args.only = []
+    gan_rows = gan_experiments(args, args.work) if args.only is None or set(args.only) & set(GAN_RUNS) else []
+    nerf_rows = nerf_experiments(args, args.work) if args.only is None or "nerf" in args.only else []
     previous = args.out / "results.json"
-    if args.only and previous.is_file():  # keep the rows this call did not rerun
+    if args.only is not None and previous.is_file():  # keep the rows this call did not rerun
         old = json.loads(previous.read_text())
+        if args.tables_only:  # the header names the call that measured the newest rows
+            args.command = old.get("command", args.command)
+            args.threads = old.get("threads", args.threads)
+            args.budget_minutes = old.get("budget_minutes") or args.budget_minutes
         date, budget = old.get("date"), old.get("budget_minutes")
         md = args.out / "results.md"
         if date is None and md.is_file():  # files written before rows carried their date: the header's
@@ -296,16 +305,35 @@ def main(argv: list[str] | None = None) -> int:
             r.setdefault("date", date)
             r.setdefault("budget_minutes", budget)
         done = {r["name"] for r in gan_rows}
-        gan_rows = [r for r in old.get("gan", []) if r["name"] not in done] + gan_rows
+        # a replaced row stays (marked superseded) when rows of its own call remain: Tables 3 and the precision
+        # table compare rows of one call, never a new row with old ones
+        old_dates = {r["date"] for r in old.get("gan", []) if r["name"] not in done}
+        kept = [r for r in old.get("gan", []) if r["name"] not in done or r.get("date") in old_dates]
+        for r in kept:
+            if r["name"] in done:
+                r["superseded"] = True
+        gan_rows = kept + gan_rows
         if "nerf" not in args.only:
             nerf_rows = old.get("nerf", [])
-    gan_rows.sort(key=lambda r: list(GAN_RUNS).index(r["name"]) if r["name"] in GAN_RUNS else len(GAN_RUNS))
+        for r in nerf_rows:
+            r.setdefault("date", date)
+            r.setdefault("budget_minutes", budget)
+    gan_rows.sort(key=lambda r: (list(GAN_RUNS).index(r["name"]) if r["name"] in GAN_RUNS else len(GAN_RUNS),
+                                 bool(r.get("superseded"))))
     features = "random-conv (fixed-seed random network; not comparable with published FIDs)" + (
         "; Inception FID with the given weights" if args.inception_weights else "")
     parts = [f"# Reproduction of the paper's tables at CPU scale\n\n{_header(args, features)}"]
-    main_rows = sorted((r for r in gan_rows if r["name"] in TABLE1_RUNS), key=lambda r: TABLE1_RUNS.index(r["name"]))
-    abl_rows = [r for r in gan_rows if r["name"] in ("anerf", "no-pe", "no-latent", "no-adversarial")]
-    prec_rows = [r for r in gan_rows if r["name"] in PRECISION_RUNS]
+    current = [r for r in gan_rows if not r.get("superseded")]
+    main_rows = sorted((r for r in current if r["name"] in TABLE1_RUNS), key=lambda r: TABLE1_RUNS.index(r["name"]))
+
+    def same_call(names: tuple[str, ...], anchor: str) -> list[dict]:
+        """Rows ``names`` measured in the call that measured ``anchor`` (its date), else the current ones."""
+        date = next((r["date"] for r in gan_rows if r["name"] == anchor and not r.get("superseded")), None)
+        rows = [r for r in gan_rows if r["name"] in names and r.get("date") == date] if date else []
+        return rows or [r for r in current if r["name"] in names]
+
+    abl_rows = same_call(("anerf", "no-pe", "no-latent", "no-adversarial"), "no-pe")
+    prec_rows = same_call(PRECISION_RUNS, "anerf-bf16")
     cols_metrics = [("name", "run", "s"), ("date", "measured", "s"), ("budget_minutes", "budget (min)", "g"),
                     ("steps", "iterations", "d"), ("fid", "FID", ".3f"),
                     ("kid", "KID", ".4f"), ("kid_std", "KID std", ".4f"), ("mmd", "MMD", ".4f"),
@@ -331,33 +359,49 @@ def main(argv: list[str] | None = None) -> int:
         best = min((r for r in main_rows if r["name"] in BASELINES), key=lambda r: r["fid"], default=None)
         cheapest = [r for r in main_rows if r["name"] in BASELINES]
         lines = []
+        def lower(a: float, b: float) -> str:
+            """``a`` relative to ``b`` as 'x % lower' or 'x % higher'."""
+            return f"{abs(100 * (1 - a / b)):.0f} % {'lower' if a <= b else 'higher'}"
+
         for r in (x for x in main_rows if x["name"] in ("anerf-triplane", "anerf")):
             if best is not None:
-                lines.append(f"- {r['name']}: FID {100 * (1 - r['fid'] / best['fid']):+.0f} % lower than the best "
-                             f"baseline ({best['name']}, {best['fid']:.3f} vs {r['fid']:.3f})")
+                lines.append(f"- {r['name']}: FID {r['fid']:.3f}, {lower(r['fid'], best['fid'])} than the best baseline "
+                             f"({best['name']}, {best['fid']:.3f})")
+            with_chairs = [x for x in main_rows if x["name"] in BASELINES and x.get("chairs_fid") is not None]
+            if with_chairs and r.get("chairs_fid") is not None:
+                bc = min(with_chairs, key=lambda x: x["chairs_fid"])
+                lines.append(f"  - in the chairs feature space: FID {r['chairs_fid']:.1f}, "
+                             f"{lower(r['chairs_fid'], bc['chairs_fid'])} than the best baseline there "
+                             f"({bc['name']}, {bc['chairs_fid']:.1f})")
             for bl in cheapest:
-                lines.append(f"  - vs {bl['name']}: {bl['epoch_s'] / r['epoch_s']:.2f}x faster per epoch, "
-                             f"{100 * (1 - r['peak_mb'] / bl['peak_mb']):+.0f} % less peak memory")
-        parts.append("## The paper's claims, computed from Tables 1 and 2 (positive: ANeRF better)\n\n"
+                ratio = bl["epoch_s"] / r["epoch_s"]
+                speed = f"{ratio:.2f}x faster" if ratio >= 1 else f"{1 / ratio:.2f}x slower"
+                lines.append(f"  - vs {bl['name']}: {speed} per epoch ({r['epoch_s']:.1f} vs {bl['epoch_s']:.1f} s), "
+                             f"peak memory {lower(r['peak_mb'], bl['peak_mb'])} ({r['peak_mb']:.0f} vs "
+                             f"{bl['peak_mb']:.0f} MB)")
+        parts.append("## The paper's claims, computed from Tables 1 and 2\n\n"
                      "Paper: FID 57 % lower than the best baseline on chairs; 2.0-2.6x faster per epoch; 43 % less "
                      "memory.\n\n" + "\n".join(lines))
     if len(prec_rows) == 2:
         parts.append("## Precision: fp32 vs bf16 autocast of the field, same budget\n\n" + _write_table(
             args.out / "precision.csv", prec_rows,
-            [("what", "run", "s"), ("steps", "iterations", "d"), ("s_per_it", "s / iteration (median)", ".3f"),
+            [("what", "run", "s"), ("date", "measured", "s"), ("steps", "iterations", "d"),
+             ("s_per_it", "s / iteration (median)", ".3f"),
              ("peak_mb", "peak memory (MB)", ".0f"), ("fid", "FID", ".3f"), ("kid", "KID", ".4f"),
              ("kid_std", "KID std", ".4f"), ("consistency_psnr", "3D consistency PSNR (dB)", ".2f")]))
     if nerf_rows:
         parts.append("## Figure 6 analogue: NeRF with and without adversarial regularisation\n\n" + _write_table(
             args.out / "figure6.csv", nerf_rows,
-            [("what", "run", "s"), ("steps", "iterations", "d"), ("final_mse", "final test MSE", ".2e"),
+            [("what", "run", "s"), ("date", "measured", "s"), ("steps", "iterations", "d"),
+             ("final_mse", "final test MSE", ".2e"),
              ("final_psnr", "final test PSNR (dB)", ".2f"), ("iters_to_target", f"iterations to MSE {MSE_TARGET}", "d"),
              ("seconds_to_target", f"seconds to MSE {MSE_TARGET}", ".1f")]))
     for name in _plots(args.out, gan_rows, nerf_rows):
         parts.append(f"![{name}]({name})")
     (args.out / "results.md").write_text("\n\n".join(parts) + "\n")
     (args.out / "results.json").write_text(json.dumps({"gan": gan_rows, "nerf": nerf_rows, "date": str(datetime.date.today()),
-                                                       "budget_minutes": args.budget_minutes}, indent=2))
+                                                       "budget_minutes": args.budget_minutes, "command": args.command,
+                                                       "threads": args.threads}, indent=2))
     print(f"[reproduce] tables -> {args.out / 'results.md'}")
     return 0
 

@@ -1,26 +1,20 @@
 #!/usr/bin/env bash
-# Install everything anerf needs on a fresh Debian machine: the system GL libraries for headless
-# pyrender (EGL, falling back to OSMesa), a virtual environment, the CPU build of torch first
-# (so pip never pulls a multi-GB CUDA build on a CPU machine), then anerf with its test extras.
+# Install everything anerf needs, without root where the machine allows it:
+#   1. a virtual environment ($VENV, default .venv) -- needs no root;
+#   2. torch first, the CPU build on machines without a GPU (so pip never pulls a multi-GB CUDA
+#      build there): $TORCH_INDEX_URL if set, else a local wheel (pip's find-links / wheelhouse),
+#      else the CPU wheel index (no nvidia-smi, Linux) or PyPI's default wheel (GPU machines, macOS);
+#   3. anerf with its test extras;
+#   4. headless OpenGL for the mesh renderer (scripts/setup_gl.sh): probes EGL, then OSMesa, and
+#      installs Debian packages only when neither works -- never with ANERF_SKIP_SYSTEM_PACKAGES=1.
 # Idempotent: re-running skips what is already installed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV="${VENV:-.venv}"
 PYTHON="${PYTHON:-python3}"
 TORCH_VERSION="${TORCH_VERSION:-2.13.0}"
-SYSTEM_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
-
-missing=""
-for pkg in $SYSTEM_PACKAGES; do
-    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
-done
-if [ -n "$missing" ]; then
-    echo "[setup] installing system packages:$missing"
-    SUDO=""
-    [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-    $SUDO apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $missing
-fi
+TORCH_INDEX_URL="${TORCH_INDEX_URL:-}"
+CPU_INDEX_URL="https://download.pytorch.org/whl/cpu"
 
 if [ ! -x "$VENV/bin/python" ]; then
     echo "[setup] creating virtual environment $VENV"
@@ -28,9 +22,20 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 PIP="$VENV/bin/python -m pip"
 if ! "$VENV/bin/python" -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '$TORCH_VERSION')" 2>/dev/null; then
-    echo "[setup] installing torch==$TORCH_VERSION"
-    $PIP install -q "torch==$TORCH_VERSION"
+    if [ -n "$TORCH_INDEX_URL" ]; then
+        echo "[setup] installing torch==$TORCH_VERSION from $TORCH_INDEX_URL"
+        $PIP install -q "torch==$TORCH_VERSION" --index-url "$TORCH_INDEX_URL"
+    elif $PIP install -q --no-index "torch==$TORCH_VERSION" 2>/dev/null; then
+        echo "[setup] installed torch==$TORCH_VERSION from a local wheel"
+    elif [ "$(uname -s)" = "Linux" ] && ! command -v nvidia-smi >/dev/null 2>&1; then
+        echo "[setup] installing torch==$TORCH_VERSION (CPU build, $CPU_INDEX_URL: no GPU found)"
+        $PIP install -q "torch==$TORCH_VERSION" --index-url "$CPU_INDEX_URL"
+    else
+        echo "[setup] installing torch==$TORCH_VERSION (PyPI's default build)"
+        $PIP install -q "torch==$TORCH_VERSION"
+    fi
 fi
 echo "[setup] installing anerf and its dependencies"
 $PIP install -q -e ".[test]"
-echo "[setup] done: $("$VENV/bin/python" -c 'import torch, kornia, pyrender; print("torch", torch.__version__, "kornia", kornia.__version__)')"
+bash scripts/setup_gl.sh "$VENV/bin/python"
+echo "[setup] done: $("$VENV/bin/python" -c 'import torch, kornia; print("torch", torch.__version__, "kornia", kornia.__version__, "cuda" if torch.cuda.is_available() else "cpu")')"

@@ -21,16 +21,33 @@ COMMANDS = {
 }
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Descriptions and examples kept as written (not reflowed); ``(default: X)`` added to a flag's
+    help only where it says something: not when the help already names its default, not for
+    ``None`` (unset: the preset decides) or an off switch."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        help_text = action.help or ""
+        default = action.default
+        if "default" in help_text.lower() or default is None or default is False or default == argparse.SUPPRESS \
+                or (isinstance(default, list) and not default) or isinstance(action, argparse._VersionAction):
+            return help_text
+        return super()._get_help_string(action)
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The CLI parser; with ``only``, just that command's module is imported (fast start-up)."""
-    parser = argparse.ArgumentParser(prog="anerf", description=__doc__)
+    from anerf import __version__
+
+    parser = argparse.ArgumentParser(prog="anerf", description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"anerf {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, help_text) in COMMANDS.items():
         if only is not None and name != only:
             continue
         mod = importlib.import_module(f"anerf.commands.{module}")
         p = sub.add_parser(name, help=help_text, description=mod.__doc__,
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                           formatter_class=HelpFormatter)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
@@ -39,6 +56,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     only = argv[0] if argv and argv[0] in COMMANDS else None
+    if argv[:1] == ["--version"]:
+        only = ""  # no command module needed
     args = build_parser(only).parse_args(argv)
     return int(args._run(args) or 0)
 

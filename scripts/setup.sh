@@ -25,8 +25,9 @@ if ! "$VENV/bin/python" -c "import torch, sys; sys.exit(torch.__version__.split(
     if [ -n "$TORCH_INDEX_URL" ]; then
         echo "[setup] installing torch==$TORCH_VERSION from $TORCH_INDEX_URL"
         $PIP install -q "torch==$TORCH_VERSION" --index-url "$TORCH_INDEX_URL"
-    elif $PIP install -q --no-index "torch==$TORCH_VERSION" 2>/dev/null; then
-        echo "[setup] installed torch==$TORCH_VERSION from a local wheel"
+    elif $PIP install -q --no-index --no-deps "torch==$TORCH_VERSION" 2>/dev/null; then
+        echo "[setup] installed torch==$TORCH_VERSION from a local wheel; its dependencies from the index"
+        $PIP install -q "torch==$TORCH_VERSION"
     elif [ "$(uname -s)" = "Linux" ] && ! command -v nvidia-smi >/dev/null 2>&1; then
         echo "[setup] installing torch==$TORCH_VERSION (CPU build, $CPU_INDEX_URL: no GPU found)"
         $PIP install -q "torch==$TORCH_VERSION" --index-url "$CPU_INDEX_URL"

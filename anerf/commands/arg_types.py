@@ -12,7 +12,7 @@ import math
 from typing import Callable
 
 __all__ = ["int_at_least", "positive_int", "nonnegative_int", "positive_float", "nonnegative_float",
-           "float_in", "finite_float"]
+           "float_in", "finite_float", "device_arg"]
 
 
 def _number(text: str, kind: type) -> float | int:
@@ -75,3 +75,22 @@ def float_in(low: float, high: float, *, low_open: bool = True, high_open: bool 
 
     parse.__name__ = f"number in ({low:g}, {high:g})"
     return parse
+
+
+def device_arg(text: str) -> str:
+    """A torch device name; ``auto`` is ``cuda`` when CUDA is present, else ``cpu``."""
+    name = text.strip().lower()
+    if name == "auto":
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cpu":
+        return name
+    import torch
+
+    try:
+        torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected cpu, cuda, cuda:N, auto or another torch device, got {text!r}") \
+            from None
+    return name

@@ -18,34 +18,43 @@ import argparse
 import sys
 from pathlib import Path
 
-from anerf.commands.arg_types import nonnegative_float, positive_float, positive_int
+from anerf.commands.arg_types import device_arg, nonnegative_float, positive_float, positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="Blender/nerfstudio folder or transforms json, or an LLFF folder")
-    parser.add_argument("--preset", default="auto",
+    parser.add_argument("--preset", default=None,
                         help="auto (default: grid for scenes with a box -- Blender / prepared data --, fast for "
                              "forward-facing LLFF scenes), grid (multi-resolution feature grids + tiny decoder, "
                              "packed occupancy marching; bounded scenes only), fast (CPU-friendly MLP) or vanilla "
                              "(NeRF paper defaults)")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
+    parser.add_argument("--config", type=Path, metavar="FILE", default=None,
+                        help="YAML or JSON with the keys of RUN/config.json (a whole config.json, or its 'config' "
+                             "section, complete or partial); flags override it")
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument("--iters", type=positive_int, help="training iterations (default: the preset's; a rerun "
                         "with more extends a finished run)")
     budget.add_argument("--minutes", type=positive_float, help="wall-clock training budget (in all, over resumes)")
     parser.add_argument("--downscale", type=positive_float, default=None, help="divide the Blender image size by this")
     parser.add_argument("--rays", type=positive_int, default=None, help="rays per batch")
-    parser.add_argument("--eval-every", type=positive_int, default=None)
-    parser.add_argument("--eval-views", type=positive_int, default=None)
+    parser.add_argument("--eval-every", type=positive_int, default=None,
+                        help="test PSNR / SSIM every N iterations (default: the preset's)")
+    parser.add_argument("--eval-views", type=positive_int, default=None,
+                        help="test views rendered at each evaluation (default: the preset's)")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default=None,
                         help="bf16: autocast of the field's matmuls (compositing, losses, optimiser fp32)")
     parser.add_argument("--compile", action="store_true", default=None,
                         help="torch.compile the field (pays on GPUs; measured slower on the 2-core CPU)")
-    parser.add_argument("--background", choices=["auto", "white", "black", "random", "none"], default=None)
-    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--background", choices=["auto", "white", "black", "random", "none"], default=None,
+                        help="colour behind transparent pixels of RGBA images: white, black, random (per ray), "
+                             "none; auto (default): white for RGBA images, none for RGB")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: the preset's)")
     parser.add_argument("--adversarial-weight", type=nonnegative_float, default=None,
                         help="weight of a patch-GAN loss on rendered vs real patches (0: plain NeRF)")
-    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (cuda:LOCAL_RANK under torchrun)")
+    parser.add_argument("--device", type=device_arg, default="cpu",
+                        help="cpu, cuda, cuda:1, ..., or auto (cuda when present, else cpu); cuda:LOCAL_RANK under "
+                             "torchrun (default: cpu)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -61,9 +70,20 @@ def resolve_preset(name: str, data: Path) -> str:
 
 
 def config_from_args(args: argparse.Namespace):
-    from anerf.config import fit_preset
+    from anerf.config import config_from_dict, fit_preset
 
-    config = fit_preset(resolve_preset(args.preset, args.data))
+    file_config = None
+    if getattr(args, "config", None) is not None:
+        from anerf.commands.config_file import read_config_file
+
+        file_config = read_config_file(args.config, "fit")
+    preset = args.preset or (file_config or {}).get("preset") or "auto"
+    config = fit_preset(resolve_preset(preset, args.data))
+    if file_config is not None:
+        from anerf.commands.config_file import merge_config_file
+
+        file_config = {k: v for k, v in file_config.items() if k != "preset"}  # chosen above
+        config = merge_config_file(config, file_config, config_from_dict, args.config)
     if args.minutes is not None:
         config.minutes = args.minutes
         config.iters = 10**9

@@ -38,14 +38,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_sampler_arguments(parser)
     parser.add_argument("--fov", type=float_in(0, 180), default=None, help="horizontal field of view (deg); default fits "
                         "the unit sphere at the nearest camera")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="camera and split seed")
     parser.add_argument("--split", type=_split, default=(0.8, 0.1, 0.1), help="train,val,test fractions")
-    parser.add_argument("--normalise", choices=["sphere", "cube"], default="sphere")
+    parser.add_argument("--normalise", choices=["sphere", "cube"], default="sphere",
+                        help="scale each mesh into the unit sphere or the cube [-1, 1]^3")
     parser.add_argument("--up-axis", choices=["z", "y"], default="z", help="'y' rotates y-up meshes to z-up")
-    parser.add_argument("--background", choices=["transparent", "white", "black"], default="transparent")
-    parser.add_argument("--depth-format", choices=["npy", "png16"], default="npy")
-    parser.add_argument("--depth-mode", choices=["raster_centred", "raycast", "raster"], default="raster_centred")
-    parser.add_argument("--lighting", choices=["fixed", "camera", "flat"], default="fixed")
+    parser.add_argument("--background", choices=["transparent", "white", "black"], default="transparent",
+                        help="transparent: RGBA PNGs (straight alpha); white / black: RGB")
+    parser.add_argument("--depth-format", choices=["npy", "png16"], default="npy",
+                        help="z-depth in millimetres of world units: float32 .npy or 16-bit PNG")
+    parser.add_argument("--depth-mode", choices=["raster_centred", "raycast", "raster"], default="raster_centred",
+                        help="raster_centred / raycast: depth exact at pixel centres; raster: one MSAA sample")
+    parser.add_argument("--lighting", choices=["fixed", "camera", "flat"], default="fixed",
+                        help="fixed: world-fixed lights (multi-view consistent); camera: a headlight following "
+                             "each camera; flat: unlit albedo")
     parser.add_argument("--random-lighting", action="store_true", help="a random light setup per object")
     parser.add_argument("--workers", type=positive_int, default=1, help="processes rendering objects in parallel")
     parser.add_argument("--allow-failures", action="store_true", help="exit 0 even when some meshes failed")

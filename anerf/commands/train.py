@@ -23,7 +23,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from anerf.commands.arg_types import nonnegative_int, positive_float, positive_int
+from anerf.commands.arg_types import device_arg, nonnegative_int, positive_float, positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "chairs-tiny-platonicgan / chairs-tiny-hologan (CPU), chairs64-platonicgan / "
                              "chairs64-hologan (GPU) -- the default for --model platonicgan / hologan")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
+    parser.add_argument("--config", type=Path, metavar="FILE", default=None,
+                        help="YAML or JSON with the keys of RUN/config.json (a whole config.json, or its 'config' "
+                             "section, complete or partial); --set and flags override it")
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument("--iters", type=positive_int, help="training iterations (default: the preset's; a rerun "
                         "with more extends a finished run)")
@@ -43,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=available_models(), default=None,
                         help="generator: triplane (EG3D-style planes), anerf (GRAF-style MLP), gan2d (2D baseline), "
                              "platonicgan (voxel-grid baseline), hologan (rotated feature volume baseline)")
-    parser.add_argument("--batch-size", type=positive_int, default=None)
+    parser.add_argument("--batch-size", type=positive_int, default=None,
+                        help="images per step, the global batch under torchrun (default: the preset's)")
     parser.add_argument("--resolution", type=positive_int, default=None, help="training image size")
     parser.add_argument("--max-images", type=positive_int, default=None, help="use at most this many real images")
     parser.add_argument("--precision", choices=["fp32", "bf16"], default=None,
@@ -59,16 +63,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                         help="override a config value, e.g. --set triplane.solid_start=false --set blur_sigma=0 "
                              "(repeatable; keys as in RUN/config.json)")
-    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
-    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--device", type=device_arg, default="cpu",
+                        help="cpu, cuda, cuda:1, ..., or auto (cuda when present, else cpu) (default: cpu)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: the preset's)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def config_from_args(args: argparse.Namespace):
-    from anerf.config import MODEL_PRESETS, apply_overrides, gan_preset
+    from anerf.config import MODEL_PRESETS, apply_overrides, gan_config_from_dict, gan_preset
 
-    preset = args.preset or MODEL_PRESETS.get(getattr(args, "model", None) or "", "chairs-tiny")
+    file_config = None
+    if getattr(args, "config", None) is not None:
+        from anerf.commands.config_file import read_config_file
+
+        file_config = read_config_file(args.config, "gan")
+    model = getattr(args, "model", None) or (file_config or {}).get("model") or ""
+    preset = args.preset or (file_config or {}).get("preset") or MODEL_PRESETS.get(model, "chairs-tiny")
     config = gan_preset(preset)
+    if file_config is not None:
+        from anerf.commands.config_file import merge_config_file
+
+        file_config = {k: v for k, v in file_config.items() if k != "preset"}  # chosen above
+        config = merge_config_file(config, file_config, gan_config_from_dict, args.config)
     apply_overrides(config, list(getattr(args, "overrides", None) or []))
     if args.minutes is not None:
         config.minutes = args.minutes

@@ -1,4 +1,8 @@
-"""Atomic checkpoints: ``latest.pt`` after every save, ``best.pt`` when the metric improves."""
+"""Atomic checkpoints: ``latest.pt`` after every save, ``best.pt`` when the metric improves.
+
+A checkpoint holds only what ``torch.load(..., weights_only=True)`` accepts (tensors, numbers,
+strings, lists / tuples / dicts of them): state dicts, optimiser states, RNG states as tensors.
+"""
 
 from __future__ import annotations
 
@@ -31,9 +35,13 @@ def latest_checkpoint(folder: str | Path) -> Path | None:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load a checkpoint onto the CPU (tensors are moved by the caller)."""
+    """Load a checkpoint onto the CPU (tensors are moved by the caller).
+
+    ``weights_only=True``: checkpoints hold plain tensors, numbers, strings and containers only,
+    so opening one (a shared run, a download) runs no pickle code.
+    """
     path = Path(path)
     try:
-        return torch.load(path, map_location="cpu", weights_only=False)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - name the file
         raise RuntimeError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc})") from exc

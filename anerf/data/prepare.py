@@ -476,6 +476,7 @@ def prepare_object(
 
 
 def _check_options(out: Path, options: PrepareOptions, sources: Iterable[MeshSource]) -> None:
+    sources = list(sources)
     record = {"tool_version": TOOL_VERSION, "options": options.to_dict(),
               "sources": [s.describe() | {"id": s.id} for s in sources]}
     path = out / "prepare.json"
@@ -484,9 +485,14 @@ def _check_options(out: Path, options: PrepareOptions, sources: Iterable[MeshSou
 
         old = json.loads(path.read_text())
         old_format = str(old.get("tool_version", "")).rpartition("(format ")[2].rstrip(")")
-        if old_format != str(DATASET_FORMAT):
-            raise ValueError(f"{out} was prepared in dataset format {old_format or '?'} ({old.get('tool_version')}), "
-                             f"this is format {DATASET_FORMAT} (depth units, file names); use another --out")
+        # finished objects of an older format stay as they are (skipped, still readable); half-written
+        # ones would mix depth units and file names in one object
+        half = [f for f in [out, *(out / s.id for s in sources)]
+                if any((f / split).is_dir() for split in SPLITS) and not (f / "manifest.json").is_file()]
+        if old_format != str(DATASET_FORMAT) and half:
+            raise ValueError(f"{out} holds unfinished objects of dataset format {old_format or '?'} "
+                             f"({old.get('tool_version')}; first: {half[0]}), this is format {DATASET_FORMAT} "
+                             "(depth units, file names); finish them with that version or use another --out")
         if old.get("options") != record["options"]:
             diff = sorted(k for k in set(old.get("options", {})) | set(record["options"])
                           if old.get("options", {}).get(k) != record["options"].get(k))

@@ -252,3 +252,21 @@ def test_tiny_datasets_fit_and_view(datasets, views, tmp_path, capsys):
     assert main(["fit", str(data), "--out", str(tmp_path / "run"), "--preset", "fast", "--iters", "2",
                  "--rays", "64", "--eval-views", "1", "--quiet"]) == 0
     assert (tmp_path / "run" / "checkpoints" / "latest.pt").is_file()
+
+
+def test_older_format_folder_resumes_only_when_no_object_is_half_written(tmp_path):
+    from anerf.data.prepare import prepare_collection, procedural_sources
+
+    opts = PrepareOptions(views=3, resolution=16, sampler="hemisphere", sampler_options={"radius": 2.5})
+    sources = procedural_sources(2)
+    prepare_collection(sources, tmp_path, opts, show_progress=False)
+    record = json.loads((tmp_path / "prepare.json").read_text())
+    record["tool_version"] = "anerf-prepare 0.1.0 (format 1)"
+    (tmp_path / "prepare.json").write_text(json.dumps(record))
+    # finished objects: skipped, the rerun goes through
+    index = prepare_collection(sources, tmp_path, opts, show_progress=False)
+    assert index["views_rendered"] == 0 and len(index["objects"]) == 2
+    (tmp_path / "prepare.json").write_text(json.dumps(record))
+    (tmp_path / "chair_00001" / "manifest.json").unlink()  # half-written by the old version
+    with pytest.raises(ValueError, match="unfinished objects of dataset format 1"):
+        prepare_collection(sources, tmp_path, opts, show_progress=False)

@@ -185,6 +185,8 @@ class TriplaneConfig:
     blob_radius: float = 0.6  # box units
     blob_sharpness: float = 25.0  # raw density added per box unit inside the blob
     blob_fade: float | None = None  # fade the blob out over this fraction of the run (None: it stays, learned)
+    bounded_planes: bool = False  # planes through tanh (no runaway feature growth, no saturated colour bands)
+    plane_tv: float = 0.0  # weight of the planes' total variation in G's loss (smooth colour and density; 0: off)
 
 
 @dataclass
@@ -257,6 +259,9 @@ class GanConfig:
     # much of the frame objects cover, so neither an empty box nor one filled with background-coloured
     # density (which D cannot see) is free (posed data with a known background only)
     coverage_prior: float = 0.0
+    # weight of MSGAN's mode-seeking term 1 / (mean |G(z1) - G(z2)| / |z1 - z2|) on G's RGB and opacity
+    # (pairs within the batch): distinct codes must give distinct objects (0: off)
+    mode_seeking: float = 0.0
     d_pose_conditioned: bool = False  # projection discriminator conditioned on the camera pose (EG3D)
     disc_minibatch_std: int = 0  # StyleGAN's minibatch-std channel in D (group size; 0: off)
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)

@@ -126,14 +126,16 @@ def _build_triplane(config, derived) -> nn.Module:
     app_dim = config.appearance_dim if config.use_latent else 0
     res = plane_resolution_for(config.resolution) if t.plane_resolution == "auto" else int(t.plane_resolution)
     synthesis = TriplaneSynthesis(shape_dim, features=t.features, plane_resolution=res,
-                                  base_channels=t.base_channels, mapping_width=t.mapping_width)
+                                  base_channels=t.base_channels, mapping_width=t.mapping_width,
+                                  bounded=t.bounded_planes)
     decoder = TriplaneDecoder(t.features, app_dim, hidden=t.hidden, solid_start=t.solid_start,
                               blob_radius=t.blob_radius, blob_sharpness=t.blob_sharpness)
     intr, sampler, aabb, bg = _camera(config, derived)
     settings = RenderSettings(num_samples=config.num_samples, num_importance=0, perturb=config.perturb)
     return TriplaneGenerator(synthesis, decoder, intr, sampler, aabb, settings, background=bg,
                              shape_dim=shape_dim, appearance_dim=app_dim, latent=config.use_latent,
-                             pose_bank_size=int(derived.get("pose_bank_size", 0)), blob_fade=t.blob_fade)
+                             pose_bank_size=int(derived.get("pose_bank_size", 0)), blob_fade=t.blob_fade,
+                             plane_tv=t.plane_tv)
 
 
 def _build_gan2d(config, derived) -> nn.Module:  # noqa: ARG001 - a 2D GAN needs nothing from the data

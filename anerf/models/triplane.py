@@ -93,16 +93,21 @@ class TriplaneSynthesis(nn.Module):
         plane_resolution: ``P``, a power of two >= 8.
         base_channels: channels of the 4 x 4 start (halved at each upsampling, at least ``2 F``).
         mapping_width: width of the 2-layer mapping MLP.
+        bounded: planes through ``tanh`` (each feature in ``(-1, 1)``). Unbounded, the adversarial
+            gradient grew the features of the demo's run to std 50 within 800 steps (seven layers
+            compound every step), the decoders' sigmoids saturated and colour flipped between
+            extremes from texel to texel: the rainbow bands across every surface. Bounded, only
+            the two decoder layers can sharpen the field.
     """
 
     def __init__(self, shape_dim: int, features: int = 16, plane_resolution: int = 32, base_channels: int = 128,
-                 mapping_width: int = 128) -> None:
+                 mapping_width: int = 128, bounded: bool = False) -> None:
         super().__init__()
         if plane_resolution < 8 or plane_resolution & (plane_resolution - 1):
             raise ValueError(f"plane_resolution must be a power of two >= 8, got {plane_resolution}")
         if shape_dim < 1:
             raise ValueError(f"the tri-plane generator needs a shape code (shape_dim >= 1), got {shape_dim}")
-        self.features, self.plane_resolution = features, plane_resolution
+        self.features, self.plane_resolution, self.bounded = features, plane_resolution, bounded
         self.mapping = nn.Sequential(nn.Linear(shape_dim, mapping_width), nn.LeakyReLU(0.2),
                                      nn.Linear(mapping_width, mapping_width), nn.LeakyReLU(0.2))
         self.base_channels = base_channels
@@ -140,6 +145,8 @@ class TriplaneSynthesis(nn.Module):
         w = self.mapping(z_shape)
         x = F.leaky_relu(self.start(w), 0.2).reshape(b, self.base_channels, 4, 4)
         x = self.out(self.blocks(x))
+        if self.bounded:
+            x = torch.tanh(x)
         p = self.plane_resolution
         return x.reshape(b, 3, self.features, p, p)
 

@@ -332,7 +332,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     from anerf.data.collections import load_collection
     from anerf.models.generator import copy_for_ema, ema_update
     from anerf.models.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
-                                     opacity_binary_prior, r1_penalty)
+                                     mode_seeking_loss, opacity_binary_prior, r1_penalty)
     from anerf.train import distributed as dd
 
     out = Path(out)
@@ -520,6 +520,11 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             loss_g = loss_g + opacity_weight * opacity_binary_prior(opacity)
         if coverage_target is not None and opacity is not None:
             loss_g = loss_g + config.coverage_prior * (opacity.mean() - coverage_target) ** 2
+        if "regularizer" in out:  # the generator's own terms (e.g. the tri-planes' total variation)
+            loss_g = loss_g + out["regularizer"]
+        if config.mode_seeking > 0:
+            shown = out["rgb"] if opacity is None else torch.cat([out["rgb"], opacity[:, None]], 1)
+            loss_g = loss_g + config.mode_seeking * mode_seeking_loss(shown.float(), torch.cat([zs, za], 1))
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         dd.average_gradients(G, info)

@@ -166,3 +166,22 @@ def test_eval_reports_silhouettes_for_the_triplane(chairs, tmp_path, capsys):
     capsys.readouterr()
     assert main(["sample", str(tmp_path / "run"), "--n", "4", "--out", str(tmp_path / "s"), "--frames", "4"]) == 0
     assert (tmp_path / "s" / "real_poses.png").is_file() or (tmp_path / "s" / "identities.png").is_file()
+
+
+def test_generator_terms_mode_seeking_and_plane_tv_enter_g_loss(chairs, tmp_path):
+    # one step from the same seed: the D step is identical, G's loss gains each term
+    base = _tiny_triplane(iters=1, eval_every=0, density_noise=0.0)
+    plain = train(chairs, tmp_path / "plain", base, progress=False)
+    ms = train(chairs, tmp_path / "ms", _tiny_triplane(iters=1, eval_every=0, density_noise=0.0, mode_seeking=1.0),
+               progress=False)
+    tv_cfg = _tiny_triplane(iters=1, eval_every=0, density_noise=0.0)
+    tv_cfg.triplane = TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8, plane_tv=10.0,
+                                     bounded_planes=True)
+    tv = train(chairs, tmp_path / "tv", tv_cfg, progress=False)
+    assert plain["last_d_loss"] == ms["last_d_loss"]
+    # the mode-seeking term is positive (1 / ratio): it can only raise the loss
+    assert ms["last_g_loss"] > plain["last_g_loss"]
+    assert np.isfinite(tv["last_g_loss"]) and tv["last_g_loss"] != plain["last_g_loss"]
+    r, _ = load_run(tmp_path / "tv")
+    planes = r.G.synthesis(torch.randn(3, 4) * 10)
+    assert planes.abs().max() <= 1.0 and r.G.synthesis.bounded  # bounded planes (tanh)

@@ -70,7 +70,8 @@ def composite(
     """Alpha-composite samples along rays.
 
     Args:
-        sigma: ``(R, S)`` densities ``>= 0``.
+        sigma: ``(R, S)`` densities (negative values count as 0; ``inf`` is an opaque sample, finite
+            results even over a zero-length interval).
         rgb: ``(R, S, 3)`` colours.
         t: ``(R, S)`` sorted sample positions (for the depths).
         deltas: ``(R, S)`` interval lengths (:func:`deltas_from_t`).
@@ -118,7 +119,11 @@ def composite(
             sigma = torch.where(mask, torch.zeros_like(sigma), sigma)
             rgb = torch.where(mask[..., None], torch.zeros_like(rgb), rgb)
 
-        optical_depth = sigma * deltas  # sigma_i delta_i >= 0
+        # Negative densities are not physical (alpha < 0, weights without bound): they count as 0.
+        # A zero-length interval holds nothing even at sigma = inf (trunc_exp overflows above ~88,
+        # and the last interval may be 0): where, not a product, so inf * 0 never makes a NaN.
+        sigma = sigma.clamp_min(0.0)
+        optical_depth = torch.where(deltas > 0, sigma, torch.zeros_like(sigma)) * deltas  # sigma_i delta_i >= 0
         alpha = -torch.expm1(-optical_depth)
         inclusive = torch.cumsum(optical_depth, dim=-1)
         exclusive = torch.cat([torch.zeros_like(inclusive[..., :1]), inclusive[..., :-1]], dim=-1)

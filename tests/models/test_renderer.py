@@ -178,7 +178,9 @@ def test_gradcheck_float64():
     g = _gen(6)
     sigma = (torch.rand(R, S, generator=g, dtype=torch.float64) * 2).requires_grad_()
     with torch.no_grad():
-        sigma[0, 1] = 0.0
+        # near-empty, not 0: negative densities count as 0, so sigma = 0 is a one-sided kink that
+        # gradcheck's central differences would halve (the right derivative is tested below)
+        sigma[0, 1] = 1e-3
     rgb = torch.rand(R, S, 3, generator=g, dtype=torch.float64).requires_grad_()
     t = torch.cumsum(0.2 + torch.rand(R, S, generator=g, dtype=torch.float64), 1).requires_grad_()
     deltas = (0.1 + torch.rand(R, S, generator=g, dtype=torch.float64)).requires_grad_()
@@ -326,3 +328,45 @@ def test_composite_rejects_bad_shapes():
         composite(torch.zeros(2, 4), torch.zeros(2, 4), torch.zeros(2, 4), torch.zeros(2, 4))
     with pytest.raises(ValueError):
         composite(torch.zeros(2, 4), torch.zeros(2, 4, 3), torch.zeros(2, 5), torch.zeros(2, 4))
+
+
+def test_composite_infinite_density_over_zero_interval_is_finite():
+    # trunc_exp overflows to inf above ~88 and the last interval can have length 0: inf * 0 = NaN before
+    t = torch.tensor([[0.0, 1.0, 2.0, 3.0]])
+    deltas = torch.tensor([[1.0, 1.0, 1.0, 0.0]])
+    sigma = torch.tensor([[0.0, 0.0, 0.0, float("inf")]], requires_grad=True)
+    out = composite(sigma, torch.ones(1, 4, 3), t, deltas, background=torch.zeros(3))
+    for k in ("rgb", "depth", "opacity", "weights", "transmittance"):
+        assert torch.isfinite(out[k]).all(), k
+    assert out["opacity"].item() == 0.0  # a zero-length interval holds nothing
+    out["rgb"].sum().backward()
+    assert torch.isfinite(sigma.grad).all()
+    # an infinite density over a real interval is an opaque wall: all the weight there
+    sigma2 = torch.tensor([[0.0, float("inf"), 5.0, float("inf")]])
+    out2 = composite(sigma2, torch.ones(1, 4, 3), t, deltas)
+    torch.testing.assert_close(out2["weights"], torch.tensor([[0.0, 1.0, 0.0, 0.0]]))
+    assert out2["depth"].item() == 1.0
+
+
+def test_composite_negative_density_counts_as_empty():
+    # before: sigma = -60 gave weights summing to about -1e26
+    t = torch.arange(4.0)[None]
+    deltas = torch.ones(1, 4)
+    out = composite(torch.tensor([[-60.0, 1.0, -1.0, 2.0]]), torch.ones(1, 4, 3), t, deltas)
+    ref = composite(torch.tensor([[0.0, 1.0, 0.0, 2.0]]), torch.ones(1, 4, 3), t, deltas)
+    torch.testing.assert_close(out["weights"], ref["weights"])
+    assert 0.0 <= out["opacity"].item() <= 1.0
+
+
+def test_gradient_at_zero_density_is_the_right_derivative():
+    # an empty sample must be able to fill: at sigma = 0 the gradient is the one-sided slope towards sigma > 0
+    t = torch.arange(3.0, dtype=torch.float64)[None]
+    deltas = torch.ones(1, 3, dtype=torch.float64)
+    rgb = torch.rand(1, 3, 3, generator=_gen(3), dtype=torch.float64)
+    sigma = torch.tensor([[0.5, 0.0, 0.7]], dtype=torch.float64, requires_grad=True)
+    composite(sigma, rgb, t, deltas)["rgb"].sum().backward()
+    h = 1e-7
+    bumped = sigma.detach().clone()
+    bumped[0, 1] = h
+    forward = (composite(bumped, rgb, t, deltas)["rgb"].sum() - composite(sigma.detach(), rgb, t, deltas)["rgb"].sum()) / h
+    assert sigma.grad[0, 1].item() == pytest.approx(forward.item(), rel=1e-5)

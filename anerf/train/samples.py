@@ -50,11 +50,11 @@ def _render(G, zs, za, c2w, chunk: int) -> dict[str, torch.Tensor]:
     rgb = torch.cat([o["rgb"] for o in out]).clamp(0, 1).permute(0, 2, 3, 1)
     depth = None
     if out[0]["depth"] is not None:
-        # the depth of the surface: expected depth / opacity where the pixel is mostly opaque
-        # (faint fog elsewhere would otherwise paint the whole background)
+        # the renderer's depth is already normalised by opacity (composite's "depth"); keep it where
+        # the pixel is mostly opaque (faint fog elsewhere would otherwise paint the whole background)
         d = torch.cat([o["depth"] for o in out])
         a = torch.cat([o["opacity"] for o in out])
-        depth = torch.where(a > 0.5, d / a.clamp_min(1e-6), torch.zeros_like(d))
+        depth = torch.where(a > 0.5, d, torch.zeros_like(d))
     return {"rgb": rgb, "depth": depth}
 
 

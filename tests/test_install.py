@@ -39,7 +39,9 @@ def _gl_blocker(tmp_path: Path) -> Path:
 
 
 def _run_setup_gl(env_extra: dict[str, str], path_prefix: Path | None = None) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
+    # the caller's own choices (make test run with ANERF_SKIP_SYSTEM_PACKAGES=1) must not leak in
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYOPENGL_PLATFORM", "ANERF_SKIP_SYSTEM_PACKAGES", "ANERF_REQUIRE_GL")}
     env.update(env_extra)
     if path_prefix is not None:
         env["PATH"] = f"{path_prefix}:{env['PATH']}"

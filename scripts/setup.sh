@@ -4,7 +4,8 @@
 #   2. torch first, the CPU build on machines without a GPU (so pip never pulls a multi-GB CUDA
 #      build there): $TORCH_INDEX_URL if set, else a local wheel (pip's find-links / wheelhouse),
 #      else the CPU wheel index (no nvidia-smi, Linux) or PyPI's default wheel (GPU machines, macOS);
-#   3. anerf with its test extras;
+#   3. anerf with its test and tensorboard extras (ANERF_EXTRAS, default "test,tensorboard"; TensorBoard
+#      adds ~57 MB to a ~1.5 GB environment; "test" alone leaves it out and runs log metrics.jsonl only);
 #   4. headless OpenGL for the mesh renderer (scripts/setup_gl.sh): probes EGL, then OSMesa, and
 #      installs Debian packages only when neither works -- never with ANERF_SKIP_SYSTEM_PACKAGES=1.
 # Idempotent: re-running skips what is already installed.
@@ -15,6 +16,7 @@ PYTHON="${PYTHON:-python3}"
 TORCH_VERSION="${TORCH_VERSION:-2.13.0}"
 TORCH_INDEX_URL="${TORCH_INDEX_URL:-}"
 CPU_INDEX_URL="https://download.pytorch.org/whl/cpu"
+ANERF_EXTRAS="${ANERF_EXTRAS:-test,tensorboard}"
 
 if [ ! -x "$VENV/bin/python" ]; then
     echo "[setup] creating virtual environment $VENV"
@@ -37,6 +39,6 @@ if ! "$VENV/bin/python" -c "import torch, sys; sys.exit(torch.__version__.split(
     fi
 fi
 echo "[setup] installing anerf and its dependencies"
-$PIP install -q -e ".[test]"
+$PIP install -q -e ".[$ANERF_EXTRAS]"
 bash scripts/setup_gl.sh "$VENV/bin/python"
 echo "[setup] done: $("$VENV/bin/python" -c 'import torch, kornia; print("torch", torch.__version__, "kornia", kornia.__version__, "cuda" if torch.cuda.is_available() else "cpu")')"

@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cpu, cuda, cuda:1, ..., or auto (cuda when present, else cpu); cuda:LOCAL_RANK under "
                              "torchrun (default: cpu)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--tensorboard", action=argparse.BooleanOptionalAction, default=None,
+                        help="TensorBoard event files in the run folder beside metrics.jsonl (default: on when the "
+                             "tensorboard package is installed; --tensorboard without it is an error)")
 
 
 def resolve_preset(name: str, data: Path) -> str:
@@ -104,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = config_from_args(args)
-        summary = fit(args.data, args.out, config, progress=not args.quiet, device=args.device)
+        summary = fit(args.data, args.out, config, progress=not args.quiet, device=args.device,
+                      tensorboard=args.tensorboard)
     except (ValueError, OSError) as exc:  # DatasetError, RunFolderError, UnwritableOutput, FileNotFoundError
         print(f"error: {exc}", file=sys.stderr)
         return 2

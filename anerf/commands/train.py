@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cpu, cuda, cuda:1, ..., or auto (cuda when present, else cpu) (default: cpu)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: the preset's)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--tensorboard", action=argparse.BooleanOptionalAction, default=None,
+                        help="TensorBoard event files in the run folder beside metrics.jsonl (default: on when the "
+                             "tensorboard package is installed; --tensorboard without it is an error)")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -148,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = config_from_args(args)
         summary = train(args.data, args.out, config, progress=not args.quiet, device=args.device,
-                        feature_space=args.features)
+                        feature_space=args.features, tensorboard=args.tensorboard)
     except (ValueError, OSError) as exc:  # DatasetError, RunFolderError, UnwritableOutput, FileNotFoundError
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -303,18 +303,21 @@ def _peak_memory_mb(device: torch.device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _save_grid(path: Path, images: torch.Tensor, cols: int) -> None:
+def _save_grid(path: Path, images: torch.Tensor, cols: int) -> np.ndarray:
+    """Write the grid PNG; returns it ``(H, W, 3)`` uint8."""
     from anerf.viz.image_grid import image_grid
 
     arr = images.clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
-    atomic_save_image(path, (image_grid(arr, cols=cols) * 255 + 0.5).astype(np.uint8))
+    grid = (image_grid(arr, cols=cols) * 255 + 0.5).astype(np.uint8)
+    atomic_save_image(path, grid)
+    return grid
 
 
 # ----------------------------------------------------------------------------- training
 def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress: bool = True,
           device: str | torch.device = "cpu", feature_space: str = "random-conv",
           on_log: Callable[[dict], None] | None = None, max_steps: int | None = None,
-          dist_info=None) -> dict[str, Any]:
+          dist_info=None, tensorboard: bool | None = None) -> dict[str, Any]:
     """Train (or resume) an adversarial run; returns the last logged record.
 
     Args:
@@ -328,6 +331,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         dist_info: a :class:`~anerf.train.distributed.DistInfo`; default: joined from torchrun's
             environment (one process when not launched by torchrun). See
             :mod:`anerf.train.distributed` for how the batch is split.
+        tensorboard: event files in ``out`` (scalars of every logged step, the EMA generator's
+            sample grid whenever it is drawn); ``None``: when the ``tensorboard`` package is installed.
     """
     from anerf.data.collections import load_collection
     from anerf.models.generator import copy_for_ema, ema_update
@@ -339,7 +344,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     info = dist_info if dist_info is not None else dd.init_distributed(device)
     device = info.device if info.enabled else torch.device(device)
     main = info.is_main
-    folder = RunFolder(out, "gan", gan_config_from_dict, info)
+    folder = RunFolder(out, "gan", gan_config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
     if config.patch_size > config.resolution:
         raise ValueError(f"patch_size {config.patch_size} exceeds the resolution {config.resolution}")
@@ -421,8 +426,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         with torch.no_grad():
             img = G_ema.render(fixed_z[0], fixed_z[1], fixed_poses, None, training=False,
                                chunk=config.render_chunk)["rgb"]
-        _save_grid(out / "samples" / f"step_{step:07d}.png", img, cols=4)
-        _save_grid(out / "samples" / "latest.png", img, cols=4)
+        grid = _save_grid(out / "samples" / f"step_{step:07d}.png", img, cols=4)
+        atomic_save_image(out / "samples" / "latest.png", grid)
+        folder.log_image("samples", grid, step)
 
     if step == 0 and evaluator is not None:
         log({"step": 0, "seconds": 0.0, **evaluate()})  # the distance before training
@@ -617,13 +623,14 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                 acc, n_acc, t_acc = {}, 0, 0.0
                 if eval_now:
                     checkpoint(is_best)
-            if step % config.sample_every == 0 or finished:
+            if step % config.sample_every == 0 or finished or eval_now:  # a grid beside every evaluation
                 samples()
             if step % config.checkpoint_every == 0 and not eval_now:
                 checkpoint()
     bar.close()
     checkpoint()
     samples()
+    folder.close()
     return {**last, "step": step, "seconds": elapsed, "best_kid": best_kid, "derived": derived,
             "interrupted": stop.requested, "signal": stop.name}
 

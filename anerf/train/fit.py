@@ -351,20 +351,30 @@ def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: s
     return rgb, depth, float(out["samples_evaluated"]) / o.shape[0]
 
 
-def _evaluate(model, data, background, chunk) -> dict[str, float]:
+def _evaluate(model, data, background, chunk, pictures: list | None = None) -> dict[str, float]:
+    """Test PSNR / SSIM; with ``pictures``, appends a grid of (at most 4) test renders above their
+    targets ``(H, W, 3)`` in [0, 1] (for TensorBoard)."""
     from anerf.eval.metrics import psnr, ssim
 
     rgb, _, spr = render_views(model, data.test, data, background, chunk)
     target = _targets(data.test_rgb, _eval_background(background))[..., :3]
     p = psnr(rgb, target).mean().item()
     s = ssim(rgb, target).mean().item() if min(rgb.shape[1:3]) >= 11 else float("nan")
+    if pictures is not None:
+        from anerf.viz.image_grid import image_grid
+
+        k = min(4, len(rgb))
+        pictures.append(image_grid(torch.cat([rgb[:k], target[:k].cpu()]).numpy(), cols=k))
     return {"test_psnr": p, "test_ssim": s, "test_samples_per_ray": spr}
 
 
 def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: bool = True,
         on_log: Callable[[dict], None] | None = None, dist_info=None,
-        device: str | torch.device = "cpu") -> dict[str, Any]:
+        device: str | torch.device = "cpu", tensorboard: bool | None = None) -> dict[str, Any]:
     """Fit a radiance field to a dataset; resumes from ``out/checkpoints/latest.pt`` when present.
+
+    ``tensorboard``: event files in ``out`` (scalars of every logged step, test renders above their
+    targets at every evaluation); ``None``: when the ``tensorboard`` package is installed.
 
     Under ``torchrun`` (or with ``dist_info``) every rank draws the same global ray batch and
     fits its slice; gradients are averaged, only rank 0 logs, evaluates and checkpoints (see
@@ -381,7 +391,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     main = info.is_main
     mine = dd.rank_slice(config.rays_per_batch, info)
     out = Path(out)
-    folder = RunFolder(out, "fit", config_from_dict, info)
+    folder = RunFolder(out, "fit", config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
 
     torch.manual_seed(config.seed)
@@ -516,9 +526,12 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 if model.occupancy is not None:
                     rec["occupied_fraction"] = model.occupancy.fraction_occupied()
                 rec["world_size"] = info.world_size
+                pictures: list = []
                 if eval_now and main:
-                    rec.update(_evaluate(model, data, background, config.render_chunk))
+                    rec.update(_evaluate(model, data, background, config.render_chunk, pictures))
                 folder.log(rec)
+                for picture in pictures:
+                    folder.log_image("test_renders", picture, step)
                 bar.set_postfix(psnr=f"{rec.get('test_psnr', rec['train_psnr']):.2f}", rays_s=f"{rec['rays_per_s']:.0f}")
                 last = rec
                 if on_log:
@@ -533,6 +546,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     bar.close()
     if stop.requested or step == 0 or not last:
         checkpoint(False)
+    folder.close()
     if config.final_renders and main and not stop.requested:
         _write_renders(model, data, background, config, out)
     return {**last, "step": step, "derived": derived, "best_test_psnr": best, "interrupted": stop.requested,

@@ -17,15 +17,23 @@ and a fingerprint of it), ``metrics.jsonl`` (one line per logged step), ``checkp
 * :meth:`RunFolder.keep_going`: rank 0's decision to go on (its clock, its signals) for every rank;
 * :func:`stop_on_signals`: SIGINT / SIGTERM ask the loop to checkpoint and stop (a second one
   interrupts at once); :attr:`StopRequest.exit_code` is the shell's ``128 + signal`` (130, 143);
-* :func:`progress_total`: the bar's total (none for a time budget).
+* :func:`progress_total`: the bar's total (none for a time budget);
+* TensorBoard (``tensorboard``: on by default when the package is importable): rank 0 writes event
+  files into the run folder beside ``metrics.jsonl`` -- every numeric field of each :meth:`RunFolder.log`
+  record as a scalar, and the pictures the trainer passes to :meth:`RunFolder.log_image`. A resumed run
+  purges the events after its checkpoint's step (TensorBoard's ``purge_step``), as ``metrics.jsonl`` is
+  cut back, so every step shows once.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
+import math
 import os
 import signal
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -34,7 +42,15 @@ from anerf.io import (UnwritableOutput, atomic_write_bytes, atomic_write_json, c
                       check_writable_folder, remove_stale_temporaries)
 
 __all__ = ["BUDGET_FIELDS", "RunFolderError", "RunFolder", "StopRequest", "stop_on_signals", "progress_total",
-           "config_differences"]
+           "config_differences", "tensorboard_available", "EVENT_FILE_GLOB"]
+
+#: the names of TensorBoard's event files (written into the run folder itself)
+EVENT_FILE_GLOB = "events.out.tfevents.*"
+
+
+def tensorboard_available() -> bool:
+    """Whether the ``tensorboard`` package (which ``torch.utils.tensorboard`` writes with) is installed."""
+    return importlib.util.find_spec("tensorboard") is not None
 
 #: config fields that bound the run's length only: changing them resumes (extends) the run
 BUDGET_FIELDS = ("iters", "minutes")
@@ -136,10 +152,12 @@ class RunFolder:
         kind: the trainer (``config.json``'s ``kind``).
         from_dict: rebuilds the trainer's config from ``config.json``'s ``config`` (fills defaults).
         dist_info: a :class:`~anerf.train.distributed.DistInfo`; only its rank 0 writes.
+        tensorboard: write TensorBoard event files (``None``: when the ``tensorboard`` package is
+            installed; ``True`` without it: :class:`RunFolderError` from :meth:`check`).
     """
 
     def __init__(self, out: str | os.PathLike[str], kind: str, from_dict: Callable[[dict], Any],
-                 dist_info: Any = None) -> None:
+                 dist_info: Any = None, tensorboard: bool | None = None) -> None:
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {sorted(KINDS)}, got {kind!r}")
         self.out = Path(out)
@@ -151,6 +169,10 @@ class RunFolder:
         self.checkpoints = self.out / "checkpoints"
         self.metrics_path = self.out / "metrics.jsonl"
         self.saved: dict[str, Any] | None = None  # config.json of the run being resumed
+        self.tensorboard_asked = tensorboard
+        self.tensorboard = tensorboard_available() if tensorboard is None else bool(tensorboard)
+        self._writer: Any = None  # torch.utils.tensorboard.SummaryWriter, opened by resume()
+        self._images_written: set[tuple[str, int]] = set()
 
     # ------------------------------------------------------------------ checks (nothing written)
     def check(self, config: Any, data_path: str | os.PathLike[str]) -> None:
@@ -160,6 +182,9 @@ class RunFolder:
             RunFolderError: naming the folder and what is wrong (``--out`` for the CLI).
         """
         out = self.out
+        if self.tensorboard_asked and not tensorboard_available():
+            raise RunFolderError("TensorBoard logging was asked for but the tensorboard package is not installed "
+                                 "(pip install 'anerf[tensorboard]', or --no-tensorboard)")
         try:
             check_writable_folder(out)
             if out.is_dir():
@@ -259,7 +284,25 @@ class RunFolder:
         state = load_checkpoint(ckpt) if ckpt is not None else None
         if self.main:
             self._cut_metrics(None if state is None else int(state["step"]))
+            self._open_events(None if state is None else int(state["step"]))
         return state
+
+    def _open_events(self, step: int | None) -> None:
+        """Open the TensorBoard writer; over earlier event files, purge the steps after ``step``."""
+        if not self.tensorboard or self._writer is not None:
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except Exception as exc:  # noqa: BLE001 -- a broken install must not stop the run
+            if self.tensorboard_asked:
+                raise RunFolderError(f"TensorBoard logging was asked for but cannot start: {exc}") from None
+            warnings.warn(f"TensorBoard logging off: torch.utils.tensorboard does not import ({exc})", stacklevel=2)
+            self.tensorboard = False
+            return
+        earlier = any(self.out.glob(EVENT_FILE_GLOB))
+        # purge_step: TensorBoard drops the earlier files' events at steps >= it (those after the checkpoint)
+        purge = (0 if step is None else step + 1) if earlier else None
+        self._writer = SummaryWriter(log_dir=str(self.out), purge_step=purge, flush_secs=10)
 
     def _cut_metrics(self, step: int | None) -> None:
         """Keep the records up to ``step`` (none without a checkpoint); a torn last line goes too."""
@@ -283,6 +326,36 @@ class RunFolder:
             return
         with self.metrics_path.open("a") as fh:
             fh.write(json.dumps(record) + "\n")
+        if self._writer is not None and isinstance(record.get("step"), int):
+            for key, value in record.items():
+                if key != "step" and isinstance(value, (int, float)) and not isinstance(value, bool) \
+                        and math.isfinite(value):
+                    self._writer.add_scalar(key, value, record["step"])
+            self._writer.flush()  # an event is on disk once its metrics.jsonl line is
+
+    def log_image(self, tag: str, image: Any, step: int) -> None:
+        """One picture ``(H, W, C)`` (floats in [0, 1] or uint8) into TensorBoard at ``step`` (rank 0;
+        once per tag and step)."""
+        if self._writer is None or (tag, int(step)) in self._images_written:
+            return
+        import numpy as np
+
+        arr = np.asarray(image)
+        if arr.dtype != np.uint8:
+            arr = (np.clip(arr.astype(np.float32), 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
+        if arr.ndim == 2:
+            arr = arr[..., None]
+        if arr.shape[-1] == 1:
+            arr = np.repeat(arr, 3, axis=-1)
+        self._writer.add_image(tag, arr, int(step), dataformats="HWC")
+        self._writer.flush()
+        self._images_written.add((tag, int(step)))
+
+    def close(self) -> None:
+        """Close the TensorBoard writer (its events are flushed at every log already)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
 
     def save(self, state: dict[str, Any], best: bool = False) -> None:
         """``checkpoints/latest.pt`` (and ``best.pt``), atomically (rank 0)."""

@@ -111,6 +111,10 @@ def test_fit_two_ranks_match_one(tmp_path):
     assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3, 4]
     assert two[-1]["world_size"] == 2
     assert two[-1]["test_psnr"] == pytest.approx(one[-1]["test_psnr"], abs=1e-3)
+    from anerf.train.run_folder import EVENT_FILE_GLOB, tensorboard_available
+
+    if tensorboard_available():  # only rank 0 writes TensorBoard events (one file, one process)
+        assert len(list((tmp_path / "multi").glob(EVENT_FILE_GLOB))) == 1
     a = torch.load(tmp_path / "single" / "checkpoints" / "latest.pt", weights_only=False)["model"]
     b = torch.load(tmp_path / "multi" / "checkpoints" / "latest.pt", weights_only=False)["model"]
     for name in a:

@@ -555,13 +555,13 @@ def prepare_collection(
         options: dataset options.
         workers: processes rendering objects in parallel (each has its own GL context).
         single_object_layout: write a single source directly into ``out`` (no index).
-        show_progress: a tqdm bar over views (one object) or objects (a collection).
+        show_progress: a progress bar (plain lines in a log file) over views (one object) or objects (a collection).
 
     Returns:
         ``{"objects": [...], "failed": [...], "seconds": ...}`` -- also ``out/index.json`` for
         collections.
     """
-    from tqdm import tqdm
+    from anerf.progress import progress_bar
 
     from anerf.data.render import ensure_gl_platform
 
@@ -576,10 +576,10 @@ def prepare_collection(
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []
     if single_object_layout:
-        with tqdm(total=options.views, desc=sources[0].id, unit="view", disable=not show_progress) as bar:
+        with progress_bar(total=options.views, desc=sources[0].id, unit="view", disable=not show_progress) as bar:
             results.append(prepare_object(sources[0], out, options, progress=bar.update))
     elif workers <= 1:
-        for source in tqdm(sources, desc="objects", unit="obj", disable=not show_progress):
+        for source in progress_bar(sources, desc="objects", unit="obj", disable=not show_progress):
             results.append(_prepare_worker(source, str(out / source.id), options))
     else:
         import multiprocessing as mp
@@ -590,7 +590,7 @@ def prepare_collection(
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                  initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(_prepare_worker, s, str(out / s.id), options) for s in sources]
-            for fut in tqdm(as_completed(futures), total=len(futures), desc="objects", unit="obj",
+            for fut in progress_bar(as_completed(futures), total=len(futures), desc="objects", unit="obj",
                             disable=not show_progress):
                 results.append(fut.result())
         order = {s.id: i for i, s in enumerate(sources)}

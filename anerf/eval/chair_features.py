@@ -486,7 +486,7 @@ def render_chair_views(seeds: Sequence[int], views: int, res: int, *, seed: int 
         mesh normalisation scales (for :func:`chair_targets`), in the order of ``seeds``. Viewpoints and lights are drawn per chair from ``seed`` and the chair
         seed (see the module docstring), so the set is the same for any ``workers``.
     """
-    from tqdm import tqdm
+    from anerf.progress import progress_bar
 
     from anerf.data.render import ensure_gl_platform
 
@@ -497,7 +497,7 @@ def render_chair_views(seeds: Sequence[int], views: int, res: int, *, seed: int 
     results: dict[int, tuple[Any, Any, float]] = {}
     chunk = 8
     parts = [seeds[i:i + chunk] for i in range(0, len(seeds), chunk)]
-    with tqdm(total=len(seeds), desc="render chairs", unit="chair", disable=not show_progress) as bar:
+    with progress_bar(total=len(seeds), desc="render chairs", unit="chair", disable=not show_progress) as bar:
         if workers <= 1 or len(parts) <= 1:
             for part in parts:
                 for s, rgb, params, scale in _render_chairs(part, views, res, seed):
@@ -684,7 +684,7 @@ def _fast_bf16() -> bool:
 
 def _fit(images, params, scales, epochs, batch_size, lr, seed, input_size, channels, feature_dim, low_res, precision,
          show_progress) -> FitResult:
-    from tqdm import tqdm
+    from anerf.progress import progress_bar
 
     t0 = time.perf_counter()
     if images.shape[-1] != input_size or images.shape[-2] != input_size:
@@ -719,7 +719,7 @@ def _fit(images, params, scales, epochs, batch_size, lr, seed, input_size, chann
 
     initial = _eval_loss()
     losses = []
-    bar = tqdm(total=total, desc="train chair net", unit="step", disable=not show_progress)
+    bar = progress_bar(total=total, desc="train chair net", unit="step", disable=not show_progress)
     for _ in range(epochs):
         net.train()
         order = torch.randperm(n, generator=gen)

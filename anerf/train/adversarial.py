@@ -29,11 +29,11 @@ from typing import Any, Callable
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from anerf.config import GanConfig, gan_config_from_dict
 from anerf.geometry import Intrinsics, sample_image_patches, sample_patch_grid
 from anerf.io import atomic_save_image
+from anerf.progress import progress_bar
 from anerf.train.checkpoints import load_checkpoint
 from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
 
@@ -454,7 +454,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         x = gaussian_blur(x, blur)
         return D(x, poses) if pose_cond else D(x)
     # a time budget: show the iterations and their rate, not an ETA for the placeholder iteration cap
-    bar = tqdm(total=progress_total(config), initial=step, desc="train", unit="it", disable=not (progress and main))
+    bar = progress_bar(total=progress_total(config), initial=step, desc="train", unit="it", disable=not (progress and main))
 
     def should_stop() -> bool:  # rank 0's clock and signals decide for everyone: all ranks stop at the same step
         return not folder.keep_going(not (step >= config.iters or elapsed >= budget or stop.requested or (

@@ -37,11 +37,11 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from anerf.config import FitConfig, config_from_dict
 from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
 from anerf.io import atomic_save_image
+from anerf.progress import progress_bar
 from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
 from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
 
@@ -450,7 +450,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
 
     last: dict[str, Any] = {}
     budget = config.minutes * 60.0 if config.minutes is not None else math.inf
-    bar = tqdm(total=progress_total(config), initial=step, desc="fit", unit="it", disable=not (progress and main))
+    bar = progress_bar(total=progress_total(config), initial=step, desc="fit", unit="it", disable=not (progress and main))
 
     def keep_going() -> bool:  # rank 0's clock and signals decide, so every rank stops at the same step
         return folder.keep_going(step < config.iters and elapsed < budget and not stop.requested)

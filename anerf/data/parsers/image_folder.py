@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
+from anerf.progress import progress_bar
 
 from anerf.data.parsers.errors import DatasetError
 from anerf.data.parsers.scene import IMAGE_EXTENSIONS, read_image
@@ -192,7 +192,7 @@ def load_image_folder(
     left, top, side = _crop_box(center_crop, width, height, root)
 
     images = torch.empty(len(files), resolution, resolution, 3, dtype=torch.float32)
-    for i, f in enumerate(tqdm(files, desc=f"images {root.name}", unit="img", disable=not progress)):
+    for i, f in enumerate(progress_bar(files, desc=f"images {root.name}", unit="img", disable=not progress)):
         img = read_image(f)
         if img.shape[:2] != (height, width):  # header and decoder disagree (EXIF-less oddities)
             raise DatasetError(f, f"decoded to {img.shape[1]}x{img.shape[0]}, header says {width}x{height}")

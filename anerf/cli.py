@@ -41,7 +41,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="anerf", description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"anerf {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True,
+                                help="the command (anerf COMMAND --help shows its options)")
     for name, (module, help_text) in COMMANDS.items():
         if only is not None and name != only:
             continue

@@ -31,7 +31,8 @@ from anerf.commands.arg_types import nonnegative_float, nonnegative_int, positiv
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     parser.add_argument("--views", type=positive_int, default=200, help="poses drawn per sampler")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the sampler poses, the procedural chairs' views, the training run and its samples")
     parser.add_argument("--radius", type=positive_float, default=2.5, help="camera distance to the object")
     parser.add_argument("--chairs", type=nonnegative_int, default=128, help="procedural chairs to render (0: skip)")
     parser.add_argument("--chair-views", type=positive_int, default=12, help="views per chair")

@@ -27,7 +27,9 @@ from anerf.commands.arg_types import int_at_least
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="run folder of anerf train or anerf fit")
     parser.add_argument("--real", type=Path, default=None, help="real images (default: the run's training data)")
-    parser.add_argument("--features", default="random-conv", choices=["random-conv", "pixels", "inception", "chairs"])
+    parser.add_argument("--features", default="random-conv", choices=["random-conv", "pixels", "inception", "chairs"],
+                        help="feature space of FID / KID / MMD: random-conv (fixed-seed random network, offline), "
+                             "pixels, inception (needs --feature-weights), chairs (anerf make-chair-features' network)")
     parser.add_argument("--feature-weights", default=None,
                         help="weights file of the feature space: inception: pt_inception-2015-12-05-6726825d.pth "
                              "(or ANERF_INCEPTION_WEIGHTS); chairs: the file of anerf make-chair-features "
@@ -35,8 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--inception-weights", default=None,
                         help="pt_inception-2015-12-05-6726825d.pth (or set ANERF_INCEPTION_WEIGHTS)")
     parser.add_argument("--n", type=int_at_least(2), default=256, help="samples (and real images) compared")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the latent codes, poses and real images drawn for the comparison")
+    parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
+                        help="which checkpoint of RUN/checkpoints: latest or best (the best evaluation so far)")
     parser.add_argument("--json", type=Path, default=None, help="where to write the report")
 
 

@@ -28,11 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--views", type=positive_int, default=3, help="views per chair (many chairs generalise better "
                         "than many views)")
     parser.add_argument("--res", type=positive_int, default=64, help="render size (the network's input is 64 px)")
-    parser.add_argument("--epochs", type=positive_int, default=14)
+    parser.add_argument("--epochs", type=positive_int, default=14, help="passes over the training renders")
     parser.add_argument("--seed", type=int, default=0, help="viewpoints, lights, split and initialisation")
     parser.add_argument("--first-seed", type=nonnegative_int, default=100_000, help="first procedural chair seed")
     parser.add_argument("--workers", type=positive_int, default=2, help="rendering processes")
-    parser.add_argument("--batch-size", type=positive_int, default=128)
+    parser.add_argument("--batch-size", type=int_at_least(2), default=128, help="renders per training step")
     parser.add_argument("--lr", type=positive_float, default=2e-3, help="Adam learning rate (cosine decay)")
     parser.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto",
                         help="training arithmetic; auto: bf16 autocast where the CPU has AMX-bf16, else fp32")

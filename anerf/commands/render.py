@@ -23,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     what.add_argument("--poses", type=Path, help="a transforms_*.json whose cameras to render")
     parser.add_argument("--frames", type=positive_int, default=36, help="orbit frames")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--checkpoint", choices=["latest", "best"], default="best")
+    parser.add_argument("--checkpoint", choices=["latest", "best"], default="best",
+                        help="which checkpoint of RUN/checkpoints: best (highest test PSNR) or latest")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -25,9 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of the latent codes")
     parser.add_argument("--orbit", dest="orbit", action="store_true", default=True, help="write orbit GIFs")
-    parser.add_argument("--no-orbit", dest="orbit", action="store_false")
+    parser.add_argument("--no-orbit", dest="orbit", action="store_false", help="no orbit GIFs (faster)")
     parser.add_argument("--frames", type=positive_int, default=36, help="frames per orbit")
-    parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest")
+    parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
+                        help="which checkpoint of RUN/checkpoints: latest or best (lowest KID so far)")
     parser.add_argument("--raw", action="store_true", help="sample the raw generator instead of its EMA")
 
 

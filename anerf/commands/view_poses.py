@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="all", help="Blender split to draw: train, val, test or all")
     add_sampler_arguments(parser, default=None)
     parser.add_argument("--views", type=positive_int, default=200, help="poses drawn from --sampler")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the poses drawn from --sampler")
     parser.add_argument("--fov", type=float_in(0, 180), default=45.0, help="sampler mode: field of view of the frustums (deg)")
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
     parser.add_argument("--mesh", type=Path, help="draw this mesh's vertices")

@@ -341,20 +341,26 @@ def _chairs_tiny() -> GanConfig:
     # The demo's preset: the tri-plane generator at 32 px, full frames, solid start, the data's poses,
     # schedules sized to the run, and two priors that the data decides (bench/results/gan_quality):
     # without the opacity prior the short run ended in fog, without the coverage prior G filled the box
-    # with background-coloured density (invisible to D) or emptied it. Tuning on the demo's chairs
-    # (1-thread runs of 5 min, closing note of issue 13): Adam 2e-4 / 2e-4 with spectral norm and R1 10
+    # with background-coloured density (invisible to D) or emptied it. First tuning round on the demo's
+    # chairs (1-thread runs of 5 min, closing note of issue 13): Adam 2e-4 / 2e-4 with spectral norm and R1 10
     # kept D(real) near 0.55 where Adam 1e-3 without them collapsed G to nothing within 20 steps;
     # batch 8 (0.23 s/it on 2 cores) instead of 16 (0.65 s/it) gives 2.8x the iterations per minute.
     # No blur of D's inputs: EG3D's 2 px fading blur made the 10-minute run worse on every measure
     # (bench/results/gan_quality: rows ref and no-blur); chairs64-triplane keeps it for long runs.
+    # Second round (800-step 1-thread runs, closing note of issue 13): tanh-bounded planes (unbounded,
+    # the features grew to std 50 and every surface showed saturated rainbow bands), a minibatch-std
+    # channel in D, and 5e-4 for G and D (with the He-initialised plane CNN): KID 0.0002 against 0.0003,
+    # semi-transparent pixels 0.074 against 0.062, coverage 0.27 against 0.17, single-coloured objects.
+    # Tried and dropped there: R1 0.5 (KID 5x worse), MSGAN's mode seeking 0.3 and plane TV 1e-3 (fog).
     return GanConfig(
         preset="chairs-tiny", model="triplane", resolution=32, full_frames=True, patch_size=32,
         min_scale=1.0, max_scale=1.0, shape_dim=64, appearance_dim=16, num_samples=24,
-        triplane=TriplaneConfig(features=16, base_channels=128, mapping_width=128, hidden=32),
+        triplane=TriplaneConfig(features=16, base_channels=128, mapping_width=128, hidden=32, bounded_planes=True),
+        disc_minibatch_std=4,
         density_noise=0.5, density_noise_fraction=0.1, blur_sigma=0.0, blur_fraction=0.33,
         pose_source="data", opacity_prior=0.3, opacity_prior_fraction=0.1, coverage_prior=10.0,
         disc_channels=64, disc_max_channels=256, disc_norm="spectral",
-        optimizer="adam", adam_betas=(0.5, 0.999), lr_g=2e-4, lr_d=2e-4, r1_weight=10.0, batch_size=8,
+        optimizer="adam", adam_betas=(0.5, 0.999), lr_g=5e-4, lr_d=5e-4, r1_weight=10.0, batch_size=8,
         ema_kimg=5.0, ema_rampup=0.05, log_every=20, sample_every=200, eval_every=250, eval_samples=128,
         checkpoint_every=200)
 
@@ -364,7 +370,7 @@ def _chairs64_triplane() -> GanConfig:
     cfg = _chairs_tiny()
     cfg.preset, cfg.resolution, cfg.patch_size, cfg.num_samples = "chairs64-triplane", 64, 64, 64
     cfg.shape_dim, cfg.appearance_dim = 128, 128
-    cfg.triplane = TriplaneConfig(features=32, base_channels=256, mapping_width=256, hidden=64)
+    cfg.triplane = TriplaneConfig(features=32, base_channels=256, mapping_width=256, hidden=64, bounded_planes=True)
     cfg.disc_max_channels, cfg.batch_size, cfg.blur_sigma, cfg.lr_g, cfg.lr_d = 512, 32, 4.0, 2.5e-3, 2e-3
     cfg.adam_betas = (0.0, 0.99)  # EG3D's optimiser at batch 32 (re-tune: not run on a GPU yet)
     cfg.iters, cfg.eval_every, cfg.sample_every, cfg.checkpoint_every, cfg.eval_samples = 200_000, 2000, 1000, 1000, 1000

@@ -1,7 +1,8 @@
 """Generator quality at a fixed wall-clock budget: the MLP preset against the tri-planes, and each
 part of the tri-plane recipe switched off one at a time.
 
-    python bench/gan_quality.py --minutes 10 --out bench/results/gan_quality
+    python bench/gan_quality.py --minutes 10 --data out/demo/chairs --work out/gan_quality_v2
+    python bench/gan_quality.py --minutes 10 --ablations ref,no-solid-start,...   # the first round's rows
     python bench/gan_quality.py --quick            # a 20-second smoke run of two rows
     python bench/gan_quality.py --minutes 30 --main triplane64 --ablations "" --out bench/results/gan_quality_64
 
@@ -17,8 +18,8 @@ and ``anerf sample`` (identities, depth, real poses). Written to ``--out``:
 
 Rows run in groups: ``--main`` rows one at a time with all cores (the demo's setting); the
 ablation rows ``--parallel`` at a time with ``--threads`` torch threads each (three 1-thread runs
-at once on the 2-core machine, to fit the session), beside ``ref``, a copy of the full recipe run
-in the same setting, so each ablation is compared with a reference measured the same way. A rerun
+at once on the 2-core machine, to fit the session), beside a reference (``ref2``; ``ref`` in the
+first round), a copy of the full recipe run in the same setting, so each ablation is compared with a reference measured the same way. A rerun
 skips finished rows.
 """
 
@@ -62,10 +63,19 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "triplane64": ("tri-planes at 64 px (chairs-tiny recipe, 32 samples, 64 px planes)", "chairs-tiny",
                    ["resolution=64", "patch_size=64", "num_samples=32"]),
     "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny", _BLUR + ["triplane.blob_fade=0.2"]),
+    # second round (He init of the plane CNN in every row): the new parts of chairs-tiny switched off
+    "ref2": ("tri-planes, chairs-tiny as it is (reference of the second round)", "chairs-tiny", []),
+    "unbounded-planes": ("... planes without tanh (features grow unbounded)", "chairs-tiny",
+                         ["triplane.bounded_planes=false"]),
+    "no-mbstd": ("... without the minibatch-std channel in D", "chairs-tiny", ["disc_minibatch_std=0"]),
+    "lr2e-4": ("... with the first round's learning rates (2e-4 for G and D)", "chairs-tiny",
+               ["lr_g=2e-4", "lr_d=2e-4"]),
 }
 MAIN_ROWS = ["mlp", "triplane"]
-ABLATION_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "no-opacity-prior",
-                 "no-coverage-prior", "pose-cond-d"]
+#: the first round's ablations (before the He init and the bounded planes): rows ref .. pose-cond-d
+FIRST_ROUND_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "no-opacity-prior",
+                    "no-coverage-prior", "pose-cond-d"]
+ABLATION_ROWS = ["ref2", "unbounded-planes", "no-mbstd", "lr2e-4"]
 SIL_KEYS = ("fake_semi_transparent", "real_semi_transparent", "fake_nn_iou", "real_nn_iou", "coverage")
 
 
@@ -262,13 +272,14 @@ def main(argv: list[str] | None = None) -> int:
         "# Generator quality at a fixed budget (`bench/gan_quality.py`)", "",
         f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
         f"wall time of the benchmark {(time.time() - t0) / 60:.0f} min",
-        f"- command: `python bench/gan_quality.py --minutes {args.minutes:g} --data {args.data}`",
+        "- command: `python bench/gan_quality.py " + " ".join(argv if argv is not None else sys.argv[1:]) + "`",
         f"- data: {args.data} (the demo's collection); budget {args.minutes:g} min of training per row "
         "(evaluation excluded); seed " + str(args.seed),
         f"- feature spaces: {space} (weights made by `anerf make-chair-features` with its defaults); {args.eval_n} "
         "EMA samples; silhouettes at 8 shared views (real masks ray-cast from the meshes)",
         "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
-        "ablation with `ref` (the same recipe in the same setting), not with `triplane`", "",
+        f"ablation with `{abl_rows[0] if abl_rows else 'ref'}` (the reference recipe in the same setting), not with "
+        "`triplane`", "",
         _table(rows), "", "Rows:", "",
         *[f"- `{r['row']}`: {r['what']} (`--preset {ROWS[r['row']][1]}"
           + "".join(f" --set {x}" for x in ROWS[r['row']][2]) + "`)" for r in rows],

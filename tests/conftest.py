@@ -37,3 +37,26 @@ def shared_data() -> Path:
     if not path.is_dir():
         pytest.skip(f"shared real data not found at {path} (set ANERF_SHARED_DATA to its folder)")
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_chairs(tmp_path_factory) -> Path:
+    """Two procedural chairs x 6 views at 16 px (hemisphere cameras): the collection of the CLI tests."""
+    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+
+    out = tmp_path_factory.mktemp("tiny_chairs") / "chairs"
+    prepare_collection(procedural_sources(2), out, PrepareOptions(views=6, resolution=16, sampler="hemisphere",
+                                                                    sampler_options={"radius": 2.5}),
+                       show_progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_scene(tmp_path_factory) -> Path:
+    """One procedural chair x 6 views at 10 px (4 train, 2 test): the scene of the CLI fit tests."""
+    from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
+
+    out = tmp_path_factory.mktemp("tiny_scene") / "chair"
+    prepare_object(MeshSource("chair", chair_seed=5), out,
+                   PrepareOptions(views=6, resolution=10, sampler="hemisphere", split=(0.67, 0.0, 0.33)))
+    return out

@@ -14,23 +14,12 @@ import torch
 import yaml
 
 from anerf.cli import build_parser, main
-
-TINY_FIT = ["--preset", "fast", "--rays", "128", "--eval-views", "1", "--quiet"]
-TINY_TRAIN = ["--preset", "chairs-tiny-mlp", "--resolution", "16", "--batch-size", "2", "--eval-every", "0",
-              "--set", "log_every=1", "--set", "field.width=16", "--set", "field.depth=2", "--set", "num_samples=6",
-              "--set", "disc_channels=8", "--set", "disc_max_channels=16", "--set", "shape_dim=4",
-              "--set", "appearance_dim=2", "--quiet"]
+from tiny_cli import TINY_FIT, TINY_TRAIN
 
 
-@pytest.fixture(scope="module")
-def collection(tmp_path_factory) -> Path:
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
-
-    out = tmp_path_factory.mktemp("eco") / "chairs"
-    prepare_collection(procedural_sources(2), out, PrepareOptions(views=6, resolution=16, sampler="hemisphere",
-                                                                    sampler_options={"radius": 2.5}),
-                       show_progress=False)
-    return out
+@pytest.fixture()
+def collection(tiny_chairs) -> Path:
+    return tiny_chairs
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:

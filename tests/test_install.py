@@ -10,6 +10,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from tiny_cli import TINY_FIT, TINY_TRAIN
 
 REPO = Path(__file__).resolve().parents[1]
 SETUP_GL = REPO / "scripts" / "setup_gl.sh"
@@ -113,29 +114,10 @@ _NO_GL_RUN = textwrap.dedent("""
 """)
 
 
-#: a GAN and a field small enough for a CLI run of a few steps
-TINY_TRAIN = ["--preset", "chairs-tiny-mlp", "--resolution", "16", "--batch-size", "2", "--eval-every", "0",
-              "--set", "log_every=1", "--set", "field.width=16", "--set", "field.depth=2", "--set", "num_samples=6",
-              "--set", "disc_channels=8", "--set", "disc_max_channels=16", "--set", "shape_dim=4",
-              "--set", "appearance_dim=2", "--quiet"]
-TINY_FIT = ["--preset", "fast", "--rays", "128", "--eval-views", "1", "--quiet"]
-
-
-@pytest.fixture(scope="module")
-def tiny_collection(tmp_path_factory) -> Path:
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
-
-    out = tmp_path_factory.mktemp("nogl") / "chairs"
-    prepare_collection(procedural_sources(2), out, PrepareOptions(views=6, resolution=16, sampler="hemisphere",
-                                                                    sampler_options={"radius": 2.5}),
-                       show_progress=False)
-    return out
-
-
-def test_fit_and_train_on_existing_data_import_no_gl(tiny_collection, tmp_path):
+def test_fit_and_train_on_existing_data_import_no_gl(tiny_chairs, tmp_path):
     """With pyrender / OpenGL / pyglet unimportable, `anerf fit` and `anerf train` run to the end."""
-    fit = ["fit", str(tiny_collection / "chair_00000"), "--out", str(tmp_path / "fit"), "--iters", "2", *TINY_FIT]
-    train = ["train", str(tiny_collection), "--out", str(tmp_path / "train"), "--iters", "2", *TINY_TRAIN]
+    fit = ["fit", str(tiny_chairs / "chair_00000"), "--out", str(tmp_path / "fit"), "--iters", "2", *TINY_FIT]
+    train = ["train", str(tiny_chairs), "--out", str(tmp_path / "train"), "--iters", "2", *TINY_TRAIN]
     env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
     env["PYTHONPATH"] = str(REPO)
     run = subprocess.run([sys.executable, "-c", _NO_GL_RUN.format(blocked=GL_MODULES), *fit, "--", *train],

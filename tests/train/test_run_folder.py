@@ -21,27 +21,18 @@ from PIL import Image
 
 from anerf.cli import main
 from anerf.config import FieldConfig, GanConfig, fit_preset
-from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
 from anerf.train.adversarial import train
 from anerf.train.fit import fit
 from anerf.train.run_folder import RunFolderError, config_differences
+from tiny_cli import TINY_FIT, TINY_TRAIN
 
 REPO = Path(__file__).resolve().parents[2]
 
-#: a GAN small enough for a CLI run of a few steps (the MLP preset, shrunk)
-TINY_TRAIN = ["--preset", "chairs-tiny-mlp", "--resolution", "16", "--batch-size", "2", "--eval-every", "0",
-              "--set", "log_every=1", "--set", "field.width=16", "--set", "field.depth=2", "--set", "num_samples=6",
-              "--set", "disc_channels=8", "--set", "disc_max_channels=16", "--set", "shape_dim=4",
-              "--set", "appearance_dim=2", "--quiet"]
-TINY_FIT = ["--preset", "fast", "--rays", "128", "--eval-views", "1", "--quiet"]
 
 
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    out = tmp_path_factory.mktemp("scene") / "chair"
-    prepare_object(MeshSource("chair", chair_seed=5), out,
-                   PrepareOptions(views=6, resolution=10, sampler="hemisphere", split=(0.67, 0.0, 0.33)))
-    return out
+@pytest.fixture()
+def scene(tiny_scene):
+    return tiny_scene
 
 
 def _cli(args, cwd, umask=None, wait=True, **kw):

@@ -10,37 +10,23 @@ import pytest
 import torch
 
 from anerf.cli import main
-from anerf.data.prepare import MeshSource, PrepareOptions, prepare_collection, prepare_object, procedural_sources
 from anerf.train import run_folder
 from anerf.train.run_folder import EVENT_FILE_GLOB, RunFolder
-
-#: a field fit of a few rays, and a GAN small enough for a CLI run of a few steps (the MLP preset, shrunk)
-TINY_FIT = ["--preset", "fast", "--rays", "128", "--eval-views", "1", "--quiet"]
-TINY_TRAIN = ["--preset", "chairs-tiny-mlp", "--resolution", "16", "--batch-size", "2", "--eval-every", "0",
-              "--set", "log_every=1", "--set", "field.width=16", "--set", "field.depth=2", "--set", "num_samples=6",
-              "--set", "disc_channels=8", "--set", "disc_max_channels=16", "--set", "shape_dim=4",
-              "--set", "appearance_dim=2", "--quiet"]
+from tiny_cli import TINY_FIT, TINY_TRAIN
 
 needs_tensorboard = pytest.mark.skipif(not run_folder.tensorboard_available(),
                                        reason="the tensorboard package is not installed (pip install "
                                               "'anerf[tensorboard]'): no event files to read back")
 
 
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    out = tmp_path_factory.mktemp("scene") / "chair"
-    prepare_object(MeshSource("chair", chair_seed=5), out,
-                   PrepareOptions(views=6, resolution=10, sampler="hemisphere", split=(0.67, 0.0, 0.33)))
-    return out
+@pytest.fixture()
+def scene(tiny_scene):
+    return tiny_scene
 
 
-@pytest.fixture(scope="module")
-def chairs(tmp_path_factory):
-    out = tmp_path_factory.mktemp("chairs") / "chairs"
-    prepare_collection(procedural_sources(2), out, PrepareOptions(views=6, resolution=16, sampler="hemisphere",
-                                                                    sampler_options={"radius": 2.5}),
-                       show_progress=False)
-    return out
+@pytest.fixture()
+def chairs(tiny_chairs):
+    return tiny_chairs
 
 
 def _events(run: Path):

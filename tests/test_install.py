@@ -9,7 +9,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
 from tiny_cli import TINY_FIT, TINY_TRAIN
 
 REPO = Path(__file__).resolve().parents[1]

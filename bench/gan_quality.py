@@ -68,6 +68,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "unbounded-planes": ("... planes without tanh (features grow unbounded)", "chairs-tiny",
                          ["triplane.bounded_planes=false"]),
     "no-mbstd": ("... without the minibatch-std channel in D", "chairs-tiny", ["disc_minibatch_std=0"]),
+    "blob045": ("... with a smaller initial blob (radius 0.45 box units instead of 0.6)", "chairs-tiny",
+                ["triplane.blob_radius=0.45"]),
     "lr2e-4": ("... with the first round's learning rates (2e-4 for G and D)", "chairs-tiny",
                ["lr_g=2e-4", "lr_d=2e-4"]),
 }

@@ -35,8 +35,9 @@ class PosedGenerator(nn.Module):
     """What every generator that renders from cameras shares: intrinsics, the pose prior and an optional
     bank of real poses, the object box, the background, and rays clipped to the box.
 
-    Subclasses implement :meth:`render` (with :meth:`box_rays` and :meth:`images`) and
-    ``sample_latents``; :meth:`forward` maps rendered colour to the discriminator's ``[-1, 1]``.
+    Subclasses set ``shape_dim`` / ``appearance_dim`` (and ``latent = False`` for one shared object)
+    and implement :meth:`render` (with :meth:`box_rays`, :meth:`box_coordinates` and :meth:`images`);
+    :meth:`forward` maps rendered colour to the discriminator's ``[-1, 1]``.
 
     Args:
         intrinsics: pinhole intrinsics of the full output image (batch 1).
@@ -46,6 +47,10 @@ class PosedGenerator(nn.Module):
         background: ``(3,)`` colour behind the object, or ``None`` (black, no compositing).
         pose_bank_size: room for the collection's real poses (:meth:`set_pose_bank`); 0: poses from the prior.
     """
+
+    shape_dim: int = 0
+    appearance_dim: int = 0
+    latent: bool = True  # False: every code is zero (the --no-latent ablation: one object)
 
     def __init__(self, intrinsics: Intrinsics, pose_sampler: PoseSampler, aabb: Tensor, settings: RenderSettings,
                  background: Tensor | None = None, pose_bank_size: int = 0) -> None:
@@ -62,6 +67,18 @@ class PosedGenerator(nn.Module):
     def resolution(self) -> tuple[int, int]:
         """``(height, width)`` of full images."""
         return self.intrinsics.height, self.intrinsics.width
+
+    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I) (zeros without a latent)."""
+        z = randn((n, self.shape_dim + self.appearance_dim), generator, self.aabb.device)
+        if not self.latent:
+            z = torch.zeros_like(z)
+        return z[:, :self.shape_dim], z[:, self.shape_dim:]
+
+    def box_coordinates(self, points: Tensor) -> Tensor:
+        """World points ``(..., 3)`` -> the box's normalised coordinates ``[-1, 1]^3`` (outside: beyond)."""
+        lo, hi = self.aabb[0], self.aabb[1]
+        return 2.0 * (points - lo) / (hi - lo) - 1.0
 
     def set_pose_bank(self, poses: Tensor) -> None:
         """Draw training poses uniformly from these ``(N, 4, 4)`` real camera-to-world poses (the data decides)."""
@@ -133,13 +150,6 @@ class RadianceGenerator(PosedGenerator):
         self.field = field
         self.shape_dim = int(getattr(field, "shape_dim", 0))
         self.appearance_dim = int(getattr(field, "appearance_dim", 0))
-
-    # ------------------------------------------------------------------ sampling
-    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I)."""
-        device = self.aabb.device
-        z = randn((n, self.shape_dim + self.appearance_dim), generator, device)
-        return z[:, :self.shape_dim], z[:, self.shape_dim:]
 
     # ------------------------------------------------------------------ rendering
     def render(self, z_shape: Tensor, z_app: Tensor, c2w: Tensor, grid: Tensor | None = None, *,

@@ -43,7 +43,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler, look_at, pose_angles, sample_image_patches, spherical_to_cartesian
-from anerf.geometry.random import randn
 from anerf.models.generator import PosedGenerator
 from anerf.models.pipeline import RenderSettings
 
@@ -180,11 +179,6 @@ class HoloGenerator(PosedGenerator):
         super().__init__(intrinsics, pose_sampler, aabb, RenderSettings(num_samples=1), None, pose_bank_size)
         self.synthesis = synthesis
         self.shape_dim, self.appearance_dim = int(shape_dim), int(appearance_dim)
-
-    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I)."""
-        z = randn((n, self.shape_dim + self.appearance_dim), generator, self.aabb.device)
-        return z[:, :self.shape_dim], z[:, self.shape_dim:]
 
     def rotations(self, c2w: Tensor) -> Tensor:
         """``(B, 3, 3)`` rotations of poses ``(B, 4, 4)``: their azimuth / elevation about the prior's target."""

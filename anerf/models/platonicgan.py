@@ -151,11 +151,6 @@ class PlatonicGenerator(PosedGenerator):
         self.shape_dim, self.appearance_dim = int(shape_dim), int(appearance_dim)
         self.projection, self.density_bias = projection, float(density_bias)
 
-    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I)."""
-        z = randn((n, self.shape_dim + self.appearance_dim), generator, self.aabb.device)
-        return z[:, :self.shape_dim], z[:, self.shape_dim:]
-
     def volume(self, z_shape: Tensor, z_app: Tensor) -> Tensor:
         """Raw ``(B, 4, N, N, N)`` grid of the codes."""
         return self.synthesis(torch.cat([z_shape, z_app], -1))
@@ -172,9 +167,7 @@ class PlatonicGenerator(PosedGenerator):
         origins, directions, near, far, rays, size = self.box_rays(c2w, grid)
         settings = self.settings if training else replace(self.settings, perturb=False)
         t = stratified_samples(near, far, settings.num_samples, perturb=settings.perturb, generator=generator)
-        lo, hi = self.aabb[0], self.aabb[1]
-        pts = origins[:, None, :] + t[..., None] * directions[:, None, :]  # (R, S, 3)
-        x = 2.0 * (pts - lo) / (hi - lo) - 1.0
+        x = self.box_coordinates(origins[:, None, :] + t[..., None] * directions[:, None, :])  # (R, S, 3)
         r, s = t.shape
         raw_pts = sample_volume(raw, x.reshape(b, -1, 3)).permute(0, 2, 1).reshape(r, s, raw.shape[1])
         sigma, rgb = self.density_color(raw_pts.float())
@@ -182,7 +175,7 @@ class PlatonicGenerator(PosedGenerator):
         deltas = ((far - near) / s).clamp_min(0.0)[:, None].expand(r, s)  # each sample stands for its bin
         bg = self.background
         if self.projection == "visual_hull":
-            h = float((hi - lo).max()) / raw.shape[-1]
+            h = float((self.aabb[1] - self.aabb[0]).max()) / raw.shape[-1]
             occ = -torch.expm1(-sigma * h)
             opacity = occ.amax(-1)
             hit = occ > 0.5

@@ -245,20 +245,11 @@ class TriplaneGenerator(PosedGenerator):
         if self.blob_fade:
             self.decoder.blob_scale = max(0.0, 1.0 - progress / self.blob_fade)
 
-    def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I) (zeros without a latent: one object)."""
-        z = randn((n, self.shape_dim + self.appearance_dim), generator, self.aabb.device)
-        if not self.latent:
-            z = torch.zeros_like(z)
-        return z[:, :self.shape_dim], z[:, self.shape_dim:]
-
     def _field(self, planes: Tensor, z_app: Tensor | None, raw_noise_std: float, generator):
-        lo, hi = self.aabb[0], self.aabb[1]
-
         def field(points: Tensor, dirs: Tensor, z_shape=None, z_app_ray=None, **_):  # noqa: ARG001
             b = planes.shape[0]
             lead = points.shape[:-1]  # (R, S) with R = b * rays_per_image, image-major
-            x = (2.0 * (points - lo) / (hi - lo) - 1.0).reshape(b, -1, 3)
+            x = self.box_coordinates(points).reshape(b, -1, 3)
             sigma, rgb = self.decoder(sample_triplanes(planes, x), x, z_app, raw_noise_std, generator)
             # samples outside the box (numerically at its faces) hold nothing
             inside = (x.abs() <= 1.0 + 1e-4).all(-1)
@@ -302,8 +293,7 @@ class TriplaneGenerator(PosedGenerator):
 
     def density(self, z_shape: Tensor, points: Tensor) -> Tensor:
         """``sigma (B, M)`` of ``points (B, M, 3)`` (world) for shape codes ``z_shape (B, D)`` (tests, meshing)."""
-        lo, hi = self.aabb[0], self.aabb[1]
-        x = 2.0 * (points - lo) / (hi - lo) - 1.0
+        x = self.box_coordinates(points)
         planes = self.synthesis(z_shape)
         za = torch.zeros(points.shape[0], self.appearance_dim, device=points.device) if self.appearance_dim else None
         return self.decoder(sample_triplanes(planes, x), x, za)[0]

@@ -456,9 +456,12 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     # a time budget: show the iterations and their rate, not an ETA for the placeholder iteration cap
     bar = progress_bar(total=progress_total(config), initial=step, desc="train", unit="it", disable=not (progress and main))
 
+    def budget_spent() -> bool:  # this rank's view: iterations, time, a signal, or the caller's step cap
+        return step >= config.iters or elapsed >= budget or stop.requested or (
+            max_steps is not None and steps_this_call >= max_steps)
+
     def should_stop() -> bool:  # rank 0's clock and signals decide for everyone: all ranks stop at the same step
-        return not folder.keep_going(not (step >= config.iters or elapsed >= budget or stop.requested or (
-            max_steps is not None and steps_this_call >= max_steps)))
+        return not folder.keep_going(not budget_spent())
 
     def batch_latents():
         zs, za = G.sample_latents(b, gen)
@@ -597,8 +600,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             for key, val in zip(("d_loss", "g_loss", "r1", "d_real", "d_fake"), values.tolist()):
                 acc[key] = acc.get(key, 0.0) + val
             bar.update(1)
-            finished = step >= config.iters or elapsed >= budget or stop.requested or (
-                max_steps is not None and steps_this_call >= max_steps)
+            finished = budget_spent()
             # an interrupted run checkpoints at once (a scheduler's grace period is short); no final eval
             eval_now = config.eval_every > 0 and (step % config.eval_every == 0 or finished) and not stop.requested
             if step % config.log_every == 0 or eval_now or finished:

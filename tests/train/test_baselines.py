@@ -15,13 +15,9 @@ from anerf.train.adversarial import load_run, train
 
 @pytest.fixture(scope="module")
 def chairs(tmp_path_factory):
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from tiny_data import prepare_posed_chairs  # here: torchrun children import this module without tests/ on the path
 
-    out = tmp_path_factory.mktemp("chairs")
-    prepare_collection(procedural_sources(2), out, PrepareOptions(
-        views=4, resolution=16, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}),
-        show_progress=False)
-    return out
+    return prepare_posed_chairs(tmp_path_factory.mktemp("chairs"), objects=2, views=4, resolution=16)
 
 
 def _tiny_baseline(model: str = "platonicgan", **kw) -> GanConfig:

@@ -62,13 +62,9 @@ def test_overrides_parse_types_and_name_bad_keys():
 
 @pytest.fixture(scope="module")
 def chairs(tmp_path_factory):
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from tiny_data import prepare_posed_chairs  # here: torchrun children import this module without tests/ on the path
 
-    out = tmp_path_factory.mktemp("chairs")
-    prepare_collection(procedural_sources(3), out, PrepareOptions(
-        views=6, resolution=32, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}),
-        show_progress=False)
-    return out
+    return prepare_posed_chairs(tmp_path_factory.mktemp("chairs"), objects=3, views=6, resolution=32)
 
 
 def _tiny_triplane(**kw) -> GanConfig:

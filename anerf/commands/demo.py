@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import torch
@@ -71,7 +72,14 @@ def run(args: argparse.Namespace) -> int:
         summary["chairs"] = _chairs(args)
         (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
         if args.minutes > 0:
-            summary["train"] = _train_and_sample(args)
+            from anerf.train.run_folder import RunFolderError
+
+            try:
+                summary["train"] = _train_and_sample(args)
+            except RunFolderError as exc:  # e.g. a run of an older demo preset: refused, left as it is
+                print(f"error: {exc}\n(the demo resumes its own run only: remove {args.out / 'run'} to train "
+                      "afresh, or pass another --out)", file=sys.stderr)
+                return 2
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return 0
 

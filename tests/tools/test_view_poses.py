@@ -71,3 +71,9 @@ def test_demo_writes_pictures(tmp_path, capsys):
     assert train["steps"] >= 1 and train["kid_curve"][0][0] == 0
     for key in ("identities", "depth", "swap", "orbits"):
         assert (tmp_path / "samples" / Path(train["samples"][key]).name).is_file(), key
+    # a rerun whose preset differs from the run's (an older demo's folder) is refused by name, not a traceback
+    capsys.readouterr()
+    assert main(["demo", "--out", str(tmp_path), "--views", "30", "--chairs", "2", "--chair-views", "6",
+                 "--minutes", "0.05", "--samples", "2", "--quiet", "--preset", "chairs-tiny-mlp"]) == 2
+    err = capsys.readouterr().err
+    assert "another config" in err and str(tmp_path / "run") in err

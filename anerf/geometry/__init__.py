@@ -14,7 +14,7 @@ Conventions (each tested in ``tests/geometry``):
 * rays have unit directions; ``z_scale`` converts distance along a ray to camera z-depth.
 """
 
-from anerf.geometry.bounds import intersect_aabb, intersect_sphere, rays_with_aabb_bounds, rays_with_sphere_bounds
+from anerf.geometry.bounds import intersect_aabb, intersect_sphere, ndc_box, rays_with_aabb_bounds, rays_with_sphere_bounds
 from anerf.geometry.cameras import Cameras, Intrinsics, focal_from_fov, fov_from_focal
 from anerf.geometry.conventions import (
     camera_to_world,
@@ -82,5 +82,5 @@ __all__ = [
     "RayBundle", "ndc_rays", "patch_grid_to_pixels", "pixel_grid", "random_pixels", "rays_from_cameras",
     "rays_from_intrinsics", "sample_image_patches", "sample_image_pixels", "sample_patch_grid",
     # bounds
-    "intersect_aabb", "intersect_sphere", "rays_with_aabb_bounds", "rays_with_sphere_bounds",
+    "intersect_aabb", "intersect_sphere", "ndc_box", "rays_with_aabb_bounds", "rays_with_sphere_bounds",
 ]

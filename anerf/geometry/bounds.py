@@ -8,11 +8,13 @@ are finite everywhere (no ``0 * inf`` in either branch of a ``where``).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from anerf.geometry.rays import RayBundle
 
-__all__ = ["intersect_aabb", "intersect_sphere", "rays_with_aabb_bounds", "rays_with_sphere_bounds"]
+__all__ = ["intersect_aabb", "intersect_sphere", "ndc_box", "rays_with_aabb_bounds", "rays_with_sphere_bounds"]
 
 
 def intersect_aabb(
@@ -123,3 +125,38 @@ def rays_with_sphere_bounds(
     """Rays with ``near``/``far`` set from a sphere; also returns the ``hit`` mask."""
     near, far, hit = intersect_sphere(rays.origins, rays.directions, center, radius, min_near)
     return rays.with_bounds(near, far), hit
+
+
+def ndc_box(origins: torch.Tensor, directions: torch.Tensor, margin: float = 0.01,
+            chunk: int = 1 << 20) -> torch.Tensor:
+    """The box ``(2, 3)`` that holds NDC rays (:func:`~anerf.geometry.rays.ndc_rays`) over ``t in [0, 1]``.
+
+    An NDC ray is a straight segment from ``o`` (on the near plane, ``z = -1``) to ``o + d``
+    (``z = +1``, infinity), so the box of all ``o`` and ``o + d`` holds every ray whole; ``z``
+    is set to exactly ``[-1, 1]``. ``x`` and ``y`` reach a little beyond ``[-1, 1]`` where a
+    camera sees past the reference camera's frustum; they are widened by ``margin`` times
+    their extent on each side (views near the training views stay inside).
+
+    Args:
+        origins, directions: ``(..., 3)`` NDC rays.
+        margin: relative widening of ``x`` and ``y``.
+        chunk: rays per reduction step (memory).
+
+    Returns:
+        ``(2, 3)`` float32 ``[min, max]``.
+    """
+    o = origins.reshape(-1, 3)
+    d = directions.reshape(-1, 3)
+    if o.shape[0] == 0:
+        raise ValueError("ndc_box needs at least one ray")
+    lo = torch.full((3,), math.inf, dtype=o.dtype, device=o.device)
+    hi = torch.full((3,), -math.inf, dtype=o.dtype, device=o.device)
+    for start in range(0, o.shape[0], chunk):
+        oo, dd = o[start:start + chunk], d[start:start + chunk]
+        ends = torch.cat([oo, oo + dd])
+        lo = torch.minimum(lo, ends.amin(0))
+        hi = torch.maximum(hi, ends.amax(0))
+    pad = (hi - lo) * margin
+    lo, hi = lo - pad, hi + pad
+    lo[2], hi[2] = -1.0, 1.0
+    return torch.stack([lo, hi]).float()

@@ -105,3 +105,36 @@ def test_rays_with_bounds():
     rays = RayBundle(torch.tensor([[-3.0, 0, 0]]), torch.tensor([[1.0, 0, 0]]), torch.ones(1))
     out, hit = rays_with_aabb_bounds(rays, min_near=0.5)
     assert hit.item() and out.near.item() == pytest.approx(2.0) and out.far.item() == pytest.approx(4.0)
+
+
+def test_ndc_box_holds_every_ray_point_and_is_tight():
+    """World points from the near plane to far away, mapped to NDC by the formula, lie in the box;
+    z spans exactly [-1, 1]; x / y reach the box (no slack beyond the margin)."""
+    from anerf.geometry import Intrinsics, look_at, ndc_box, ndc_rays, rays_from_intrinsics
+
+    dt = torch.float64
+    w, h, f = 24, 18, 20.0
+    intr = Intrinsics(torch.tensor([f], dtype=dt), torch.tensor([f], dtype=dt), torch.tensor([(w - 1) / 2], dtype=dt),
+                      torch.tensor([(h - 1) / 2], dtype=dt), w, h)
+    g = torch.Generator().manual_seed(0)
+    eye = torch.randn(4, 3, generator=g, dtype=dt) * 0.3
+    c2w = look_at(eye, eye + torch.tensor([0.1, 0.05, 1.0], dtype=dt), up=(0.0, -1.0, 0.0))
+    rays = rays_from_intrinsics(intr, c2w)
+    nd = ndc_rays(rays, intr, near=1.0)
+    margin = 0.02
+    box = ndc_box(nd.origins, nd.directions, margin=margin).double()
+    assert box[0, 2] == -1.0 and box[1, 2] == 1.0
+    # independent: world points on the rays beyond the near plane, NDC by the closed form
+    o, d = rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3)
+    t_near = (1.0 - o[:, 2]) / d[:, 2]
+    pts = []
+    for z in (1.0, 1.5, 3.0, 10.0, 1e6):
+        p = o + (t_near + (z - 1.0) / d[:, 2])[:, None] * d
+        pts.append(torch.stack([2 * f / w * p[:, 0] / p[:, 2], 2 * f / h * p[:, 1] / p[:, 2], 1 - 2 / p[:, 2]], -1))
+    pts = torch.cat(pts)
+    assert (pts >= box[0] - 1e-9).all() and (pts <= box[1] + 1e-9).all()
+    lo, hi = pts.amin(0), pts.amax(0)
+    span = hi - lo
+    for axis in (0, 1):
+        assert float(lo[axis] - box[0, axis]) <= margin * span[axis] * 1.01 + 1e-9
+        assert float(box[1, axis] - hi[axis]) <= margin * span[axis] * 1.01 + 1e-9

@@ -80,7 +80,7 @@ def run_one(preset: str, data: Path, out: Path, seconds: float, points: list[flo
     steps, secs = records[-1]["step"], records[-1]["seconds"]
     rays = steps * config.rays_per_batch
     spr = sum(r["samples_per_ray"] * r["step"] for r in records) / max(1, sum(r["step"] for r in records))
-    from anerf.train.fit import load_scene_data
+    from anerf.data.scene_data import load_scene_data
 
     scene, _ = load_scene_data(data, max_test_views=1)
     rays_per_epoch = len(scene.train) * scene.train.height * scene.train.width

@@ -9,7 +9,6 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -31,31 +30,22 @@ def run(args: argparse.Namespace) -> int:
     import imageio.v3 as iio
     import numpy as np
 
-    from anerf.config import config_from_dict
     from anerf.data.parsers import parse_blender
     from anerf.geometry import Cameras, orbit_poses, pose_angles
     from anerf.io import UnwritableOutput, atomic_save_image, check_writable_folder, dumps_strict
-    from anerf.train.checkpoints import load_checkpoint
-    from anerf.train.fit import NeRFModel, load_scene_data, render_views
+    from anerf.train.fitted import load_fitted_run, render_views
 
     try:
         check_writable_folder(args.out)
     except UnwritableOutput as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    cfg_path = args.run / "config.json"
-    ckpt = args.run / "checkpoints" / f"{args.checkpoint}.pt"
-    if not ckpt.is_file():
-        ckpt = args.run / "checkpoints" / "latest.pt"
-    if not cfg_path.is_file() or not ckpt.is_file():
-        print(f"error: {args.run} has no config.json / checkpoints (run anerf fit first)", file=sys.stderr)
+    try:
+        fitted = load_fitted_run(args.run, args.checkpoint, max_test_views=1)
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
-    meta = json.loads(cfg_path.read_text())
-    config, derived = config_from_dict(meta["config"]), meta["derived"]
-    data, background = load_scene_data(meta["data"], config.downscale, config.background, max_test_views=1)
-    model = NeRFModel.from_derived(config, derived, data)
-    model.load_state_dict(load_checkpoint(ckpt)["model"])
-    model.eval()
+    model, data, background, config = fitted.model, fitted.data, fitted.background, fitted.config
     intr = data.train.intrinsics[0]
     if args.orbit:
         center = tuple(data.scene_center.tolist())

@@ -124,23 +124,16 @@ def _gan_metrics(run: Path, real: str | Path, features: str, n: int, weights: st
 
 def _fit_metrics(run: Path, features: str, n: int, weights: str | None, seed: int, checkpoint: str
                  ) -> dict[str, Any]:
-    from anerf.config import config_from_dict
+    from anerf.data.scene_data import composite_targets, eval_background
     from anerf.eval.gan_metrics import generation_metrics
     from anerf.eval.metrics import psnr, ssim
-    from anerf.train.checkpoints import load_checkpoint
-    from anerf.train.fit import NeRFModel, _eval_background, _targets, load_scene_data, render_views
+    from anerf.train.fitted import load_fitted_run, render_views
 
-    meta = json.loads((run / "config.json").read_text())
-    config, derived = config_from_dict(meta["config"]), meta["derived"]
-    data, background = load_scene_data(meta["data"], config.downscale, config.background, max_test_views=n)
-    model = NeRFModel.from_derived(config, derived, data)
-    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
-    state = load_checkpoint(ckpt if ckpt.is_file() else run / "checkpoints" / "latest.pt")
-    model.load_state_dict(state["model"])
-    model.eval()
-    rgb, _, spr = render_views(model, data.test, data, background, config.render_chunk)
-    target = _targets(data.test_rgb, _eval_background(background))[..., :3]
-    res: dict[str, Any] = {"run": str(run), "kind": "fit", "step": state["step"], "test_views": len(data.test),
+    fitted = load_fitted_run(run, checkpoint, max_test_views=n)
+    data, background, config = fitted.data, fitted.background, fitted.config
+    rgb, _, spr = render_views(fitted.model, data.test, data, background, config.render_chunk)
+    target = composite_targets(data.test_rgb, eval_background(background))[..., :3]
+    res: dict[str, Any] = {"run": str(run), "kind": "fit", "step": fitted.step, "test_views": len(data.test),
                            "psnr": float(psnr(rgb, target).mean()), "samples_per_ray": spr}
     if min(rgb.shape[1:3]) >= 11:
         res["ssim"] = float(ssim(rgb, target).mean())

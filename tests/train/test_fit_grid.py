@@ -12,7 +12,9 @@ from anerf.cli import main
 from anerf.config import config_from_dict, fit_preset
 from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
 from anerf.models.grid_field import GridField
-from anerf.train.fit import NeRFModel, fit, load_scene_data
+from anerf.data.scene_data import load_scene_data
+from anerf.models.nerf_model import NeRFModel
+from anerf.train.fit import derive_settings, fit
 
 
 @pytest.fixture(scope="module")
@@ -37,11 +39,9 @@ def _tiny_config(iters: int = 30):
 
 
 def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
-    from anerf.train.fit import _derive
-
     cfg = _tiny_config()
     data, _ = load_scene_data(tiny_dataset, max_test_views=1)
-    derived = _derive(cfg, data)
+    derived = derive_settings(cfg, data)
     extent = float((data.aabb[1] - data.aabb[0]).max())
     footprint = derived["pixel_footprint"] / derived["coord_scale"]
     res = derived["grid_resolution"]

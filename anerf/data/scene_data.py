@@ -1,0 +1,158 @@
+"""One scene for supervised fitting: train / test views, targets and per-ray bounds.
+
+:func:`load_scene_data` reads a Blender / nerfstudio (``transforms_*.json``) or LLFF
+(``poses_bounds.npy``) dataset into a :class:`SceneData`; :meth:`SceneData.rays` gives the rays
+of every pixel of some cameras with their ``near`` / ``far`` (the scene box, or NDC for LLFF),
+:func:`composite_targets` the RGB targets over a background.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
+
+__all__ = ["SceneData", "load_scene_data", "composite_targets", "eval_background", "background_color"]
+
+
+@dataclass
+class SceneData:
+    """Training and test views with everything the data decided."""
+
+    kind: str  # "blender" or "llff"
+    train: Cameras
+    test: Cameras
+    train_rgb: torch.Tensor  # (N, H, W, 3) targets (composited over the background when images have alpha)
+    test_rgb: torch.Tensor
+    aabb: torch.Tensor | None  # (2, 3) scene box, None for NDC
+    has_alpha: bool
+    depth_dir: Path | None  # dataset folder holding depth maps (ours), for the view-dependence test
+    scene_center: torch.Tensor
+    scene_radius: float
+    source: Path
+    ndc_intrinsics: Any = None
+
+    @property
+    def unbounded(self) -> bool:
+        """Forward-facing NDC data (LLFF): no scene box, rays span ``[0, 1]``."""
+        return self.kind == "llff"
+
+    def rays(self, cams: Cameras, pixels: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        """``origins, directions, near, far``, flattened: ``(N * H * W, ...)`` for every pixel of
+        ``cams``, or ``(B * P, ...)`` through ``pixels (B, P, 2)``. Blender data: bounds from the
+        scene box (``near >= 0.05``); LLFF: NDC rays with the reference camera."""
+        rays = rays_from_cameras(cams, pixels).flatten()
+        if self.kind == "llff":
+            nd = ndc_rays(RayBundle(rays.origins, rays.directions, rays.z_scale), self.ndc_intrinsics, near=1.0)
+            return nd.origins, nd.directions, nd.near, nd.far
+        near, far, _ = intersect_aabb(rays.origins, rays.directions, self.aabb[0], self.aabb[1], min_near=0.05)
+        return rays.origins, rays.directions, near, far
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What a resumed fit checks its data against: the kind, the view counts and the image size."""
+        return {"kind": self.kind, "train_views": len(self.train), "test_views": len(self.test),
+                "height": int(self.train.height), "width": int(self.train.width), "alpha": bool(self.has_alpha)}
+
+
+def _first_existing(path: Path, names) -> Path | None:
+    for n in names:
+        if (path / n).is_file():
+            return path / n
+    return None
+
+
+def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = "auto",
+                    max_test_views: int | None = None) -> tuple[SceneData, str]:
+    """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background."""
+    from anerf.data.parsers import parse_blender, parse_llff
+
+    path = Path(path)
+    if path.is_dir() and (path / "poses_bounds.npy").is_file():
+        scene = parse_llff(path)
+        if downscale != 1.0:
+            warnings.warn("downscale is ignored for LLFF data; pick the images_N folder instead", stacklevel=2)
+        train_idx, test_idx = scene.metadata["i_train"], scene.metadata["i_test"]
+        train, test = scene.subset(train_idx), scene.subset(test_idx)
+        rgb_tr = train.load_images()[..., :3]
+        rgb_te = test.load_images()[..., :3]
+        centers = scene.cameras.centers
+        data = SceneData("llff", train.cameras, test.cameras, rgb_tr, rgb_te, None, False, None,
+                         centers.mean(0), float(scene.near.min()) if scene.near is not None else 1.0, path,
+                         ndc_intrinsics=scene.cameras.intrinsics[0])
+        return data, ("none" if background == "auto" else background)
+
+    train_file = path if path.is_file() else _first_existing(path, ["transforms_train.json", "transforms.json"])
+    if train_file is None:
+        raise FileNotFoundError(f"{path}: no transforms_train.json / transforms.json / poses_bounds.npy")
+    folder = train_file.parent
+    test_file = _first_existing(folder, ["transforms_test.json", "transforms_val.json"])
+    kw = {"skip_missing_images": True, "downscale": downscale}
+    train = parse_blender(train_file, **kw)
+    if len(train) == 0:
+        _no_images(train_file)
+    test = parse_blender(test_file, **kw) if test_file is not None and test_file != train_file else train
+    if len(test) == 0:
+        test = train
+    if max_test_views is not None and len(test) > max_test_views:
+        test = test.subset(list(range(max_test_views)))
+    img_tr = train.load_images()
+    img_te = test.load_images()
+    has_alpha = img_tr.shape[-1] == 4
+    if background == "auto":
+        background = "white" if has_alpha else "none"
+    meta = json.loads(train_file.read_text())
+    box = torch.tensor(meta["aabb"], dtype=torch.float32) if "aabb" in meta else torch.tensor(
+        [[-1.5] * 3, [1.5] * 3])
+    center = box.mean(0)
+    radius = float((box[1] - box[0]).norm() / 2)
+    depth_dir = folder if train.metadata.get("has_depth") or any("depth_file_path" in f for f in meta.get("frames", [])) \
+        else None
+    data = SceneData("blender", train.cameras, test.cameras, img_tr, img_te, box, has_alpha, depth_dir, center,
+                     radius, path)
+    return data, background
+
+
+def _no_images(train_file: Path) -> None:
+    """Raise the error of a transforms file none of whose frames has its image on disk."""
+    from anerf.data.parsers import DatasetError
+
+    frames = json.loads(train_file.read_text()).get("frames") or []
+    if not frames:
+        raise DatasetError(train_file, "lists no frames")
+    first = (train_file.parent / str(frames[0].get("file_path", "?"))).as_posix()
+    raise DatasetError(train_file, f"none of its {len(frames)} frames has its image file (the first: {first}); "
+                                   "nothing to fit")
+
+
+def composite_targets(images: torch.Tensor, background: str) -> torch.Tensor:
+    """RGB targets ``(N, H, W, 3)``; RGBA composited over a fixed background (``"white"`` /
+    ``"black"``). ``"random"`` (composited later, per ray) keeps premultiplied RGB + alpha
+    ``(N, H, W, 4)``; RGB images come back as they are."""
+    if images.shape[-1] == 3:
+        return images
+    rgb, a = images[..., :3], images[..., 3:]
+    if background == "white":
+        return rgb * a + (1 - a)
+    if background == "black":
+        return rgb * a
+    return torch.cat([rgb * a, a], -1)  # premultiplied + alpha: "random" composites per ray
+
+
+def eval_background(background: str) -> str:
+    """Evaluation composites over a fixed colour: white for a random training background."""
+    return "white" if background == "random" else background
+
+
+def background_color(background: str) -> torch.Tensor | None:
+    """The RGB ``(3,)`` of a fixed background name (``"white"`` / ``"black"``), ``None`` for ``"none"``."""
+    if background == "none":
+        return None
+    if background not in ("white", "black"):
+        raise ValueError(f"background must be 'white', 'black' or 'none' here, got {background!r}")
+    return torch.tensor([1.0, 1.0, 1.0] if background == "white" else [0.0, 0.0, 0.0])

@@ -1,0 +1,135 @@
+"""The model of a supervised fit: field(s), occupancy grid and the per-scene ray settings.
+
+:class:`NeRFModel` is built from a :class:`~anerf.config.FitConfig` and the values a fit derived
+from its data (``config.json``'s ``derived``; see :mod:`anerf.train.fit`); it renders rays through
+:func:`anerf.models.pipeline.render_rays`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+
+if TYPE_CHECKING:
+    from anerf.config import FitConfig
+
+__all__ = ["NeRFModel", "compile_fields"]
+
+
+class NeRFModel(torch.nn.Module):
+    """Field(s), occupancy grid and the per-scene ray settings of a supervised fit."""
+
+    def __init__(self, config: FitConfig, pos_bands: int, view_dependent: bool, coord_scale: float,
+                 aabb: torch.Tensor | None, step_size: float, unbounded: bool,
+                 num_samples: int | None = None, num_importance: int | None = None,
+                 grid_resolution: int | None = None):
+        super().__init__()
+        from anerf.models.field import RadianceField
+
+        f = config.field
+        self.kind = f.kind
+        if f.kind not in ("mlp", "grid"):
+            raise ValueError(f"config field.kind must be 'mlp' or 'grid', got {f.kind!r}")
+        if f.kind == "grid" and (aabb is None or not config.occupancy.enabled):
+            raise ValueError("field.kind 'grid' needs a scene box (Blender-style data, not LLFF / NDC) and "
+                             "occupancy.enabled")
+
+        def make_field():
+            if f.kind == "grid":
+                from anerf.models.grid_field import GridField
+
+                g = config.grid
+                return GridField(aabb[0].tolist(), aabb[1].tolist(), num_levels=g.num_levels,
+                                 features_per_level=g.features_per_level, log2_table_size=g.log2_table_size,
+                                 base_resolution=min(g.base_resolution, grid_resolution),
+                                 finest_resolution=grid_resolution, hidden_width=g.hidden_width,
+                                 geo_feat_dim=g.geo_feat_dim, color_width=g.color_width, dir_bands=f.dir_bands,
+                                 view_dependent=view_dependent, density_activation=f.density_activation,
+                                 decoder_precision=config.precision,
+                                 start_levels=min(g.c2f_start_levels, g.num_levels) if g.c2f_steps > 0 else None)
+            return RadianceField(pos_bands=pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
+                                 skips=tuple(f.skips), color_width=f.color_width, view_dependent=view_dependent,
+                                 density_activation=f.density_activation, coord_scale=coord_scale)
+
+        self.field = make_field()
+        num_samples = config.num_samples if num_samples is None else num_samples
+        num_importance = config.num_importance if num_importance is None else num_importance
+        self.fine_field = make_field() if (config.separate_fine_field and num_importance > 0) else None
+        self.occupancy = None
+        if config.occupancy.enabled and aabb is not None:
+            from anerf.models.occupancy import OccupancyGrid
+
+            o = config.occupancy
+            self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=o.resolution,
+                                           ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
+        self.settings = RenderSettings(num_samples=num_samples, num_importance=num_importance,
+                                       perturb=config.perturb, occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
+                                       packed=f.kind == "grid")
+        # the grid field casts its decoder itself (grid lookups and compositing stay fp32)
+        self.precision = config.precision if f.kind == "mlp" else "fp32"
+
+    @classmethod
+    def from_derived(cls, config: FitConfig, derived: dict[str, Any], scene) -> "NeRFModel":
+        """The model of a run from its config and the values derived from the data (``config.json``).
+
+        ``scene``: what the model needs of the data, its ``aabb`` (``(2, 3)`` or ``None``) and
+        ``unbounded`` (NDC rays), as a :class:`anerf.data.scene_data.SceneData` has them."""
+        return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], scene.aabb,
+                   derived["step_size"], unbounded=scene.unbounded, num_samples=derived.get("num_samples"),
+                   num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"))
+
+    def param_groups(self, config: FitConfig) -> list[dict[str, Any]]:
+        """Adam parameter groups: one group for an MLP run (at ``config.lr``); for a grid run the
+        tables (``grid.grid_lr``, no weight decay) and the decoder (``config.lr``), each with its
+        ``base_lr`` that the schedule scales."""
+        if self.kind == "grid":
+            g = config.grid
+            return [{"params": self.field.grid_parameters(), "lr": g.grid_lr, "base_lr": g.grid_lr, "weight_decay": 0.0},
+                    {"params": self.field.decoder_parameters(), "lr": config.lr, "base_lr": config.lr,
+                     "weight_decay": g.decoder_weight_decay}]
+        params = list(self.field.parameters()) + (list(self.fine_field.parameters()) if self.fine_field else [])
+        return [{"params": params, "lr": config.lr}]  # no base_lr key: MLP checkpoints stay as they were
+
+    def regularization(self, config: FitConfig, generator: torch.Generator) -> torch.Tensor | None:
+        """Grid regularisers (total variation, sparsity) for the loss, or ``None`` when all are off."""
+        if self.kind != "grid":
+            return None
+        g = config.grid
+        terms = []
+        if g.tv_weight > 0:
+            terms.append(g.tv_weight * self.field.encoding.total_variation(g.tv_vertices, generator=generator))
+        if g.sparsity_weight > 0:
+            lo, hi = self.field.encoding.aabb_min, self.field.encoding.aabb_max
+            pts = lo + (hi - lo) * torch.rand(g.sparsity_points, 3, generator=generator).to(lo.device)
+            # opacity of one marching step: pushes empty space to exactly empty, saturates on surfaces
+            terms.append(g.sparsity_weight * (-torch.expm1(-self.field.density(pts) * self.settings.step_size)).mean())
+        return sum(terms) if terms else None
+
+    def render(self, origins, directions, near, far, background, generator=None, training=True, chunk=None):
+        """Render rays ``(R, 3)`` / ``(R,)`` bounds, moved to the model's device (no-op when there)."""
+        dev = next(self.parameters()).device
+        origins, directions, near, far = (t.to(dev) for t in (origins, directions, near, far))
+        if background is not None:
+            background = background.to(dev)
+        settings = self.settings if training else RenderSettings(**{**self.settings.__dict__, "perturb": False})
+        ctx = (torch.autocast(dev.type, dtype=torch.bfloat16) if self.precision == "bf16"
+               else contextlib.nullcontext())
+        with ctx:
+            kw = dict(fine_field=self.fine_field, occupancy=self.occupancy, background=background,
+                      generator=generator, training=training)
+            if chunk is None:
+                return render_rays(self.field, origins, directions, near, far, settings, **kw)
+            return render_rays_chunked(self.field, origins, directions, near, far, settings, chunk=chunk, **kw)
+
+
+def compile_fields(model: NeRFModel) -> None:
+    """``torch.compile`` the model's fields in place (``nn.Module.compile``: parameters and
+    ``state_dict`` keys unchanged, so checkpoints load with or without it). Sample counts vary per
+    batch under occupancy marching, hence dynamic shapes."""
+    for f in (model.field, model.fine_field):
+        if f is not None:
+            f.compile(dynamic=True)

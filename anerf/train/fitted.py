@@ -1,0 +1,74 @@
+"""A fitted scene after (or during) ``anerf fit``: load a run folder's model, render its views.
+
+Used by the fit loop itself (test renders), by ``anerf render`` / ``anerf eval`` / ``anerf view``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from anerf.data.scene_data import SceneData, background_color, eval_background, load_scene_data
+from anerf.geometry import Cameras
+from anerf.models.nerf_model import NeRFModel
+
+__all__ = ["FittedRun", "load_fitted_run", "render_views"]
+
+
+@dataclass
+class FittedRun:
+    """A fit run folder loaded for rendering: its model (eval mode, on the CPU), data and settings."""
+
+    model: NeRFModel
+    data: SceneData
+    background: str  # the resolved training background ("white", "black", "random", "none")
+    config: Any  # FitConfig
+    derived: dict[str, Any]
+    step: int
+    checkpoint: Path
+
+
+def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: int | None = None) -> FittedRun:
+    """The model of ``run/checkpoints/{checkpoint}.pt`` (``latest.pt`` when that one is missing)
+    with the data named by ``run/config.json``.
+
+    Raises:
+        FileNotFoundError: ``run`` has no ``config.json`` or no checkpoint.
+    """
+    from anerf.config import config_from_dict
+    from anerf.train.checkpoints import load_checkpoint
+
+    run = Path(run)
+    cfg_path = run / "config.json"
+    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
+    if not ckpt.is_file():
+        ckpt = run / "checkpoints" / "latest.pt"
+    if not cfg_path.is_file() or not ckpt.is_file():
+        raise FileNotFoundError(f"{run} has no config.json / checkpoints (run anerf fit first)")
+    meta = json.loads(cfg_path.read_text())
+    config, derived = config_from_dict(meta["config"]), meta["derived"]
+    data, background = load_scene_data(meta["data"], config.downscale, config.background,
+                                       max_test_views=max_test_views)
+    model = NeRFModel.from_derived(config, derived, data)
+    state = load_checkpoint(ckpt)
+    model.load_state_dict(state["model"])
+    model.eval()
+    return FittedRun(model, data, background, config, derived, int(state["step"]), ckpt)
+
+
+def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: str, chunk: int
+                 ) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """Render full images ``(B, H, W, 3)`` and expected z-depth ``(B, H, W)``, over the evaluation
+    background of a run trained on ``background``; also the samples evaluated per ray."""
+    o, d, n, f = data.rays(cams)
+    bg = background_color(eval_background(background))
+    with torch.no_grad():
+        out = model.render(o, d, n, f, bg, training=False, chunk=chunk)
+    b, h, w = len(cams), cams.height, cams.width
+    rgb = out["rgb"].reshape(b, h, w, 3).clamp(0, 1).cpu()
+    depth = out["depth"].reshape(b, h, w).cpu()
+    return rgb, depth, float(out["samples_evaluated"]) / o.shape[0]

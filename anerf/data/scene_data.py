@@ -69,7 +69,13 @@ def _first_existing(path: Path, names) -> Path | None:
 
 def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = "auto",
                     max_test_views: int | None = None) -> tuple[SceneData, str]:
-    """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background."""
+    """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background.
+
+    A folder's ``transforms_train.json`` (Blender) is read before its ``transforms.json``
+    (nerfstudio). A nerfstudio ``transforms.json`` with ``train_filenames`` / ``val_filenames`` /
+    ``test_filenames`` trains on the frames its ``train_filenames`` lists and tests on
+    ``test_filenames`` (else ``val_filenames``), as nerfstudio splits it; without the lists every
+    frame is both."""
     from anerf.data.parsers import parse_blender, parse_llff
 
     path = Path(path)
@@ -91,12 +97,18 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
     if train_file is None:
         raise FileNotFoundError(f"{path}: no transforms_train.json / transforms.json / poses_bounds.npy")
     folder = train_file.parent
-    test_file = _first_existing(folder, ["transforms_test.json", "transforms_val.json"])
     kw = {"skip_missing_images": True, "downscale": downscale}
-    train = parse_blender(train_file, **kw)
+    lists = _nerfstudio_split_lists(train_file)
+    if lists:  # nerfstudio's transforms.json with train / val / test_filenames: the splits it lists
+        train = parse_blender(train_file, "train", split_lists=True, **kw)
+        test_split = next((s for s in ("test", "val") if s in lists), None)
+        test = parse_blender(train_file, test_split, split_lists=True, **kw) if test_split else train
+    else:
+        test_file = _first_existing(folder, ["transforms_test.json", "transforms_val.json"])
+        train = parse_blender(train_file, **kw)
+        test = parse_blender(test_file, **kw) if test_file is not None and test_file != train_file else train
     if len(train) == 0:
         _no_images(train_file)
-    test = parse_blender(test_file, **kw) if test_file is not None and test_file != train_file else train
     if len(test) == 0:
         test = train
     if max_test_views is not None and len(test) > max_test_views:
@@ -116,6 +128,24 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
     data = SceneData("blender", train.cameras, test.cameras, img_tr, img_te, box, has_alpha, depth_dir, center,
                      radius, path)
     return data, background
+
+
+def _nerfstudio_split_lists(file: Path) -> set[str]:
+    """The splits a nerfstudio ``transforms.json`` lists (``{split}_filenames``); empty for other files.
+    As nerfstudio, a file that lists some splits must list the training split."""
+    from anerf.data.parsers import DatasetError
+
+    if file.name != "transforms.json":
+        return set()
+    try:
+        meta = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return set()  # parse_blender names the problem
+    lists = {s for s in ("train", "val", "test") if isinstance(meta, dict) and f"{s}_filenames" in meta}
+    if lists and "train" not in lists:
+        raise DatasetError(file, f"lists {', '.join(sorted(f'{s}_filenames' for s in lists))} but not the "
+                                 "training split's files", field="train_filenames")
+    return lists
 
 
 def _no_images(train_file: Path) -> None:

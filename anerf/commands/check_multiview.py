@@ -58,7 +58,8 @@ def _json_safe(value: Any) -> Any:
 def run(args: argparse.Namespace) -> int:
     """Run the check; print exactly one JSON line to stdout; return the exit status."""
     from anerf.data.parsers.errors import DatasetError
-    from anerf.eval.multiview import Thresholds, check_dataset
+    from anerf.eval.dataset_check import check_dataset
+    from anerf.eval.multiview import Thresholds
 
     thresholds = Thresholds(max_median_px=args.max_median_px, max_depth_rel=args.max_depth_rel,
                             min_visible_fraction=args.min_visible_fraction)

@@ -51,7 +51,7 @@ def _view_dependence_from_data(data: SceneData) -> bool:
     if data.depth_dir is None:
         return True
     try:
-        from anerf.eval.multiview import check_dataset
+        from anerf.eval.dataset_check import check_dataset
 
         report = check_dataset(data.depth_dir, pairs=8)
     except Exception:  # noqa: BLE001 - no usable depth: keep view dependence

@@ -158,7 +158,7 @@ def test_cli_writes_collection_and_exits_nonzero_on_failures(tmp_path):
 
 def test_prepared_collection_passes_the_multiview_check(tmp_path, shared_data):
     """What prepare writes (cameras, depth, masks) is consistent across views to < 0.05 px."""
-    from anerf.eval.multiview import check_dataset
+    from anerf.eval.dataset_check import check_dataset
 
     sources = procedural_sources(2) + [MeshSource("bunny", path=shared_data / "meshes/trimesh/bunny.ply")]
     prepare_collection(sources, tmp_path, _options(views=8, resolution=64), show_progress=False)

@@ -157,7 +157,7 @@ def test_nerfstudio_reads_every_split_without_resplitting(datasets, name):
 def test_nerfstudio_depth_is_world_units_with_its_default_factor(datasets, name):
     """N6 with the default 1e-3: depth equals our own reader's metric depth and lies where the
     object can be (cameras at radius 2.5, object inside the unit sphere)."""
-    from anerf.eval.multiview import load_depth_views
+    from anerf.data.depth_views import load_depth_views
 
     data = datasets[name]
     r = nerfstudio_read(data, "train")

@@ -20,15 +20,9 @@ import trimesh
 from anerf.commands import check_multiview
 from anerf.data.meshes import load_mesh, normalise_mesh, procedural_chair
 from anerf.data.render import measure_depth_sample_offset, pixel_rays
-from anerf.eval.multiview import (
-    ConsistencyViews,
-    Thresholds,
-    check_dataset,
-    consistency_views,
-    overlapping_pairs,
-    reproject_depth,
-    reproject_pairs,
-)
+from anerf.data.render.consistency_views import ConsistencyViews, consistency_views
+from anerf.eval.dataset_check import check_dataset
+from anerf.eval.multiview import Thresholds, overlapping_pairs, reproject_depth, reproject_pairs
 from anerf.geometry.cameras import Cameras, Intrinsics
 from anerf.geometry.conventions import opencv_to_opengl
 from anerf.geometry.poses import poses_looking_at

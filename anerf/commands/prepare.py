@@ -59,7 +59,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import anerf.data.parsers.chairs3d  # noqa: F401 - registers the 'chairs3d' pose sampler
     from anerf.data.prepare import PrepareOptions, find_mesh_sources, prepare_collection, procedural_sources
 
     options = PrepareOptions(

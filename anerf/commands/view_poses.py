@@ -99,8 +99,6 @@ def run(args: argparse.Namespace) -> int:
         if args.dataset is not None:
             cameras, title, bbox = _load_dataset(args.dataset, args.split)
         else:
-            import anerf.data.parsers.chairs3d  # noqa: F401 - registers 'chairs3d'
-
             sampler = make_pose_sampler(args.sampler, **sampler_options_from_args(args))
             c2w = sampler.sample(args.views, generator=torch.Generator().manual_seed(args.seed))
             cameras = Cameras(Intrinsics.from_fov(math.radians(args.fov), 64, 64), c2w)

@@ -60,7 +60,6 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import torch
 
-import anerf.data.parsers.chairs3d  # noqa: F401 - registers "chairs3d" also in spawned worker processes
 from anerf import __version__
 from anerf.geometry import Cameras, Intrinsics, make_pose_sampler, opencv_to_opengl, pose_angles
 from anerf.io import atomic_save_image, atomic_save_npy, atomic_write_json, remove_stale_temporaries

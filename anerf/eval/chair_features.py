@@ -450,7 +450,6 @@ def _chair_generator(chair_seed: int, seed: int) -> torch.Generator:
 
 def _render_chairs(seeds: Sequence[int], views: int, res: int, seed: int) -> list[tuple[int, Any, Any, float]]:
     """``[(chair seed, uint8 (views, res, res, 3) over white, ChairParams, normalisation scale)]`` (one process)."""
-    import anerf.data.parsers.chairs3d  # noqa: F401 - registers the "chairs3d" pose sampler
     from anerf.data.meshes import build_chair_mesh, normalise_mesh, sample_chair_params
     from anerf.data.prepare import auto_fov
     from anerf.data.render import LightSetup, MeshRenderer

@@ -28,6 +28,13 @@ from anerf.geometry.conventions import (
     se3_to_pose,
     world_to_camera,
 )
+from anerf.geometry.chairs3d_poses import (
+    CHAIRS3D_DISTANCE,
+    Chairs3DCameraPrior,
+    Chairs3DPriorSampler,
+    chairs3d_camera_prior,
+    chairs3d_pose,
+)
 from anerf.geometry.look_at import look_at
 from anerf.geometry.poses import (
     GaussianSampler,
@@ -78,9 +85,15 @@ __all__ = [
     "available_pose_samplers", "make_pose_sampler", "register_pose_sampler", "average_pose", "optical_axes_focus", "llff_spiral_path",
     "orbit_poses", "spiral_poses", "pose_angles", "poses_looking_at", "sample_gaussian", "sample_graf_prior",
     "sample_hemisphere", "sample_radius", "sample_ranges", "sample_sphere", "spherical_to_cartesian",
+    # the 3D Chairs camera prior
+    "CHAIRS3D_DISTANCE", "Chairs3DCameraPrior", "Chairs3DPriorSampler", "chairs3d_camera_prior", "chairs3d_pose",
     # rays
     "RayBundle", "ndc_rays", "patch_grid_to_pixels", "pixel_grid", "random_pixels", "rays_from_cameras",
     "rays_from_intrinsics", "sample_image_patches", "sample_image_pixels", "sample_patch_grid",
     # bounds
     "intersect_aabb", "intersect_sphere", "ndc_box", "rays_with_aabb_bounds", "rays_with_sphere_bounds",
 ]
+
+# Every built-in pose sampler is registered when the package loads: those of poses.py there, the
+# 3D Chairs prior (its own module, it imports poses.py) here -- no caller imports a module for this.
+register_pose_sampler("chairs3d", Chairs3DPriorSampler)

@@ -13,8 +13,8 @@ Generators follow :class:`~anerf.models.generator.RadianceGenerator`'s interface
 opacity, samples_evaluated}`` and ``forward`` (images in ``[-1, 1]``); 2D models return
 ``depth = opacity = None``.
 
-Pose priors named by the data (``"chairs3d"``) are registered by :mod:`anerf.data.parsers`;
-callers that build from a saved config import it first (models never import data).
+Pose priors are built by name with :func:`anerf.geometry.make_pose_sampler` (the 3D Chairs prior
+``"chairs3d"`` is one of geometry's own), so a saved config rebuilds without importing data.
 """
 
 from __future__ import annotations

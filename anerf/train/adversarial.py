@@ -148,7 +148,6 @@ def build_generator(config: GanConfig, collection=None, derived: dict[str, Any] 
 
     With ``pose_source = "data"`` and a collection, its real poses become the generator's pose bank
     (a run rebuilt from ``config.json`` gets them back from the checkpoint)."""
-    import anerf.data.parsers  # noqa: F401 - registers the data-defined pose samplers ("chairs3d")
     from anerf.models import registry
 
     derived = derived or derive_settings(config, collection)

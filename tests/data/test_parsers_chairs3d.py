@@ -13,14 +13,12 @@ import torch
 
 from anerf.data.parsers import (
     CHAIRS3D_FOV_DEG,
-    Chairs3DPriorSampler,
     DatasetError,
     DatasetWarning,
-    chairs3d_camera_prior,
     parse_chairs3d,
     parse_chairs3d_filename,
 )
-from anerf.geometry import check_poses
+from anerf.geometry import Chairs3DPriorSampler, chairs3d_camera_prior, check_poses
 
 VIEWS = {  # model -> file names
     "1a2b": ["image_000_p020_t000_r096.png", "image_001_p020_t011_r096.png", "image_040_p030_t135_r096.png"],

@@ -2,7 +2,8 @@
 
 * :func:`parse_blender` -- Blender / NeRF-Synthetic ``transforms_*.json`` and nerfstudio ``transforms.json``.
 * :func:`parse_llff` -- LLFF ``poses_bounds.npy`` + ``images_N/`` (bd_factor rescale, recentring, spherify).
-* :func:`parse_chairs3d` -- the 3D Chairs renders, poses from file names; :class:`Chairs3DPriorSampler`.
+* :func:`parse_chairs3d` -- the 3D Chairs renders, poses from file names (their camera prior and
+  pose sampler: :mod:`anerf.geometry.chairs3d_poses`).
 * :func:`load_image_folder` -- an unposed folder of same-size RGB photos (CelebA style), cropped and resized.
 
 Every parser converts to anerf's conventions at this edge: OpenCV camera axes, camera-to-world
@@ -15,10 +16,6 @@ from anerf.data.parsers.chairs3d import (
     CHAIRS3D_DISTANCE,
     CHAIRS3D_FOV_DEG,
     CHAIRS3D_IMAGE_SIZE,
-    Chairs3DCameraPrior,
-    Chairs3DPriorSampler,
-    chairs3d_camera_prior,
-    chairs3d_pose,
     parse_chairs3d,
     parse_chairs3d_filename,
 )
@@ -32,8 +29,7 @@ __all__ = [
     "ParsedScene", "read_image", "read_image_size", "IMAGE_EXTENSIONS",
     "parse_blender", "find_transforms_file",
     "parse_llff", "llff_average_pose", "llff_to_opencv_rotation",
-    "parse_chairs3d", "parse_chairs3d_filename", "chairs3d_pose", "chairs3d_camera_prior",
-    "Chairs3DCameraPrior", "Chairs3DPriorSampler",
+    "parse_chairs3d", "parse_chairs3d_filename",
     "CHAIRS3D_IMAGE_SIZE", "CHAIRS3D_FOV_DEG", "CHAIRS3D_DISTANCE",
     "load_image_folder", "list_image_files", "ImageFolder",
 ]

@@ -88,7 +88,8 @@ def _train_and_sample(args: argparse.Namespace) -> dict:
     """Train ANeRF on the rendered chairs, then sample it; report the KID curve."""
     from anerf.config import gan_preset
     from anerf.data.collections import load_collection
-    from anerf.train.adversarial import load_run, train
+    from anerf.train.adversarial import train
+    from anerf.train.gan_run import load_run
     from anerf.train.samples import write_samples
 
     config = gan_preset(args.preset)

@@ -18,8 +18,10 @@ The report is printed and written to ``RUN/eval_<features>.json`` (or ``--json``
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from anerf.commands.arg_types import int_at_least
 
@@ -58,9 +60,45 @@ def _weights(args: argparse.Namespace) -> str | None:
     return weights
 
 
+def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: str = "random-conv", n: int = 256,
+                 weights: str | None = None, seed: int = 0, checkpoint: str = "latest") -> dict[str, Any]:
+    """The report of a run folder of ``anerf train`` (against ``real``, by default its own data) or
+    ``anerf fit`` (its held-out test views): the run loaded through :mod:`anerf.train`, measured by
+    :mod:`anerf.eval.model_metrics`."""
+    from anerf.eval.model_metrics import fit_metrics, gan_metrics
+
+    run = Path(run)
+    cfg = run / "config.json"
+    if not cfg.is_file():
+        raise FileNotFoundError(f"{run}: no config.json (not a run folder)")
+    saved = json.loads(cfg.read_text())
+    if n < 4:
+        raise ValueError(f"--n must be at least 4 (the metrics need several samples), got {n}")
+    if saved.get("kind", "fit") == "gan":
+        from anerf.data.collections import load_collection
+        from anerf.train.gan_run import load_run
+
+        real = saved["data"] if real is None else real
+        r, meta = load_run(run, checkpoint)
+        collection = load_collection(real, r.config.resolution)
+        res = gan_metrics(r.G_ema.eval(), collection, features=features, n=n, weights=weights, seed=seed,
+                          chunk=r.config.render_chunk)
+        res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
+                    "resolution": r.config.resolution})
+        return res
+    from anerf.data.scene_data import composite_targets, eval_background
+    from anerf.train.fitted import load_fitted_run, render_views
+
+    fitted = load_fitted_run(run, checkpoint, max_test_views=n)
+    data = fitted.data
+    rgb, _, spr = render_views(fitted.model, data.test, data, fitted.background, fitted.config.render_chunk)
+    target = composite_targets(data.test_rgb, eval_background(fitted.background))[..., :3]
+    return {"run": str(run), "kind": "fit", "step": fitted.step, "test_views": len(data.test),
+            **fit_metrics(rgb, target, features=features, weights=weights, seed=seed), "samples_per_ray": spr}
+
+
 def run(args: argparse.Namespace) -> int:
     from anerf.data.parsers import DatasetError
-    from anerf.eval.run_metrics import evaluate_run
     from anerf.io import atomic_write_json, check_writable_file, dumps_strict, json_safe
 
     path = args.json or args.run / f"eval_{args.features}.json"
@@ -69,9 +107,8 @@ def run(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"{args.run}: no such run folder")
         check_writable_file(path, what="--json" if args.json else "the report")  # before the work, not after
         weights = _weights(args)
-        # evaluate_run's `inception_weights` carries the weights file of whichever space takes one
-        report = evaluate_run(args.run, args.real, features=args.features, n=args.n,
-                              inception_weights=weights, seed=args.seed, checkpoint=args.checkpoint)
+        report = evaluate_run(args.run, args.real, features=args.features, n=args.n, weights=weights,
+                              seed=args.seed, checkpoint=args.checkpoint)
     except (ValueError, OSError, DatasetError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from anerf.data.parsers import DatasetError
     from anerf.io import check_writable_folder, dumps_strict
-    from anerf.train.adversarial import load_run
+    from anerf.train.gan_run import load_run
     from anerf.train.samples import write_samples
 
     try:

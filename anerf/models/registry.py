@@ -60,17 +60,25 @@ def model_spec(name: str) -> ModelSpec:
     return _MODELS[name]
 
 
-def build_generator(config, derived: dict[str, Any]) -> nn.Module:
-    return model_spec(config.model).build_generator(config, derived)
+def build_generator(config, derived: dict[str, Any], pose_bank: torch.Tensor | None = None) -> nn.Module:
+    """The generator of ``config.model``. With ``derived["pose_bank_size"]`` (``pose_source =
+    "data"``) and ``pose_bank`` (the collection's real poses ``(V, 4, 4)``) the generator draws its
+    training poses from them; a run rebuilt from ``config.json`` gets the bank from its checkpoint."""
+    G = model_spec(config.model).build_generator(config, derived)
+    if derived.get("pose_bank_size") and pose_bank is not None:
+        G.set_pose_bank(pose_bank)
+    return G
 
 
 def build_discriminator(config) -> nn.Module:
+    """The discriminator of ``config.model``."""
     return model_spec(config.model).build_discriminator(config)
 
 
-def build_models(config, derived: dict[str, Any]) -> tuple[nn.Module, nn.Module]:
-    """``(G, D)`` of ``config.model``."""
-    return build_generator(config, derived), build_discriminator(config)
+def build_models(config, derived: dict[str, Any], pose_bank: torch.Tensor | None = None
+                 ) -> tuple[nn.Module, nn.Module]:
+    """``(G, D)`` of ``config.model`` (``pose_bank``: see :func:`build_generator`)."""
+    return build_generator(config, derived, pose_bank), build_discriminator(config)
 
 
 def discriminator_resolution(config) -> int:

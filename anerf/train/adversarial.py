@@ -19,7 +19,6 @@ continues with exactly the losses the uninterrupted run would have had. ``RUN`` 
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import resource
 import time
@@ -31,14 +30,12 @@ import torch
 from torch import nn
 
 from anerf.config import GanConfig, gan_config_from_dict
-from anerf.geometry import Intrinsics, sample_image_patches, sample_patch_grid
+from anerf.geometry import sample_image_patches, sample_patch_grid
 from anerf.io import atomic_save_image
 from anerf.progress import progress_bar
-from anerf.train.checkpoints import load_checkpoint
 from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
 
-__all__ = ["build_generator", "build_discriminator", "train", "load_run", "patch_scale_bounds", "density_noise_at",
-           "GanRun"]
+__all__ = ["train", "derive_settings", "patch_scale_bounds", "density_noise_at", "pe_progress_at", "set_pe_progress"]
 
 
 # ----------------------------------------------------------------------------- schedules
@@ -60,7 +57,7 @@ def pe_progress_at(config: GanConfig, step: int, progress: float | None = None) 
     return 1.0 if config.pe_warmup_steps <= 0 else min(1.0, step / config.pe_warmup_steps)
 
 
-def _set_pe_progress(G: nn.Module, progress: float, run_progress: float | None = None) -> None:
+def set_pe_progress(G: nn.Module, progress: float, run_progress: float | None = None) -> None:
     """Schedules inside the generator: the field's encoding window, and ``G.set_progress`` (e.g. the
     tri-planes' blob fade) with the run's fraction of planned images."""
     field = getattr(G, "field", None)
@@ -141,26 +138,6 @@ def _view_dependent(config: GanConfig, collection) -> bool:
         return diff is None or diff >= 0.01
     except Exception:  # noqa: BLE001 - no usable depth: keep view dependence
         return True
-
-
-def build_generator(config: GanConfig, collection=None, derived: dict[str, Any] | None = None) -> nn.Module:
-    """The generator of ``config.model`` (:mod:`anerf.models.registry`) from its config and the data.
-
-    With ``pose_source = "data"`` and a collection, its real poses become the generator's pose bank
-    (a run rebuilt from ``config.json`` gets them back from the checkpoint)."""
-    from anerf.models import registry
-
-    derived = derived or derive_settings(config, collection)
-    G = registry.build_generator(config, derived)
-    if derived.get("pose_bank_size") and collection is not None:
-        G.set_pose_bank(collection.poses)
-    return G
-
-
-def build_discriminator(config: GanConfig) -> nn.Module:
-    from anerf.models import registry
-
-    return registry.build_discriminator(config)
 
 
 def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
@@ -257,45 +234,6 @@ class _Evaluator:
         return res
 
 
-# ----------------------------------------------------------------------------- run folder
-class GanRun:
-    """The models of a run, rebuilt from ``RUN/config.json`` (+ a checkpoint)."""
-
-    def __init__(self, config: GanConfig, derived: dict[str, Any], collection=None) -> None:
-        self.config, self.derived = config, derived
-        self.G = build_generator(config, collection, derived)
-        self.D = build_discriminator(config)
-        from anerf.models.generator import copy_for_ema
-
-        self.G_ema = copy_for_ema(self.G)
-
-
-def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[str, Any]]:
-    """Rebuild a run's models and load ``checkpoints/<checkpoint>.pt``; returns the run and config.json."""
-    run = Path(run)
-    cfg_path = run / "config.json"
-    if not cfg_path.is_file():
-        raise FileNotFoundError(f"{run}: no config.json (not an anerf train run)")
-    saved = json.loads(cfg_path.read_text())
-    if saved.get("kind") != "gan":
-        raise ValueError(f"{cfg_path}: not an adversarial run (field 'kind' is {saved.get('kind')!r})")
-    config = gan_config_from_dict(saved["config"])
-    r = GanRun(config, saved["derived"])
-    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"{ckpt}: no checkpoint")
-    state = load_checkpoint(ckpt)
-    r.G.load_state_dict(state["G"])
-    r.G_ema.load_state_dict(state["G_ema"])
-    r.D.load_state_dict(state["D"])
-    saved["step"] = state["step"]
-    planned = state.get("planned_images")
-    progress = state["step"] * config.batch_size / planned if planned else 0.0
-    for g in (r.G, r.G_ema):
-        _set_pe_progress(g, pe_progress_at(config, state["step"], progress), progress)
-    return r, saved
-
-
 def _peak_memory_mb(device: torch.device) -> float:
     if device.type == "cuda":
         return torch.cuda.max_memory_allocated(device) / 2**20
@@ -334,6 +272,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             sample grid whenever it is drawn); ``None``: when the ``tensorboard`` package is installed.
     """
     from anerf.data.collections import load_collection
+    from anerf.models import registry
     from anerf.models.generator import copy_for_ema, ema_update
     from anerf.models.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
                                      mode_seeking_loss, opacity_binary_prior, r1_penalty)
@@ -358,8 +297,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                   "collection": collection.describe(), "world_size": info.world_size}, fingerprint)
     if main:
         (out / "samples").mkdir(exist_ok=True)
-    G = build_generator(config, collection, derived).to(device)
-    D = build_discriminator(config).to(device)
+    G, D = registry.build_models(config, derived, pose_bank=collection.poses)
+    G, D = G.to(device), D.to(device)
     full = config.full_frames
     if config.d_pose_conditioned and collection.poses is None:
         raise ValueError(f"{data_path}: a pose-conditioned discriminator needs posed data")
@@ -565,7 +504,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             blur = blur_sigma_at(config, progress)
             opacity_weight = opacity_prior_at(config, progress)
             for g in (G, G_ema):
-                _set_pe_progress(g, pe_progress_at(config, step, progress), progress)
+                set_pe_progress(g, pe_progress_at(config, step, progress), progress)
             if config.adversarial:
                 loss_g, loss_d, r1, d_real, d_fake = adversarial_step(s_min, s_max, noise, blur, opacity_weight)
                 for _ in range(max(1, config.g_steps) - 1):  # HoloGAN: more G steps per D step

@@ -308,7 +308,7 @@ def test_evaluate_silhouettes_of_a_known_generator():
 
 def test_run_metrics_hook_reports_exactly_the_five_keys(prepared, tmp_path):
     from anerf.data.collections import load_collection
-    from anerf.eval.run_metrics import generator_silhouettes
+    from anerf.eval.model_metrics import generator_silhouettes
 
     collection = load_collection(prepared, 32)
     G = SquareGenerator(Intrinsics.from_fov(collection.fov_x, 32, 32))

@@ -10,7 +10,8 @@ import torch
 from PIL import Image
 
 from anerf.config import FieldConfig, GanConfig, gan_config_from_dict, gan_preset
-from anerf.train.adversarial import density_noise_at, load_run, patch_scale_bounds, train
+from anerf.train.adversarial import density_noise_at, patch_scale_bounds, train
+from anerf.train.gan_run import load_run
 
 
 def _folder(path, n=6, size=20, seed=0):

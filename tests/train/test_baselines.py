@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from anerf.config import GanConfig, HologanConfig, PlatonicConfig, gan_config_from_dict, gan_preset
-from anerf.train.adversarial import load_run, train
+from anerf.train.adversarial import train
+from anerf.train.gan_run import load_run
 
 
 @pytest.fixture(scope="module")

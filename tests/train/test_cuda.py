@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
-from anerf.train.adversarial import load_run, train
+from anerf.train.adversarial import train
+from anerf.train.gan_run import load_run
 from anerf.train.fit import fit
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

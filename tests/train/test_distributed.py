@@ -14,7 +14,8 @@ import torch
 
 from test_adversarial import _folder, _tiny  # same folder (pytest puts it on sys.path)
 
-from anerf.train.adversarial import load_run, train
+from anerf.train.adversarial import train
+from anerf.train.gan_run import load_run
 
 
 def _free_port() -> int:

@@ -12,8 +12,9 @@ import pytest
 import torch
 
 from anerf.config import GanConfig, TriplaneConfig, apply_overrides, gan_preset
-from anerf.train.adversarial import (blur_sigma_at, density_noise_at, ema_decay_at, load_run, opacity_prior_at,
-                                     pe_progress_at, planned_images, train)
+from anerf.train.adversarial import (blur_sigma_at, density_noise_at, ema_decay_at, opacity_prior_at, pe_progress_at,
+                                     planned_images, train)
+from anerf.train.gan_run import load_run
 
 
 def test_ema_half_life_ramps_with_images_seen_and_caps_at_ema_kimg():

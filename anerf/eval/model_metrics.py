@@ -1,35 +1,39 @@
-"""Metrics of a finished run (``anerf eval RUN --real DATA``).
+"""Metrics of a trained generator or a fitted scene (what ``anerf eval RUN`` reports).
 
-Adversarial runs (``anerf train``): ``n`` samples of the EMA generator at poses drawn from its
-pose prior against ``n`` real images, in one feature space (named in the report, since numbers
-compare only within one): FID, KID (mean and std over subsets), Gaussian MMD, precision /
-recall; plus **3D consistency**: each sample rendered from a pose and from the same pose turned
-by ``delta_deg`` of azimuth about the target, the first view warped into the second with the
-generator's own depth (:func:`anerf.eval.generator_consistency.warp_consistency`), the masked
-photometric error averaged. A 2D generator (and HoloGAN, whose projection unit forms pixels without
-a depth) has no depth: consistency is reported as ``None``.
-**Silhouettes** (:mod:`anerf.eval.silhouette`): when the real collection is posed and real masks
-at shared poses can be built (prepared data: ray-cast from the meshes; 3D Chairs: its images),
-``"silhouette"`` holds the five opacity / shape numbers and ``"silhouette_setup"`` the views and
-counts; otherwise ``"silhouette"`` is ``None`` and ``"silhouette_setup"`` says why.
+The models come in loaded (evaluating a run *folder* is the command layer's:
+:mod:`anerf.commands.eval` loads it through :mod:`anerf.train`); nothing here imports train.
 
-Supervised runs (``anerf fit``): PSNR / SSIM over the held-out test views, and the same
-generative metrics between the test renders and the real test images.
+Generators (:func:`gan_metrics`): ``n`` samples at poses drawn from the generator's pose prior
+against ``n`` real images, in one feature space (named in the report, since numbers compare only
+within one): FID, KID (mean and std over subsets), Gaussian MMD, precision / recall; plus **3D
+consistency** (:func:`generator_consistency`): each sample rendered from a pose and from the same
+pose turned by ``delta_deg`` of azimuth about the target, the first view warped into the second
+with the generator's own depth (:func:`anerf.eval.generator_consistency.warp_consistency`), the
+masked photometric error averaged. A 2D generator (and HoloGAN, whose projection unit forms pixels
+without a depth) has no depth: consistency is reported as ``None``.
+**Silhouettes** (:func:`generator_silhouettes`, :mod:`anerf.eval.silhouette`): when the real
+collection is posed and real masks at shared poses can be built (prepared data: ray-cast from the
+meshes; 3D Chairs: its images), ``"silhouette"`` holds the five opacity / shape numbers and
+``"silhouette_setup"`` the views and counts; otherwise ``"silhouette"`` is ``None`` and
+``"silhouette_setup"`` says why.
+
+Fitted scenes (:func:`fit_metrics`): PSNR / SSIM of the test renders against the test images,
+and the same generative metrics between the two sets.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["evaluate_run", "generator_consistency", "generator_silhouettes"]
+__all__ = ["feature_extractor", "gan_metrics", "fit_metrics", "generator_consistency", "generator_silhouettes"]
 
 
-def _features(name: str, weights: str | None):
+def feature_extractor(name: str, weights: str | None = None):
+    """The feature space ``name`` of :func:`anerf.eval.features.make_feature_extractor`; ``weights``
+    for the spaces that load a weights file (``inception``, ``chairs``)."""
     from anerf.eval.features import make_feature_extractor
 
     return make_feature_extractor(name, weights=weights) if name in ("inception", "chairs") else make_feature_extractor(name)
@@ -89,15 +93,12 @@ def generator_silhouettes(G, collection, n: int = 128, views: int = 8, seed: int
     return metrics, {**reference.setup(), "fakes_per_view": per_view, "fakes": per_view * reference.poses.shape[0]}
 
 
-def _gan_metrics(run: Path, real: str | Path, features: str, n: int, weights: str | None, seed: int,
-                 checkpoint: str) -> dict[str, Any]:
-    from anerf.data.collections import load_collection
+def gan_metrics(G, collection, *, features: str = "random-conv", n: int = 256, weights: str | None = None,
+                seed: int = 0, chunk: int | None = 16384) -> dict[str, Any]:
+    """Generative metrics of ``n`` samples of ``G`` against ``min(n, len(collection))`` real images
+    of a :class:`~anerf.data.collections.ImageCollection`, plus 3D consistency and silhouettes."""
     from anerf.eval.gan_metrics import generation_metrics
-    from anerf.train.adversarial import load_run
 
-    r, meta = load_run(run, checkpoint)
-    G = r.G_ema.eval()
-    collection = load_collection(real, r.config.resolution)
     gen = torch.Generator().manual_seed(seed)
     n_real = min(n, len(collection))
     real_imgs = (collection.batch(torch.randperm(len(collection), generator=gen)[:n_real]) + 1.0) * 0.5
@@ -107,56 +108,32 @@ def _gan_metrics(run: Path, real: str | Path, features: str, n: int, weights: st
             b = min(16, n - start)
             zs, za = G.sample_latents(b, gen)
             fakes.append(G.render(zs, za, G.sample_poses(b, gen), None, training=False,
-                                  chunk=r.config.render_chunk)["rgb"].clamp(0, 1))
-    fx = _features(features, weights)
+                                  chunk=chunk)["rgb"].clamp(0, 1))
+    fx = feature_extractor(features, weights)
     res = generation_metrics(fx(real_imgs), fx(torch.cat(fakes)), feature_space=features,
                              # subsets of half the samples when there are fewer than 2000: with subsets as
                              # large as the sets every subset is the whole set and the KID std is 0
                              kid_subset_size=min(1000, max(2, min(n_real, n) // 2)),
                              generator=torch.Generator().manual_seed(seed))
-    res["consistency"] = generator_consistency(G, n=min(n, 16), seed=seed, chunk=r.config.render_chunk)
+    res["consistency"] = generator_consistency(G, n=min(n, 16), seed=seed, chunk=chunk)
     res["silhouette"], res["silhouette_setup"] = generator_silhouettes(G, collection, n=min(n, 128), seed=seed,
-                                                                       chunk=r.config.render_chunk)
-    res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
-                "resolution": r.config.resolution})
+                                                                       chunk=chunk)
     return res
 
 
-def _fit_metrics(run: Path, features: str, n: int, weights: str | None, seed: int, checkpoint: str
-                 ) -> dict[str, Any]:
-    from anerf.data.scene_data import composite_targets, eval_background
+def fit_metrics(rgb: torch.Tensor, target: torch.Tensor, *, features: str = "random-conv",
+                weights: str | None = None, seed: int = 0) -> dict[str, Any]:
+    """PSNR (and SSIM from 11 px on) of renders ``rgb`` against ``target`` ``(B, H, W, 3)`` in
+    ``[0, 1]``; with at least 4 views also the generative metrics between the two sets."""
     from anerf.eval.gan_metrics import generation_metrics
     from anerf.eval.metrics import psnr, ssim
-    from anerf.train.fitted import load_fitted_run, render_views
 
-    fitted = load_fitted_run(run, checkpoint, max_test_views=n)
-    data, background, config = fitted.data, fitted.background, fitted.config
-    rgb, _, spr = render_views(fitted.model, data.test, data, background, config.render_chunk)
-    target = composite_targets(data.test_rgb, eval_background(background))[..., :3]
-    res: dict[str, Any] = {"run": str(run), "kind": "fit", "step": fitted.step, "test_views": len(data.test),
-                           "psnr": float(psnr(rgb, target).mean()), "samples_per_ray": spr}
+    res: dict[str, Any] = {"psnr": float(psnr(rgb, target).mean())}
     if min(rgb.shape[1:3]) >= 11:
         res["ssim"] = float(ssim(rgb, target).mean())
-    if len(data.test) >= 4:
-        fx = _features(features, weights)
+    if len(rgb) >= 4:
+        fx = feature_extractor(features, weights)
         res.update(generation_metrics(fx(target.permute(0, 3, 1, 2)), fx(rgb.permute(0, 3, 1, 2)),
-                                      feature_space=features, kid_subset_size=len(data.test),
+                                      feature_space=features, kid_subset_size=len(rgb),
                                       generator=torch.Generator().manual_seed(seed)))
     return res
-
-
-def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: str = "random-conv", n: int = 256,
-                 inception_weights: str | None = None, seed: int = 0, checkpoint: str = "latest") -> dict[str, Any]:
-    """Evaluate a run folder of ``anerf train`` (needs ``real``) or ``anerf fit`` (its own test views)."""
-    run = Path(run)
-    cfg = run / "config.json"
-    if not cfg.is_file():
-        raise FileNotFoundError(f"{run}: no config.json (not a run folder)")
-    kind = json.loads(cfg.read_text()).get("kind", "fit")
-    if n < 4:
-        raise ValueError(f"--n must be at least 4 (the metrics need several samples), got {n}")
-    if kind == "gan":
-        if real is None:
-            real = json.loads(cfg.read_text())["data"]
-        return _gan_metrics(run, real, features, n, inception_weights, seed, checkpoint)
-    return _fit_metrics(run, features, n, inception_weights, seed, checkpoint)

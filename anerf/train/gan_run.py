@@ -1,0 +1,60 @@
+"""A run folder of ``anerf train`` rebuilt for sampling and evaluation: its config, the models
+(:mod:`anerf.models.registry`) and a checkpoint's weights, with the schedules inside the generator
+set to the checkpoint's step. Used by ``anerf sample`` / ``anerf eval`` / ``anerf demo`` / ``anerf view``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from anerf.config import GanConfig, gan_config_from_dict
+from anerf.models import registry
+from anerf.models.generator import copy_for_ema
+from anerf.train.adversarial import pe_progress_at, set_pe_progress
+from anerf.train.checkpoints import load_checkpoint
+
+__all__ = ["GanRun", "load_run"]
+
+
+class GanRun:
+    """The models of a run, rebuilt from ``RUN/config.json`` (+ a checkpoint): ``G``, its EMA copy
+    ``G_ema`` and ``D``."""
+
+    def __init__(self, config: GanConfig, derived: dict[str, Any]) -> None:
+        self.config, self.derived = config, derived
+        self.G, self.D = registry.build_models(config, derived)
+        self.G_ema = copy_for_ema(self.G)
+
+
+def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[str, Any]]:
+    """Rebuild a run's models and load ``checkpoints/<checkpoint>.pt``; returns the run and its
+    ``config.json`` (with the checkpoint's ``step`` added).
+
+    Raises:
+        FileNotFoundError: no ``config.json`` or no such checkpoint.
+        ValueError: the folder holds another kind of run (``anerf fit``'s).
+    """
+    run = Path(run)
+    cfg_path = run / "config.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{run}: no config.json (not an anerf train run)")
+    saved = json.loads(cfg_path.read_text())
+    if saved.get("kind") != "gan":
+        raise ValueError(f"{cfg_path}: not an adversarial run (field 'kind' is {saved.get('kind')!r})")
+    config = gan_config_from_dict(saved["config"])
+    r = GanRun(config, saved["derived"])
+    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
+    if not ckpt.is_file():
+        raise FileNotFoundError(f"{ckpt}: no checkpoint")
+    state = load_checkpoint(ckpt)
+    r.G.load_state_dict(state["G"])
+    r.G_ema.load_state_dict(state["G_ema"])
+    r.D.load_state_dict(state["D"])
+    saved["step"] = state["step"]
+    planned = state.get("planned_images")
+    progress = state["step"] * config.batch_size / planned if planned else 0.0
+    for g in (r.G, r.G_ema):
+        set_pe_progress(g, pe_progress_at(config, state["step"], progress), progress)
+    return r, saved

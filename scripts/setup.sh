@@ -4,8 +4,9 @@
 #   2. torch first, the CPU build on machines without a GPU (so pip never pulls a multi-GB CUDA
 #      build there): $TORCH_INDEX_URL if set, else a local wheel (pip's find-links / wheelhouse),
 #      else the CPU wheel index (no nvidia-smi, Linux) or PyPI's default wheel (GPU machines, macOS);
-#   3. anerf with its test and tensorboard extras (ANERF_EXTRAS, default "test,tensorboard"; TensorBoard
-#      adds ~57 MB to a ~1.5 GB environment; "test" alone leaves it out and runs log metrics.jsonl only);
+#   3. anerf with its test, tensorboard and viewer extras (ANERF_EXTRAS, default "test,tensorboard,viewer";
+#      TensorBoard adds ~57 MB and viser, the browser viewer of anerf view, ~45 MB to a ~1.5 GB environment;
+#      "test" alone leaves both out: runs log metrics.jsonl only and anerf view says what to install);
 #   4. headless OpenGL for the mesh renderer (scripts/setup_gl.sh): probes EGL, then OSMesa, and
 #      installs Debian packages only when neither works -- never with ANERF_SKIP_SYSTEM_PACKAGES=1.
 # Idempotent: re-running skips what is already installed.
@@ -16,7 +17,7 @@ PYTHON="${PYTHON:-python3}"
 TORCH_VERSION="${TORCH_VERSION:-2.13.0}"
 TORCH_INDEX_URL="${TORCH_INDEX_URL:-}"
 CPU_INDEX_URL="https://download.pytorch.org/whl/cpu"
-ANERF_EXTRAS="${ANERF_EXTRAS:-test,tensorboard}"
+ANERF_EXTRAS="${ANERF_EXTRAS:-test,tensorboard,viewer}"
 
 if [ ! -x "$VENV/bin/python" ]; then
     echo "[setup] creating virtual environment $VENV"

@@ -12,7 +12,7 @@ import math
 from typing import Callable
 
 __all__ = ["int_at_least", "positive_int", "nonnegative_int", "positive_float", "nonnegative_float",
-           "float_in", "finite_float", "device_arg"]
+           "float_in", "finite_float", "device_arg", "port_number"]
 
 
 def _number(text: str, kind: type) -> float | int:
@@ -75,6 +75,14 @@ def float_in(low: float, high: float, *, low_open: bool = True, high_open: bool 
 
     parse.__name__ = f"number in ({low:g}, {high:g})"
     return parse
+
+
+def port_number(text: str) -> int:
+    """A TCP port, ``0..65535`` (``0``: any free port)."""
+    value = _number(text, int)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number in 0..65535 (0: any free port), got {text}")
+    return value
 
 
 def device_arg(text: str) -> str:

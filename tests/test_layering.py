@@ -1,41 +1,193 @@
-"""The layering of DESIGN.md: geometry depends on torch + kornia only; data never imports models."""
+"""The layering of DESIGN.md, read from the source (imports parsed, nothing run):
+
+    geometry -> data -> models -> eval -> train -> commands / viewer
+                          (viz: pictures, below train)
+
+* geometry depends on torch + kornia (+ the standard library) only;
+* data may import geometry (and the shared helpers ``anerf.io`` / ``anerf.progress``), never
+  models, eval, train, viz or the command layer;
+* models never import data, eval, train or the command layer;
+* eval never imports train or the command layer (a run *folder* is loaded above it);
+* train never imports the command layer; viz never imports train;
+* nothing outside the command layer imports it, and nothing imports another module's private
+  (``_name``) names -- in the package, the tests, the benchmarks and the tools.
+
+Every layer (a sub-package of ``anerf`` or a top-level module) is named in :data:`RULES`, so a new
+one fails here until its place is decided.
+"""
 
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parents[1] / "anerf"
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE = REPO / "anerf"
+
+#: layer -> layers of anerf it must never import ("*": only the ones listed in ALLOWED)
+ABOVE_EVAL = {"train", "commands", "viewer", "cli"}
+RULES: dict[str, set[str]] = {
+    "geometry": {"*"},
+    "data": {"models", "eval", "train", "viz", "config"} | ABOVE_EVAL,
+    "models": {"data", "eval", "viz"} | ABOVE_EVAL,
+    "eval": ABOVE_EVAL,
+    "viz": ABOVE_EVAL | {"eval", "data", "models"},
+    "train": {"commands", "viewer", "cli"},
+    "viewer": {"commands", "cli"},
+    "commands": {"cli"},
+    # top-level modules
+    "config": {"geometry", "data", "models", "eval", "viz"} | ABOVE_EVAL,
+    "io": {"geometry", "data", "models", "eval", "viz", "config", "progress"} | ABOVE_EVAL,
+    "progress": {"geometry", "data", "models", "eval", "viz", "config", "io"} | ABOVE_EVAL,
+    "cli": set(),
+    "__init__": {"geometry", "data", "models", "eval", "viz", "config", "io", "progress"} | ABOVE_EVAL,
+}
+ALLOWED = {"geometry": {"geometry"}}
 
 
-def _imports(folder: Path) -> dict[str, set[str]]:
-    found: dict[str, set[str]] = {}
-    for path in folder.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                names = [node.module]
-            else:
-                continue
-            for name in names:
-                found.setdefault(name, set()).add(str(path.relative_to(PACKAGE)))
+def _layer_of(path: Path) -> str:
+    rel = path.relative_to(PACKAGE).parts
+    return rel[0] if len(rel) > 1 else rel[0][:-3]
+
+
+def _absolute(path: Path, node: ast.ImportFrom) -> str:
+    """The absolute module of ``from ... import`` (relative imports resolved against ``path``)."""
+    if not node.level:
+        return node.module or ""
+    package = list(path.relative_to(REPO).with_suffix("").parts)[:-1]  # a module's package, or __init__'s own
+    base = package[:len(package) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def _anerf_imports(path: Path) -> list[tuple[int, str, list[str]]]:
+    """``(line, module, imported names)`` of every absolute ``anerf`` import in ``path`` (also inside
+    functions and ``TYPE_CHECKING`` blocks); ``import anerf.x.y`` gives no names."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, a.name, []) for a in node.names if a.name.split(".")[0] == "anerf"]
+        elif isinstance(node, ast.ImportFrom):
+            module = _absolute(path, node)
+            if module.split(".")[0] == "anerf":
+                found.append((node.lineno, module, [a.name for a in node.names]))
     return found
 
 
+def _target_layer(module: str, names: list[str]) -> list[str]:
+    """The layers an import reaches: ``anerf.train.fit`` -> train; ``from anerf import config`` -> config."""
+    parts = module.split(".")
+    if len(parts) > 1:
+        return [parts[1]]
+    return [n for n in names] or ["__init__"]
+
+
+def _python_files(*folders: str) -> list[Path]:
+    return sorted(p for f in folders for p in (REPO / f).rglob("*.py") if ".venv" not in p.parts)
+
+
+def test_every_layer_has_a_rule():
+    layers = {_layer_of(p) for p in PACKAGE.rglob("*.py")}
+    assert layers <= set(RULES), f"layers without a rule in tests/test_layering.py: {sorted(layers - set(RULES))}"
+    # and the rules name only layers that exist (a renamed layer must not leave a dead rule)
+    assert set(RULES) - layers <= {"viewer"}, sorted(set(RULES) - layers)
+
+
+@pytest.mark.parametrize("layer", sorted(RULES))
+def test_layer_imports_only_what_it_may(layer):
+    forbidden = RULES[layer]
+    bad = []
+    for path in PACKAGE.rglob("*.py"):
+        if _layer_of(path) != layer:
+            continue
+        for line, module, names in _anerf_imports(path):
+            for target in _target_layer(module, names):
+                if target == layer:
+                    continue
+                if ("*" in forbidden and target not in ALLOWED.get(layer, set())) or target in forbidden:
+                    bad.append(f"{path.relative_to(REPO)}:{line} imports {module}")
+    assert not bad, f"anerf.{layer} reaches a layer it must not:\n" + "\n".join(bad)
+
+
 def test_geometry_depends_on_torch_and_kornia_only():
-    allowed_third_party = {"torch", "kornia"}
-    bad = {}
-    for name, where in _imports(PACKAGE / "geometry").items():
-        top = name.split(".")[0]
-        if name.startswith("anerf.") and not name.startswith("anerf.geometry"):
-            bad[name] = where
-        elif top not in allowed_third_party and top != "anerf" and top not in sys.stdlib_module_names:
-            bad[name] = where
-    assert not bad, f"anerf.geometry imports outside torch/kornia/stdlib: {bad}"
+    bad = []
+    for path in (PACKAGE / "geometry").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                tops = [a.name.split(".")[0] for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                tops = [node.module.split(".")[0]]
+            else:
+                continue
+            bad += [f"{path.relative_to(REPO)}:{node.lineno} {t}" for t in tops
+                    if t not in {"torch", "kornia", "anerf"} and t not in sys.stdlib_module_names]
+    assert not bad, f"anerf.geometry imports outside torch / kornia / the standard library: {bad}"
 
 
-def test_data_never_imports_models():
-    bad = {n: w for n, w in _imports(PACKAGE / "data").items() if n.startswith("anerf.models")}
-    assert not bad, bad
+def _private_uses(path: Path) -> list[str]:
+    """Private names of anerf modules that ``path`` imports or reaches as ``module._name``."""
+    tree = ast.parse(path.read_text(), str(path))
+    modules: set[str] = set()  # local names bound to anerf modules (or to names imported from them)
+    bad = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and _absolute(path, node).split(".")[0] == "anerf":
+            for a in node.names:
+                if a.name.startswith("_") and not a.name.startswith("__"):
+                    bad.append(f"{path.relative_to(REPO)}:{node.lineno} from {_absolute(path, node)} import {a.name}")
+                modules.add(a.asname or a.name)
+        elif isinstance(node, ast.Import):
+            modules |= {a.asname or a.name.split(".")[0] for a in node.names if a.name.split(".")[0] == "anerf"}
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            mod = getattr(node, "module", None) or ""
+            for part in mod.split("."):
+                if part.startswith("_") and not part.startswith("__"):
+                    bad.append(f"{path.relative_to(REPO)}:{node.lineno} imports the private module {mod}")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+            base = node.value
+            while isinstance(base, ast.Attribute):
+                base = base.value
+            if isinstance(base, ast.Name) and base.id in modules and base.id not in ("self", "cls"):
+                bad.append(f"{path.relative_to(REPO)}:{node.lineno} {ast.unparse(node)}")
+    return bad
+
+
+def test_no_module_imports_another_modules_private_names():
+    bad = [b for p in _python_files("anerf", "tests", "bench", "tools") for b in _private_uses(p)]
+    assert not bad, "private names used outside their module:\n" + "\n".join(bad)
+
+
+def test_private_name_check_sees_both_forms(tmp_path):
+    """The check above finds ``from m import _x`` and ``m._x`` (it would pass vacuously otherwise)."""
+    probe = REPO / "tests" / "_layering_probe_tmp.py"
+    probe.write_text("from anerf.models.field import _hidden\nfrom anerf.models import registry\n"
+                     "registry._MODELS.pop('x')\nimport anerf.geometry.poses as P\nP._REGISTRY\n")
+    try:
+        found = _private_uses(probe)
+    finally:
+        probe.unlink()
+    assert len(found) == 3, found
+
+
+def test_pose_priors_build_by_name_without_importing_data():
+    """A saved config names its pose prior ("chairs3d" for 3D Chairs runs); rebuilding it needs
+    geometry alone -- no side-effect import of the data layer registers it."""
+    code = ("import sys\nfrom anerf.geometry import make_pose_sampler\n"
+            "s = make_pose_sampler('chairs3d', radius=2.0)\n"
+            "assert s.sample(3).shape == (3, 4, 4)\n"
+            "assert not [m for m in sys.modules if m.startswith(('anerf.data', 'anerf.train'))], sys.modules\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
+def test_models_and_eval_load_without_train():
+    """Importing every module of models and eval pulls in no trainer and no command."""
+    mods = sorted({".".join(p.relative_to(REPO).with_suffix("").parts).removesuffix(".__init__")
+                   for layer in ("models", "eval") for p in (PACKAGE / layer).rglob("*.py")})
+    code = ("import importlib, sys\n"
+            f"for m in {mods!r}:\n    importlib.import_module(m)\n"
+            "bad = [m for m in sys.modules if m.startswith(('anerf.train', 'anerf.commands', 'anerf.viewer'))]\n"
+            "assert not bad, bad\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)

@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, help="where to write the report")
 
 
-def _weights(args: argparse.Namespace) -> str | None:
+def feature_weights(args: argparse.Namespace) -> str | None:
     """The weights file for ``--features`` from ``--feature-weights`` / ``--inception-weights``."""
     feature, inception = args.feature_weights, args.inception_weights
     if inception is not None and args.features != "inception":
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.run.is_dir():
             raise FileNotFoundError(f"{args.run}: no such run folder")
         check_writable_file(path, what="--json" if args.json else "the report")  # before the work, not after
-        weights = _weights(args)
+        weights = feature_weights(args)
         report = evaluate_run(args.run, args.real, features=args.features, n=args.n, weights=weights,
                               seed=args.seed, checkpoint=args.checkpoint)
     except (ValueError, OSError, DatasetError, RuntimeError) as exc:

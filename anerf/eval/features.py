@@ -206,7 +206,7 @@ class _ConvBN(nn.Module):
         return F.relu(self.bn(self.conv(x)))
 
 
-def _avg_pool_no_pad(x: torch.Tensor) -> torch.Tensor:
+def avg_pool_no_pad(x: torch.Tensor) -> torch.Tensor:
     # TensorFlow's average pool, used by the FID graph, divides by the number of *real* pixels
     # under the window at the border (torchvision's InceptionA/C/E count the zero padding)
     return F.avg_pool2d(x, kernel_size=3, stride=1, padding=1, count_include_pad=False)
@@ -228,7 +228,7 @@ class _BlockA(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b5 = self.branch5x5_2(self.branch5x5_1(x))
         b3 = self.branch3x3dbl_3(self.branch3x3dbl_2(self.branch3x3dbl_1(x)))
-        return torch.cat([self.branch1x1(x), b5, b3, self.branch_pool(_avg_pool_no_pad(x))], 1)
+        return torch.cat([self.branch1x1(x), b5, b3, self.branch_pool(avg_pool_no_pad(x))], 1)
 
 
 class _BlockB(nn.Module):
@@ -268,7 +268,7 @@ class _BlockC(nn.Module):
         for layer in (self.branch7x7dbl_1, self.branch7x7dbl_2, self.branch7x7dbl_3,
                       self.branch7x7dbl_4, self.branch7x7dbl_5):
             bd = layer(bd)
-        return torch.cat([self.branch1x1(x), b7, bd, self.branch_pool(_avg_pool_no_pad(x))], 1)
+        return torch.cat([self.branch1x1(x), b7, bd, self.branch_pool(avg_pool_no_pad(x))], 1)
 
 
 class _BlockD(nn.Module):
@@ -315,7 +315,7 @@ class _BlockE(nn.Module):
         b3 = torch.cat([self.branch3x3_2a(b3), self.branch3x3_2b(b3)], 1)
         bd = self.branch3x3dbl_2(self.branch3x3dbl_1(x))
         bd = torch.cat([self.branch3x3dbl_3a(bd), self.branch3x3dbl_3b(bd)], 1)
-        pooled = F.max_pool2d(x, kernel_size=3, stride=1, padding=1) if self.max_pool else _avg_pool_no_pad(x)
+        pooled = F.max_pool2d(x, kernel_size=3, stride=1, padding=1) if self.max_pool else avg_pool_no_pad(x)
         return torch.cat([self.branch1x1(x), b3, bd, self.branch_pool(pooled)], 1)
 
 

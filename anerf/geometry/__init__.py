@@ -52,6 +52,7 @@ from anerf.geometry.poses import (
     pose_angles,
     poses_looking_at,
     register_pose_sampler,
+    unregister_pose_sampler,
     sample_gaussian,
     sample_graf_prior,
     sample_hemisphere,
@@ -82,7 +83,7 @@ __all__ = [
     "pose_from_rotation_translation", "pose_to_se3", "se3_to_pose", "world_to_camera", "look_at",
     # poses
     "PoseSampler", "SphereSampler", "HemisphereSampler", "RangeSampler", "GaussianSampler", "GRAFPriorSampler",
-    "available_pose_samplers", "make_pose_sampler", "register_pose_sampler", "average_pose", "optical_axes_focus", "llff_spiral_path",
+    "available_pose_samplers", "make_pose_sampler", "register_pose_sampler", "unregister_pose_sampler", "average_pose", "optical_axes_focus", "llff_spiral_path",
     "orbit_poses", "spiral_poses", "pose_angles", "poses_looking_at", "sample_gaussian", "sample_graf_prior",
     "sample_hemisphere", "sample_radius", "sample_ranges", "sample_sphere", "spherical_to_cartesian",
     # the 3D Chairs camera prior

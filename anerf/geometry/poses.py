@@ -54,6 +54,7 @@ __all__ = [
     "register_pose_sampler",
     "make_pose_sampler",
     "available_pose_samplers",
+    "unregister_pose_sampler",
     "orbit_poses",
     "spiral_poses",
     "average_pose",
@@ -602,6 +603,11 @@ def register_pose_sampler(name: str, cls: type[PoseSampler], *, overwrite: bool 
                          "pass overwrite=True to replace it")
     cls.name = name
     _REGISTRY[name] = cls
+
+
+def unregister_pose_sampler(name: str) -> None:
+    """Forget the sampler registered as ``name`` (no error when there is none)."""
+    _REGISTRY.pop(name, None)
 
 
 def available_pose_samplers() -> list[str]:

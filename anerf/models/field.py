@@ -77,7 +77,7 @@ def trunc_exp(x: Tensor) -> Tensor:
     return _TruncExp.apply(x)
 
 
-class _SplitLinear(nn.Module):
+class SplitLinear(nn.Module):
     """``Linear`` applied to ``cat(parts, -1)`` without building the concatenation.
 
     ``parts[0]`` has the full leading shape ``(...)``; later parts may have any leading shape
@@ -102,7 +102,7 @@ class _SplitLinear(nn.Module):
         return out
 
 
-def _check_broadcast(name: str, value: Tensor, dim: int, lead: torch.Size) -> Tensor:
+def check_broadcast(name: str, value: Tensor, dim: int, lead: torch.Size) -> Tensor:
     """Validate ``value (..., dim)`` with leading shape broadcastable to (and not beyond) ``lead``."""
     if value.shape[-1:] != (dim,):
         raise ValueError(f"{name} must have shape (..., {dim}), got {tuple(value.shape)}")
@@ -173,9 +173,9 @@ class RadianceField(nn.Module):
 
         # Trunk: the input parts are [gamma(x), z_shape] (z_shape only when shape_dim > 0).
         input_dims = (self.pos_encoding.out_dim,) + ((self.shape_dim,) if self.shape_dim else ())
-        layers = [_SplitLinear(input_dims, self.width)]
+        layers = [SplitLinear(input_dims, self.width)]
         for i in range(1, self.depth):
-            layers.append(_SplitLinear((self.width, *input_dims) if i - 1 in skips else (self.width,), self.width))
+            layers.append(SplitLinear((self.width, *input_dims) if i - 1 in skips else (self.width,), self.width))
         self.trunk = nn.ModuleList(layers)
 
         self.density_head = nn.Linear(self.width, 1)
@@ -186,7 +186,7 @@ class RadianceField(nn.Module):
             color_dims += (self.dir_encoding.out_dim,)
         if self.appearance_dim:
             color_dims += (self.appearance_dim,)
-        self.color_hidden = _SplitLinear(color_dims, color_width)
+        self.color_hidden = SplitLinear(color_dims, color_width)
         self.color_out = nn.Linear(color_width, 3)
 
     def extra_repr(self) -> str:
@@ -211,7 +211,7 @@ class RadianceField(nn.Module):
             return []
         if z is None:
             raise ValueError(f"the field was built with {dim_name}={dim}; pass {name}")
-        return [_check_broadcast(name, z, dim, lead)]
+        return [check_broadcast(name, z, dim, lead)]
 
     def _trunk(self, x: Tensor, z_shape: Tensor | None) -> Tensor:
         """``x (..., 3)`` -> trunk features ``(..., width)``."""
@@ -284,7 +284,7 @@ class RadianceField(nn.Module):
         if self.view_dependent:
             if d is None:
                 raise ValueError("a view-dependent field needs directions d (or build it with view_dependent=False)")
-            parts.append(self.dir_encoding(_check_broadcast("d", d, 3, lead)))
+            parts.append(self.dir_encoding(check_broadcast("d", d, 3, lead)))
         parts += self._latent("z_app", z_app, self.appearance_dim, lead)
         rgb = torch.sigmoid(self.color_out(F.relu(self.color_hidden(parts))))
         return sigma, rgb

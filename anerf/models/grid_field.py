@@ -57,7 +57,7 @@ from torch import Tensor, nn
 
 from anerf.geometry.random import randint
 from anerf.models.encoding import PositionalEncoding
-from anerf.models.field import _check_broadcast, _SplitLinear, trunc_exp
+from anerf.models.field import check_broadcast, SplitLinear, trunc_exp
 
 __all__ = ["GridEncoding", "GridField", "HASH_PRIMES", "level_resolutions", "spatial_hash"]
 
@@ -325,16 +325,16 @@ class GridField(nn.Module):
         self.geo_feat_dim = int(geo_feat_dim)
 
         enc_dims = (self.encoding.out_dim,) + ((self.shape_dim,) if self.shape_dim else ())
-        self.density_hidden = _SplitLinear(enc_dims, hidden_width)
+        self.density_hidden = SplitLinear(enc_dims, hidden_width)
         self.density_out = nn.Linear(hidden_width, 1 + self.geo_feat_dim)
         self.dir_encoding = PositionalEncoding(3, dir_bands) if self.view_dependent else None
-        # geo features first: _SplitLinear needs the full leading shape in its first part
+        # geo features first: SplitLinear needs the full leading shape in its first part
         color_dims: tuple[int, ...] = (self.geo_feat_dim,)
         if self.view_dependent:
             color_dims += (self.dir_encoding.out_dim,)
         if self.appearance_dim:
             color_dims += (self.appearance_dim,)
-        self.color_hidden = _SplitLinear(color_dims, color_width)
+        self.color_hidden = SplitLinear(color_dims, color_width)
         self.color_out = nn.Linear(color_width, 3)
 
     def extra_repr(self) -> str:
@@ -373,7 +373,7 @@ class GridField(nn.Module):
             return []
         if z is None:
             raise ValueError(f"the field was built with {dim_name}={dim}; pass {name}")
-        return [_check_broadcast(name, z, dim, lead)]
+        return [check_broadcast(name, z, dim, lead)]
 
     def _autocast(self, x: Tensor):
         return torch.autocast(device_type=x.device.type, dtype=torch.bfloat16,
@@ -422,7 +422,7 @@ class GridField(nn.Module):
         if self.view_dependent:
             if d is None:
                 raise ValueError("a view-dependent field needs directions d (or build it with view_dependent=False)")
-            parts.append(self.dir_encoding(_check_broadcast("d", d, 3, lead)))
+            parts.append(self.dir_encoding(check_broadcast("d", d, 3, lead)))
         parts += self._latent("z_app", z_app, self.appearance_dim, lead)
         with self._autocast(x):
             h = F.relu(self.color_hidden(parts))

@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from anerf.models.occupancy import OccupancyGrid
-from anerf.models.renderer import _OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
+from anerf.models.renderer import OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
 
 __all__ = ["PackedSamples", "composite_packed", "march_packed", "render_rays_packed", "segment_cumsum"]
 
@@ -210,8 +210,8 @@ def composite_packed(
             background = torch.as_tensor(background, device=device).to(dtype)
             color = color + (1.0 - opacity)[:, None] * background
         depth_sum = zeros.index_add(0, ray_indices, weights * t)
-        hit = opacity > _OPACITY_EPS
-        depth = torch.where(hit, depth_sum / opacity.clamp_min(_OPACITY_EPS), torch.zeros_like(depth_sum))
+        hit = opacity > OPACITY_EPS
+        depth = torch.where(hit, depth_sum / opacity.clamp_min(OPACITY_EPS), torch.zeros_like(depth_sum))
 
         # median: first sample whose cumulative weight reaches half of the ray's last cumulative
         # weight (the same scan's last value, so rounding cannot put it out of reach)

@@ -25,7 +25,7 @@ from typing import Any, Callable
 import torch
 from torch import nn
 
-__all__ = ["ModelSpec", "register_model", "available_models", "build_models", "build_generator",
+__all__ = ["ModelSpec", "register_model", "unregister_model", "available_models", "build_models", "build_generator",
            "build_discriminator", "discriminator_resolution", "model_spec"]
 
 
@@ -47,6 +47,11 @@ def register_model(name: str, spec: ModelSpec, *, overwrite: bool = False) -> No
     if name in _MODELS and not overwrite:
         raise ValueError(f"model {name!r} is already registered")
     _MODELS[name] = spec
+
+
+def unregister_model(name: str) -> None:
+    """Forget the model registered as ``name`` (no error when there is none)."""
+    _MODELS.pop(name, None)
 
 
 def available_models() -> list[str]:

@@ -30,7 +30,7 @@ BACKGROUNDS = ("white", "black", "random", "none")
 
 # Opacity at or below this counts as "nothing hit": depths are 0 there (a weighted mean of
 # t over a vanishing total weight would be all rounding noise).
-_OPACITY_EPS = 1e-10
+OPACITY_EPS = 1e-10
 
 
 def deltas_from_t(t: torch.Tensor, far: torch.Tensor | None = None, last: float = 1e10) -> torch.Tensor:
@@ -137,8 +137,8 @@ def composite(
             color = color + (1.0 - opacity)[..., None] * background
 
         depth_sum = (weights * t).sum(dim=-1)
-        hit = opacity > _OPACITY_EPS
-        depth = torch.where(hit, depth_sum / opacity.clamp_min(_OPACITY_EPS), torch.zeros_like(depth_sum))
+        hit = opacity > OPACITY_EPS
+        depth = torch.where(hit, depth_sum / opacity.clamp_min(OPACITY_EPS), torch.zeros_like(depth_sum))
 
         # Cumulative weights are non-decreasing (sums of non-negatives), as searchsorted needs;
         # half of the last entry is always reached, so the index stays < S.

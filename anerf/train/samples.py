@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,7 @@ import torch
 
 from anerf.io import atomic_save_image, atomic_write_json
 
-__all__ = ["canonical_view", "write_samples"]
+__all__ = ["canonical_view", "render_batch", "write_samples"]
 
 
 def canonical_view(G, n_probe: int = 2048) -> tuple[float, float, float, float]:
@@ -42,7 +41,10 @@ def _to_uint8(x: np.ndarray) -> np.ndarray:
     return (np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def _render(G, zs, za, c2w, chunk: int) -> dict[str, torch.Tensor]:
+def render_batch(G, zs, za, c2w, chunk: int) -> dict[str, torch.Tensor]:
+    """Render codes ``zs, za`` at poses ``c2w (B, 4, 4)`` in batches of 16 without gradients:
+    ``rgb (B, H, W, 3)`` in ``[0, 1]`` and ``depth (B, H, W)`` where the pixel is more than half
+    opaque (0 elsewhere; ``None`` for generators without depth)."""
     out = []
     with torch.no_grad():
         for k in range(0, c2w.shape[0], 16):
@@ -97,7 +99,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
                                      "radius": radius}
     else:
         c2w = torch.eye(4).expand(n, 4, 4)
-    res = _render(G, zs, za, c2w, chunk)
+    res = render_batch(G, zs, za, c2w, chunk)
     atomic_save_image(out / "identities.png", _to_uint8(image_grid(res["rgb"].numpy(), cols=cols)))
     written["identities"] = str(out / "identities.png")
     if res["depth"] is not None:
@@ -109,7 +111,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
     m = min(n, 6)
     rows = zs[:m].repeat_interleave(m, 0)
     columns = za[:m].repeat(m, 1)
-    swap = _render(G, rows, columns, c2w[:1].expand(m * m, 4, 4), chunk)
+    swap = render_batch(G, rows, columns, c2w[:1].expand(m * m, 4, 4), chunk)
     atomic_save_image(out / "swap.png", _to_uint8(image_grid(swap["rgb"].numpy(), cols=m)))
     written["swap"] = str(out / "swap.png")
 
@@ -118,7 +120,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
                             target=tuple(G.pose_sampler.target), up=tuple(G.pose_sampler.up)).float()
         tiles = []
         for i in range(n):
-            o = _render(G, zs[i:i + 1].expand(frames, -1), za[i:i + 1].expand(frames, -1), poses, chunk)["rgb"]
+            o = render_batch(G, zs[i:i + 1].expand(frames, -1), za[i:i + 1].expand(frames, -1), poses, chunk)["rgb"]
             big = o.numpy().repeat(gif_scale, 1).repeat(gif_scale, 2)
             iio.imwrite(out / f"orbit_{i:02d}.gif", list(_to_uint8(big)), extension=".gif", duration=80, loop=0)
             tiles.append(o.numpy())
@@ -135,7 +137,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
     if is_3d and collection is not None and collection.poses is not None:
         k = min(n, len(collection))
         pick = torch.linspace(0, len(collection) - 1, k).round().long()
-        fake = _render(G, zs[:k], za[:k], collection.poses[pick].float(), chunk)["rgb"].numpy()
+        fake = render_batch(G, zs[:k], za[:k], collection.poses[pick].float(), chunk)["rgb"].numpy()
         real = collection.images[pick].float().numpy() / 255.0
         pairs = np.stack([real, fake], 1).reshape(-1, *real.shape[1:])
         atomic_save_image(out / "real_poses.png", _to_uint8(image_grid(pairs, cols=min(8, 2 * k))))

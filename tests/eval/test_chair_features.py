@@ -190,7 +190,7 @@ def test_targets_mask_what_a_style_does_not_use():
 
 def test_command_line(tmp_path, capsys):
     from anerf.cli import build_parser, main
-    from anerf.commands.eval import _weights
+    from anerf.commands.eval import feature_weights
 
     out = tmp_path / "cf.pt"
     assert main(["make-chair-features", "--out", str(out), "--chairs", "6", "--views", "2", "--res", "32",
@@ -202,10 +202,10 @@ def test_command_line(tmp_path, capsys):
     assert fx.dim == 128 and fx.input_size == 64 and fx.meta["training"]["res"] == 32
     assert (tmp_path / "summary.json").is_file()
     args = build_parser("eval").parse_args(["eval", "run", "--features", "chairs", "--feature-weights", str(out)])
-    assert _weights(args) == str(out)
+    assert feature_weights(args) == str(out)
     args = build_parser("eval").parse_args(["eval", "run", "--features", "inception", "--inception-weights", "x.pth"])
-    assert _weights(args) == "x.pth"
+    assert feature_weights(args) == "x.pth"
     for bad in (["--features", "chairs", "--inception-weights", "x.pth"],
                 ["--features", "pixels", "--feature-weights", "x.pth"]):
         with pytest.raises(ValueError):
-            _weights(build_parser("eval").parse_args(["eval", "run", *bad]))
+            feature_weights(build_parser("eval").parse_args(["eval", "run", *bad]))

@@ -133,9 +133,9 @@ def test_inception_blocks_pooling_and_branch_order(inception):
 
     g = torch.Generator().manual_seed(3)
     # TF-style average pool: a constant map stays constant up to the border (padding not counted)
-    from anerf.eval.features import _avg_pool_no_pad
+    from anerf.eval.features import avg_pool_no_pad
 
-    torch.testing.assert_close(_avg_pool_no_pad(torch.ones(1, 2, 5, 6)), torch.ones(1, 2, 5, 6))
+    torch.testing.assert_close(avg_pool_no_pad(torch.ones(1, 2, 5, 6)), torch.ones(1, 2, 5, 6))
     x = torch.rand(1, 288, 9, 9, generator=g)
     blk = inception.Mixed_5d
     out = blk(x)

@@ -34,6 +34,7 @@ from anerf.geometry.poses import (
     sample_sphere,
     spherical_to_cartesian,
     spiral_poses,
+    unregister_pose_sampler,
 )
 
 N_BIG = 200_000
@@ -380,8 +381,8 @@ def test_registry_names_and_hook():
         with pytest.raises(ValueError, match="already registered"):
             register_pose_sampler("test-ring", SphereSampler)
     finally:
-        from anerf.geometry import poses as poses_mod
-        poses_mod._REGISTRY.pop("test-ring", None)
+        unregister_pose_sampler("test-ring")
+        assert "test-ring" not in available_pose_samplers()
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from anerf.models.field import RadianceField, _SplitLinear, trunc_exp
+from anerf.models.field import RadianceField, SplitLinear, trunc_exp
 
 SMALL = {"pos_bands": 4, "dir_bands": 2, "width": 32, "depth": 4, "skips": (1,), "color_width": 16}
 
@@ -64,7 +64,7 @@ def test_broadcast_inputs_equal_expanded_inputs():
 
 
 def test_split_linear_equals_linear_on_concatenation():
-    layer = _SplitLinear((5, 3, 2), 7)
+    layer = SplitLinear((5, 3, 2), 7)
     a, b, c = torch.randn(4, 6, 5), torch.randn(4, 1, 3), torch.randn(2)
     full = torch.cat([a, b.expand(4, 6, 3), c.expand(4, 6, 2)], -1)
     torch.testing.assert_close(layer([a, b, c]), layer.linear(full))

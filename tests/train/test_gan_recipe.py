@@ -148,7 +148,7 @@ def test_a_registered_model_trains_without_touching_the_trainer(chairs, tmp_path
         r, _ = load_run(tmp_path / "custom")
         assert getattr(r.G, "frozen_blob", False) and r.G.decoder.blob_weight.item() == 1.0
     finally:
-        registry._MODELS.pop("test-frozen-blob", None)
+        registry.unregister_model("test-frozen-blob")
 
 
 def test_eval_reports_silhouettes_for_the_triplane(chairs, tmp_path, capsys):

@@ -11,7 +11,7 @@ from torch import nn
 from anerf.geometry import Intrinsics, look_at, make_pose_sampler
 from anerf.models.pipeline import RenderSettings
 from anerf.models.triplane import TriplaneGenerator, TriplaneSynthesis
-from anerf.train.samples import _render
+from anerf.train.samples import render_batch
 
 RATE = math.log(4.0)  # density of the cube: a unit-length crossing leaves opacity 1 - 1/4 = 0.75
 
@@ -32,7 +32,7 @@ def test_depth_picture_is_the_renderers_depth_not_divided_again():
                           RenderSettings(num_samples=2048, perturb=False), background=torch.ones(3),
                           shape_dim=2, appearance_dim=0)
     c2w = look_at(torch.tensor([[0.0, -3.0, 0.0]]), torch.zeros(1, 3), up=torch.tensor([0.0, 0.0, 1.0]))
-    out = _render(G, torch.zeros(1, 2), torch.zeros(1, 0), c2w, chunk=1 << 16)
+    out = render_batch(G, torch.zeros(1, 2), torch.zeros(1, 0), c2w, chunk=1 << 16)
     # the near-axis rays cross the cube from z-depth 2.5 to 3.5 with opacity 0.75: the expected
     # depth is 2.5 + E[s | s < 1] for s ~ Exp(RATE); dividing by the opacity again gave 3.85
     mean_inside = 1.0 / RATE - math.exp(-RATE) / (1.0 - math.exp(-RATE))

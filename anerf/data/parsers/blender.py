@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from anerf.data.parsers.errors import DatasetError, DatasetWarning
-from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, _make_intrinsics, read_image_size
+from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, make_intrinsics, read_image_size
 from anerf.geometry.cameras import Cameras, focal_from_fov
 from anerf.geometry.conventions import check_poses, opengl_to_opencv
 
@@ -267,7 +267,7 @@ def parse_blender(
         new_h = height if height is not None else max(1, round(H * width / W))
     else:
         new_w, new_h = max(1, round(W / downscale)), max(1, round(H / downscale))
-    intr = _make_intrinsics(fx, fy, cx, cy, W, H, torch.float64)
+    intr = make_intrinsics(fx, fy, cx, cy, W, H, torch.float64)
     if (new_w, new_h) != (W, H):
         intr = intr.resize(new_w, new_h)
     cameras = Cameras(intr.to(dtype), opengl_to_opencv(c2w_gl).to(dtype))

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from anerf.data.parsers.errors import DatasetError
-from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, _make_intrinsics, read_image_size
+from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, make_intrinsics, read_image_size
 from anerf.geometry.cameras import Cameras
 from anerf.geometry.conventions import check_poses, invert_pose
 from anerf.geometry.poses import average_pose, optical_axes_focus
@@ -228,7 +228,7 @@ def parse_llff(
                                       "(width x height; different aspect ratio)")
     # NeRF divides the focal by the factor; scaling by the measured ratio is the same for exact
     # factors and stays right when the stored size is not an exact multiple.
-    intr = _make_intrinsics(hwf[:, 2] * sx, hwf[:, 2] * sy, [(w_img - 1) / 2.0] * n, [(h_img - 1) / 2.0] * n,
+    intr = make_intrinsics(hwf[:, 2] * sx, hwf[:, 2] * sy, [(w_img - 1) / 2.0] * n, [(h_img - 1) / 2.0] * n,
                             w_img, h_img, torch.float64)
     if resize_to_factor is not None:
         intr = intr.resize(max(1, round(w_img / resize_to_factor)), max(1, round(h_img / resize_to_factor)))

@@ -255,7 +255,7 @@ class ParsedScene:
                 f"{self.width}x{self.height}, {n_img} with images, {len(self.missing_images)} missing)")
 
 
-def _make_intrinsics(fx, fy, cx, cy, width: int, height: int, dtype: torch.dtype) -> Intrinsics:
+def make_intrinsics(fx, fy, cx, cy, width: int, height: int, dtype: torch.dtype) -> Intrinsics:
     """Intrinsics from per-frame float64 lists/arrays, cast to ``dtype``."""
     as_t = lambda v: torch.as_tensor(np.asarray(v, dtype=np.float64)).reshape(-1).to(dtype)  # noqa: E731
     return Intrinsics(as_t(fx), as_t(fy), as_t(cx), as_t(cy), width, height)

@@ -264,6 +264,7 @@ class GanConfig:
     mode_seeking: float = 0.0
     d_pose_conditioned: bool = False  # projection discriminator conditioned on the camera pose (EG3D)
     disc_minibatch_std: int = 0  # StyleGAN's minibatch-std channel in D (group size; 0: off)
+    disc_alpha: bool = False  # D also sees the silhouette: real masks / rendered opacity as a 4th channel (GET3D)
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512

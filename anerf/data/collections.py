@@ -58,6 +58,9 @@ class ImageCollection:
         background: ``[r, g, b]`` in ``[0, 1]`` or ``None``.
         poses: ``(N, 4, 4)`` real camera-to-world poses (prepared data), or ``None``.
         info: counts and provenance for ``config.json``.
+        alphas: ``(N, H, W)`` uint8 object coverage of each image (prepared data: the renders'
+            alpha, area-resized like the colour; 3D Chairs: pixels off the white background), or
+            ``None`` (image folders). A discriminator that judges silhouettes reads it.
     """
 
     images: torch.Tensor
@@ -69,6 +72,7 @@ class ImageCollection:
     background: list[float] | None
     poses: torch.Tensor | None = None
     info: dict[str, Any] | None = None
+    alphas: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.images.shape[0]
@@ -80,9 +84,14 @@ class ImageCollection:
     def pose_sampler(self) -> PoseSampler:
         return make_pose_sampler(self.pose_prior["name"], **self.pose_prior["options"])
 
-    def batch(self, index: torch.Tensor) -> torch.Tensor:
-        """Images ``index`` as ``(B, 3, H, W)`` float in ``[-1, 1]`` (the discriminator's range)."""
+    def batch(self, index: torch.Tensor, alpha: bool = False) -> torch.Tensor:
+        """Images ``index`` as ``(B, 3, H, W)`` float in ``[-1, 1]`` (the discriminator's range);
+        with ``alpha``, ``(B, 4, H, W)``: the object coverage as a fourth channel, in ``[-1, 1]`` too."""
         x = self.images[index].permute(0, 3, 1, 2).float()
+        if alpha:
+            if self.alphas is None:
+                raise DatasetError(self.source, f"a {self.kind} collection has no object masks (alpha)")
+            x = torch.cat([x, self.alphas[index][:, None].float()], 1)
         return x / 127.5 - 1.0
 
     def describe(self) -> dict[str, Any]:
@@ -123,6 +132,12 @@ def _resize(images: torch.Tensor, resolution: int) -> torch.Tensor:
     return x.permute(0, 2, 3, 1)
 
 
+def _off_white(images: torch.Tensor) -> torch.Tensor:
+    """``(N, H, W, 3)`` float over white -> ``(N, H, W, 1)``: 1 where some channel is below ``1 - 10/255``
+    (the silhouette rule of :mod:`anerf.eval.silhouette` for white-background renders)."""
+    return (images.min(-1, keepdim=True).values < 1.0 - 10.0 / 255.0).to(images.dtype)
+
+
 def _border_background(images: torch.Tensor) -> list[float] | None:
     """The images' border colour when it is one colour across the collection, else None."""
     x = images.float() / 255.0 if images.dtype == torch.uint8 else images
@@ -145,7 +160,7 @@ def _object_folders(path: Path) -> list[Path]:
 def _load_prepared(path: Path, resolution: int, max_images: int | None) -> ImageCollection:
     from anerf.data.parsers import parse_blender
 
-    images, poses, priors, fovs = [], [], [], []
+    images, alphas, poses, priors, fovs = [], [], [], [], []
     count = 0
     for folder in _object_folders(path):
         manifest_path = folder / "manifest.json"
@@ -162,7 +177,11 @@ def _load_prepared(path: Path, resolution: int, max_images: int | None) -> Image
             scene = parse_blender(folder / "transforms_train.json", downscale=downscale).available()
         img = scene.load_images()
         if img.shape[-1] == 4:
-            img = img[..., :3] * img[..., 3:] + (1.0 - img[..., 3:])  # over white
+            alpha = img[..., 3:]
+            img = img[..., :3] * alpha + (1.0 - alpha)  # over white
+        else:  # RGB renders over white: the object is what is not background
+            alpha = _off_white(img)
+        alphas.append(_to_uint8(_resize(alpha.expand(*alpha.shape[:-1], 3), resolution))[..., 0])
         images.append(_to_uint8(_resize(img, resolution)))
         poses.append(scene.cameras.c2w.float())
         priors.append(manifest["sampler"])
@@ -177,12 +196,12 @@ def _load_prepared(path: Path, resolution: int, max_images: int | None) -> Image
         raise DatasetError(path, "objects were prepared with different pose samplers; prepare them with one")
     if max(fovs) - min(fovs) > 1e-4:
         raise DatasetError(path, f"objects have different fields of view ({min(fovs):.4f}..{max(fovs):.4f} rad)")
-    imgs = torch.cat(images)
+    imgs, masks = torch.cat(images), torch.cat(alphas)
     c2w = torch.cat(poses)
     if max_images is not None:
-        imgs, c2w = imgs[:max_images], c2w[:max_images]
+        imgs, masks, c2w = imgs[:max_images], masks[:max_images], c2w[:max_images]
     return ImageCollection(imgs, "prepared", path, priors[0], fovs[0], torch.tensor([[-1.0] * 3, [1.0] * 3]),
-                           [1.0, 1.0, 1.0], c2w, {"objects": len(images)})
+                           [1.0, 1.0, 1.0], c2w, {"objects": len(images)}, masks)
 
 
 def _load_chairs3d(path: Path, resolution: int, max_images: int | None) -> ImageCollection:
@@ -194,11 +213,12 @@ def _load_chairs3d(path: Path, resolution: int, max_images: int | None) -> Image
     scene = parse_chairs3d(root, image_size=resolution, distance_scale=radius / CHAIRS3D_DISTANCE)
     n = len(scene) if max_images is None else min(len(scene), max_images)
     imgs = scene.load_images(list(range(n)), background=1.0)[..., :3]
+    masks = _to_uint8(_off_white(imgs))[..., 0]
     imgs = _to_uint8(imgs)
     prior = {"name": "chairs3d", "options": {"mode": "continuous", "radius": radius}}
     return ImageCollection(imgs, "chairs3d", path, prior, math.radians(CHAIRS3D_FOV_DEG),
                            torch.tensor([[-1.0] * 3, [1.0] * 3]), _border_background(imgs),
-                           scene.cameras.c2w[:n].float(), {"models": len(scene.metadata.get("models", []))})
+                           scene.cameras.c2w[:n].float(), {"models": len(scene.metadata.get("models", []))}, masks)
 
 
 def _load_image_folder(path: Path, resolution: int, max_images: int | None, center_crop) -> ImageCollection:

@@ -41,6 +41,7 @@ __all__ = [
     "SilhouetteReference",
     "silhouette_iou",
     "silhouette_metrics",
+    "real_coverage",
     "render_reference_masks",
     "reference_from_meshes",
     "reference_from_shared_views",
@@ -144,6 +145,45 @@ def silhouette_metrics(
         "real_nn_iou": float(torch.cat(real_best).mean()),
         "coverage": float(covered.double().mean()),
     }
+
+
+def real_coverage(real_masks: torch.Tensor, fakes_per_view: int, repeats: int = 5, seed: int = 0) -> dict[str, float]:
+    """The ``coverage`` a generator of the real distribution itself would reach with as many samples.
+
+    ``coverage`` grows with the number of fakes (``<= F / O``) and shrinks where a few real
+    silhouettes are the nearest of many others (hubs), so its target needs this reference: at each
+    of the ``K`` views, ``fakes_per_view`` real objects drawn without replacement stand in for the
+    fakes; each one's nearest silhouette among the *other* real objects is covered (the rule of
+    :func:`silhouette_metrics`, ties to the lowest index). Averaged over ``repeats`` seeded draws.
+
+    Args:
+        real_masks: ``(O, K, H, W)`` coverage of ``O >= 2`` real objects at ``K`` shared views.
+        fakes_per_view: samples scored per view (``F / K`` of the evaluation); at most ``O``.
+
+    Returns:
+        ``{"coverage", "coverage_std", "fakes_per_view", "repeats"}``.
+    """
+    if real_masks.dim() != 4 or real_masks.shape[0] < 2:
+        raise ValueError(f"real_masks must be (O >= 2, K, H, W), got {tuple(real_masks.shape)}")
+    o, k = real_masks.shape[:2]
+    if not 1 <= fakes_per_view <= o:
+        raise ValueError(f"fakes_per_view must lie in [1, {o}] (the real objects), got {fakes_per_view}")
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    sil = real_masks.detach().cpu() > SILHOUETTE_THRESHOLD
+    iou = [silhouette_iou(sil[:, v], sil[:, v]).fill_diagonal_(-1.0) for v in range(k)]  # leave itself out
+    gen = torch.Generator().manual_seed(seed)
+    values = []
+    for _ in range(repeats):
+        covered = torch.zeros(o, dtype=torch.bool)
+        for v in range(k):
+            drawn = torch.randperm(o, generator=gen)[:fakes_per_view]
+            best, nearest = iou[v][drawn].max(1)
+            covered[nearest[best > 0]] = True
+        values.append(float(covered.double().mean()))
+    t = torch.tensor(values, dtype=torch.float64)
+    return {"coverage": float(t.mean()), "coverage_std": float(t.std(unbiased=False)),
+            "fakes_per_view": int(fakes_per_view), "repeats": int(repeats)}
 
 
 # ---------------------------------------------------------------------------------- reference

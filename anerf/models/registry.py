@@ -105,7 +105,9 @@ def _camera(config, derived):
 def _patch_discriminator(config) -> nn.Module:
     from anerf.models.discriminator import PatchDiscriminator
 
-    return PatchDiscriminator(discriminator_resolution(config), base_channels=config.disc_channels,
+    in_channels = 4 if getattr(config, "disc_alpha", False) else 3  # RGB, plus the silhouette
+    return PatchDiscriminator(discriminator_resolution(config), in_channels=in_channels,
+                              base_channels=config.disc_channels,
                               max_channels=config.disc_max_channels, norm=config.disc_norm,
                               pose_conditioned=bool(getattr(config, "d_pose_conditioned", False)),
                               minibatch_std=int(getattr(config, "disc_minibatch_std", 0)))

@@ -383,6 +383,16 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     b, k = config.batch_size, config.patch_size
     mine = dd.rank_slice(b, info)
     pose_cond = config.d_pose_conditioned
+    with_alpha = config.disc_alpha
+    if with_alpha and collection.alphas is None:
+        raise ValueError(f"{data_path}: disc_alpha needs object masks; a {collection.kind} collection has none")
+
+    def d_input(out: dict) -> torch.Tensor:
+        """What D sees of a render: colour in [-1, 1], plus the opacity as a 4th channel with disc_alpha."""
+        rgb = out["rgb"].float()
+        if with_alpha:
+            rgb = torch.cat([rgb, out["opacity"].float()[:, None]], 1)
+        return rgb * 2.0 - 1.0
 
     fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
     d_gate: dict[str, float] = {}  # D's accuracy and whether it stepped, last step (d_accuracy_gate only)
@@ -411,7 +421,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
 
     def real_batch():
         idx = torch.randint(0, len(collection), (b,), generator=gen)[mine]
-        images = collection.batch(idx).to(device)
+        images = collection.batch(idx, alpha=with_alpha).to(device)
         poses = collection.poses[idx].to(device) if collection.poses is not None else None
         if full:
             return images, poses, idx, None
@@ -428,7 +438,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             real, real_poses, _, _ = real_batch()
             zs, za, poses, grid_fake = batch_latents()
             with torch.no_grad(), autocast:
-                fake = G(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen).float()
+                fake = d_input(G.render(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen))
             do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
             real.requires_grad_(do_r1)
             D.requires_grad_(True)
@@ -455,8 +465,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         D.requires_grad_(False)
         with autocast:
             out = G.render(zs, za, poses, grid_fake, raw_noise_std=noise, generator=render_gen)
-        fake = out["rgb"].float() * 2.0 - 1.0
-        g_logits = d_call(fake, poses, blur)
+        g_logits = d_call(d_input(out), poses, blur)
         loss_g = g_loss_nonsaturating(g_logits)
         opacity = out.get("opacity")
         if opacity is not None:

@@ -42,6 +42,46 @@ def test_prepared_collection_carries_its_pose_prior_fov_and_poses(chairs):
     assert x.shape == (2, 3, 16, 16) and x.min() >= -1 and x.max() <= 1
 
 
+def test_prepared_collection_keeps_the_renders_alpha_as_object_masks(chairs):
+    from anerf.data.depth_views import load_depth_views
+
+    col = load_collection(chairs, 32)  # the stored size: no resize
+    folder = sorted(p.parent for p in chairs.glob("*/manifest.json"))[0]
+    mask = load_depth_views(folder, "train", load_rgb=False).mask.float()  # the stored masks of object 0
+    n = mask.shape[0]
+    assert col.alphas.shape == (len(col), 32, 32) and col.alphas.dtype == torch.uint8
+    # anti-aliased alpha against the stored mask (the pixel centres that hit the mesh): every hit pixel is
+    # more than half covered, and the coverage adds only edge pixels (thin parts: up to a third more)
+    a, m = col.alphas[:n].float() / 255.0 > 0.5, mask > 0.5
+    assert (a & m).sum() >= 0.97 * m.sum() and a.sum() <= 1.4 * m.sum()
+    assert not (a & (col.images[:n] == 255).all(-1)).any()  # never on a white background pixel
+    x = col.batch(torch.tensor([0, 1]), alpha=True)
+    assert x.shape == (2, 4, 32, 32)
+    torch.testing.assert_close(x[:, :3], col.batch(torch.tensor([0, 1])))  # colour unchanged
+    torch.testing.assert_close(x[:, 3], col.alphas[:2].float() / 127.5 - 1.0)
+    # where the alpha is 0 the colour is the white background
+    bg = col.alphas[0] == 0
+    assert (col.images[0][bg] == 255).all()
+    small = load_collection(chairs, 16)  # resized with the colour's area filter
+    torch.testing.assert_close(small.alphas[0].float(), torch.nn.functional.avg_pool2d(
+        col.alphas[0].float()[None, None], 2)[0, 0], atol=1.0, rtol=0)
+
+
+def test_discriminator_sees_the_silhouette_with_disc_alpha(chairs, tmp_path):
+    from anerf.config import GanConfig, TriplaneConfig
+    from anerf.models.registry import build_discriminator
+    from anerf.train.adversarial import train
+
+    cfg = GanConfig(preset="test", model="triplane", resolution=16, full_frames=True, patch_size=16,
+                    min_scale=1.0, max_scale=1.0, shape_dim=4, appearance_dim=2, num_samples=6, batch_size=2,
+                    triplane=TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8),
+                    disc_channels=8, disc_max_channels=16, disc_alpha=True, iters=2, eval_every=0, log_every=1,
+                    sample_every=10, checkpoint_every=10, render_chunk=512, pose_source="data")
+    assert build_discriminator(cfg).in_channels == 4
+    out = train(chairs, tmp_path / "run", cfg, progress=False)
+    assert out["step"] == 2 and np.isfinite(out["g_loss"]) and np.isfinite(out["d_loss"])
+
+
 def test_no_adversarial_ablation_trains_on_posed_data(chairs, tmp_path):
     from anerf.config import FieldConfig, GanConfig
     from anerf.train.adversarial import train

@@ -15,6 +15,7 @@ from PIL import Image
 
 from anerf.eval.silhouette import (
     SilhouetteReference,
+    real_coverage,
     reference_from_meshes,
     reference_from_shared_views,
     silhouette_iou,
@@ -90,6 +91,24 @@ def test_coverage_counts_objects_nearest_to_some_fake():
     assert out["coverage"] == pytest.approx(2 / 4)  # objects 0 and 2; the empty fake covers nothing
     assert out["fake_nn_iou"] == pytest.approx((1 + 9 / 16 + 1 + 0) / 4)
     assert out["real_nn_iou"] == 0.0
+
+
+def test_real_coverage_of_a_hub_and_of_two_lone_objects():
+    # three bars of a 4 x 4 image: A = rows 0-1, B = rows 2-3, C = rows 0-3; IoU(A, C) = IoU(B, C) = 1/2,
+    # IoU(A, B) = 0. A's and B's nearest other object is C (the hub); C's is A (tie, lowest index).
+    a, b, c = torch.zeros(4, 4), torch.zeros(4, 4), torch.ones(4, 4)
+    a[:2], b[2:] = 1.0, 1.0
+    real = torch.stack([a, b, c])[:, None]  # (O=3, K=1)
+    out = real_coverage(real, fakes_per_view=3, repeats=2)
+    assert out["coverage"] == pytest.approx(2 / 3) and out["coverage_std"] == 0.0  # C and A, never B
+    # one stand-in per view: covers C (drawn A or B) or A (drawn C), one object each time
+    assert real_coverage(real, fakes_per_view=1, repeats=20)["coverage"] == pytest.approx(1 / 3)
+    # two overlapping objects are each other's nearest: both covered when both are drawn; two disjoint
+    # ones have no nearest object (IoU 0), as a fake with no overlap covers nothing in silhouette_metrics
+    assert real_coverage(torch.stack([a, c])[:, None], fakes_per_view=2)["coverage"] == 1.0
+    assert real_coverage(torch.stack([a, b])[:, None], fakes_per_view=2)["coverage"] == 0.0
+    with pytest.raises(ValueError, match="fakes_per_view"):
+        real_coverage(real, fakes_per_view=4)
 
 
 def test_every_fake_at_every_view_equals_explicit_views():

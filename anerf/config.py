@@ -87,8 +87,9 @@ class FitConfig:
     rays_per_batch: int = 1024
     lr: float = 5e-4
     lr_decay_steps: int = 250_000  # lr * 0.1 ** (step / lr_decay_steps), as nerf-pytorch
-    iters: int = 200_000
-    minutes: float | None = None  # wall-clock training budget (overrides iters when reached first)
+    adam_eps: float = 1e-8  # Adam's epsilon (instant-NGP's 1e-15 for small fields and grids)
+    iters: int | None = 200_000  # None: no iteration bound (the time budget `minutes` ends the run)
+    minutes: float | None = None  # wall-clock training budget (ends the run when reached before iters)
     precision: str = "fp32"  # or "bf16" (autocast of the field; compositing stays fp32)
     compile: bool = False  # torch.compile of the field (bench/results/precision.md: slower on this CPU)
     background: str = "auto"  # auto: white when images have alpha, else none; white/black/random
@@ -109,6 +110,24 @@ class FitConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def validate(self) -> FitConfig:
+        """Check the settings; returns the config. Raises ``ValueError`` naming the field."""
+        _check_budget("FitConfig", self.iters, self.minutes)
+        _check_choice("FitConfig.field.kind", self.field.kind, ("mlp", "grid"))
+        _check_choice("FitConfig.field.density_activation", self.field.density_activation, _DENSITY_ACTIVATIONS)
+        _check_choice("FitConfig.precision", self.precision, ("fp32", "bf16"))
+        _check_choice("FitConfig.background", self.background, ("auto", "white", "black", "random", "none"))
+        _check_band("FitConfig.field.pos_bands", self.field.pos_bands)
+        _check_auto_bool("FitConfig.field.view_dependent", self.field.view_dependent)
+        for name in ("num_samples", "rays_per_batch", "lr_decay_steps", "log_every", "eval_every", "checkpoint_every",
+                     "render_chunk", "eval_views"):
+            _check_int(f"FitConfig.{name}", getattr(self, name), minimum=1)
+        _check_int("FitConfig.num_importance", self.num_importance, minimum=0)
+        _check_positive("FitConfig.lr", self.lr)
+        _check_positive("FitConfig.adam_eps", self.adam_eps)
+        _check_positive("FitConfig.downscale", self.downscale)
+        return self
+
 
 def _fast() -> FitConfig:
     # CPU-friendly: a small field, auto bands, occupancy skipping, no fine pass.
@@ -118,7 +137,7 @@ def _fast() -> FitConfig:
                           view_dependent="auto", density_activation="trunc_exp"),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution=32, update_every=16, warmup_steps=128),
-        rays_per_batch=1024, lr=5e-3, lr_decay_steps=20_000, iters=20_000, eval_every=500, eval_views=8,
+        rays_per_batch=1024, lr=5e-3, adam_eps=1e-15, lr_decay_steps=20_000, iters=20_000, eval_every=500, eval_views=8,
         log_every=50, checkpoint_every=500, render_chunk=8192,
     )
 
@@ -141,7 +160,7 @@ def _grid() -> FitConfig:
         grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution=32, update_every=8, warmup_steps=128),
-        rays_per_batch=2048, lr=5e-3, lr_decay_steps=5_000, iters=20_000, eval_every=500, eval_views=8,
+        rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay_steps=5_000, iters=20_000, eval_every=500, eval_views=8,
         log_every=50, checkpoint_every=500, render_chunk=8192,
     )
 
@@ -156,8 +175,14 @@ def fit_preset(name: str) -> FitConfig:
 
 
 def config_from_dict(d: dict[str, Any]) -> FitConfig:
-    """Rebuild a :class:`FitConfig` from :meth:`FitConfig.to_dict` output (``config.json``)."""
+    """Rebuild a :class:`FitConfig` from :meth:`FitConfig.to_dict` output (``config.json``).
+
+    A top-level setting the dict lacks (a file written before the setting existed) takes the value of
+    the dict's ``preset``, so an older run reads back as it ran (``adam_eps``: 1e-15 for ``fast``)."""
     d = dict(d)
+    if d.get("preset") in FIT_PRESETS:
+        named = dataclasses.asdict(FIT_PRESETS[d["preset"]]())
+        d = {**{k: v for k, v in named.items() if k not in ("field", "occupancy", "grid")}, **d}
     fld = FieldConfig(**{**d.pop("field", {})})
     fld.skips = tuple(fld.skips)
     occ = OccupancyConfig(**d.pop("occupancy", {}))
@@ -292,8 +317,13 @@ class GanConfig:
     adversarial: bool = True  # ablation: --no-adversarial (MSE to real views at their poses; posed data only)
     precision: str = "fp32"  # or "bf16": autocast of G's field (bench: reproduce/README.md, precision table)
     compile: bool = False  # torch.compile of G's field
-    iters: int = 200_000
+    iters: int | None = 200_000  # None: no iteration bound (the time budget `minutes` ends the run)
     minutes: float | None = None
+    # the camera model, when the preset knows it better than the data layout does (None: the data's;
+    # image folders: a Gaussian about the frontal view at 12 deg): a make_pose_sampler spec
+    # {"name", "options"} and the horizontal field of view in degrees
+    pose_prior: dict[str, Any] | None = None
+    fov_deg: float | None = None
     log_every: int = 50
     sample_every: int = 500
     eval_every: int = 1000  # KID / MMD of EMA samples vs real images
@@ -305,6 +335,102 @@ class GanConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def validate(self) -> GanConfig:
+        """Check the settings; returns the config. Raises ``ValueError`` naming the field at fault
+        (``GanConfig.patch_size: ...``). Whether ``model`` is registered is the registry's check."""
+        w = "GanConfig"
+        _check_budget(w, self.iters, self.minutes)
+        for name in ("resolution", "patch_size", "num_samples", "batch_size", "r1_every", "g_steps", "log_every",
+                     "sample_every", "checkpoint_every", "eval_samples", "render_chunk", "disc_channels",
+                     "disc_max_channels", "gan2d_channels"):
+            _check_int(f"{w}.{name}", getattr(self, name), minimum=1)
+        for name in ("shape_dim", "appearance_dim", "num_importance", "eval_every", "pe_warmup_steps",
+                     "density_noise_steps", "disc_minibatch_std"):
+            _check_int(f"{w}.{name}", getattr(self, name), minimum=0)
+        if self.resolution < 4:
+            raise ValueError(f"{w}.resolution: must be >= 4, got {self.resolution}")
+        if not self.full_frames and self.patch_size > self.resolution:  # full frames: D sees whole images
+            raise ValueError(f"{w}.patch_size: {self.patch_size} is larger than the images ({w}.resolution "
+                             f"{self.resolution})")
+        if not 0.0 < self.min_scale <= self.max_scale <= 1.0:
+            raise ValueError(f"{w}.min_scale / max_scale: need 0 < min_scale <= max_scale <= 1, got "
+                             f"{self.min_scale} / {self.max_scale}")
+        _check_choice(f"{w}.optimizer", self.optimizer, ("rmsprop", "adam"))
+        _check_choice(f"{w}.pose_source", self.pose_source, ("prior", "data"))
+        _check_choice(f"{w}.disc_norm", self.disc_norm, ("spectral", "instance", "spectral+instance", "none"))
+        _check_choice(f"{w}.precision", self.precision, ("fp32", "bf16"))
+        _check_choice(f"{w}.field.density_activation", self.field.density_activation, _DENSITY_ACTIVATIONS)
+        _check_band(f"{w}.field.pos_bands", self.field.pos_bands)
+        _check_auto_bool(f"{w}.field.view_dependent", self.field.view_dependent)
+        _check_choice(f"{w}.platonic.projection", self.platonic.projection,
+                      ("emission_absorption", "absorption_only", "visual_hull"))
+        if self.triplane.plane_resolution != "auto":
+            _check_power_of_two(f"{w}.triplane.plane_resolution", self.triplane.plane_resolution, 8)
+        if len(self.adam_betas) != 2 or not all(0.0 <= b < 1.0 for b in self.adam_betas):
+            raise ValueError(f"{w}.adam_betas: need two numbers in [0, 1), got {self.adam_betas}")
+        for name in ("lr_g", "lr_d"):
+            _check_positive(f"{w}.{name}", getattr(self, name))
+        for name in ("r1_weight", "density_noise", "blur_sigma", "opacity_prior", "coverage_prior", "mode_seeking",
+                     "scale_anneal"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{w}.{name}: must be >= 0, got {getattr(self, name)}")
+        for name in ("pe_warmup_fraction", "density_noise_fraction", "blur_fraction", "opacity_prior_fraction",
+                     "ema_decay", "d_accuracy_gate"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value <= 1.0:
+                raise ValueError(f"{w}.{name}: must lie in [0, 1], got {value}")
+        if self.pose_prior is not None and (not isinstance(self.pose_prior, dict) or set(self.pose_prior)
+                                            != {"name", "options"}):
+            raise ValueError(f"{w}.pose_prior: expected {{'name': ..., 'options': {{...}}}} or None, "
+                             f"got {self.pose_prior!r}")
+        if self.fov_deg is not None and not 0.0 < self.fov_deg < 180.0:
+            raise ValueError(f"{w}.fov_deg: must lie in (0, 180) degrees, got {self.fov_deg}")
+        return self
+
+
+_DENSITY_ACTIVATIONS = ("softplus", "trunc_exp")
+
+
+def _check_budget(where: str, iters: int | None, minutes: float | None) -> None:
+    if iters is None and minutes is None:
+        raise ValueError(f"{where}.iters: None (no iteration bound) needs a time budget ({where}.minutes); "
+                         "with neither the run would never end")
+    if iters is not None:
+        _check_int(f"{where}.iters", iters, minimum=1)
+    if minutes is not None and not minutes > 0:
+        raise ValueError(f"{where}.minutes: must be > 0, got {minutes}")
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+
+
+def _check_positive(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ValueError(f"{name}: must be a number > 0, got {value!r}")
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name}: must be one of {', '.join(map(repr, choices))}, got {value!r}")
+
+
+def _check_band(name: str, value: Any) -> None:
+    if value != "auto":
+        _check_int(name, value, minimum=0)
+
+
+def _check_auto_bool(name: str, value: Any) -> None:
+    if value != "auto" and not isinstance(value, bool):
+        raise ValueError(f"{name}: must be true, false or 'auto', got {value!r}")
+
+
+def _check_power_of_two(name: str, value: Any, minimum: int) -> None:
+    _check_int(name, value, minimum=minimum)
+    if value & (value - 1):
+        raise ValueError(f"{name}: must be a power of two >= {minimum}, got {value}")
 
 
 def _chairs64() -> GanConfig:
@@ -334,8 +460,16 @@ def _chairs_tiny_mlp() -> GanConfig:
 
 
 def _celeba64() -> GanConfig:
-    # GRAF's CelebA setting: 64 px faces, view dependence on, narrow field of view (from the data layout)
-    return GanConfig(preset="celeba64")
+    # GRAF's CelebA setting (configs/celebA.yaml over its default.yaml): 64 px, the camera on a sphere of
+    # radius 9.5..10.5 with a 10 deg field of view, azimuth u in [0, 0.25] (0..90 deg) and v in
+    # [0.3290, 0.4564] (polar angle arccos(1 - 2v): 70..85 deg, 5..20 deg above the horizon) of GRAF's
+    # sphere parametrisation (the "grafprior" sampler), no white background; the rest is GRAF's default
+    # (= chairs64). GRAF's fixed near / far (7.5 / 12.5) are not taken over: rays here are bounded by the
+    # object box [-1, 1]^3 (9..11 along the central ray), which a 10 deg view at radius 10 fills.
+    return GanConfig(preset="celeba64", fov_deg=10.0,
+                     pose_prior={"name": "grafprior", "options": {
+                         "radius": [9.5, 10.5], "u_range": [0.0, 0.25],
+                         "v_range": [0.32898992833716556, 0.45642212862617093]}})
 
 
 def _chairs_tiny() -> GanConfig:
@@ -464,6 +598,8 @@ def gan_config_from_dict(d: dict[str, Any]) -> GanConfig:
     unknown = set(d) - known
     if unknown:
         raise ValueError(f"config has unknown keys: {sorted(unknown)}")
+    if isinstance(d.get("pose_prior"), dict):
+        d["pose_prior"] = dict(d["pose_prior"])
     tri = TriplaneConfig(**d.pop("triplane", {}))
     plat = PlatonicConfig(**d.pop("platonic", {}))
     holo = HologanConfig(**d.pop("hologan", {}))

@@ -84,7 +84,7 @@ def time_budget(config, seconds: float, eval_points: list[float], eval_views: in
     """Make ``config`` a benchmark run: ``seconds`` of training, evaluated on ``eval_views`` test
     views only at ``eval_points`` (training seconds), no checkpoints or final renders."""
     config.minutes = seconds / 60.0
-    config.iters = 10**9
+    config.iters = None  # the time points end the run
     config.eval_every = 10**9  # only at the time points
     config.eval_at_seconds = tuple(eval_points)
     config.eval_views = eval_views

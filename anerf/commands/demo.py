@@ -94,7 +94,7 @@ def _train_and_sample(args: argparse.Namespace) -> dict:
 
     config = gan_preset(args.preset)
     config.minutes = args.minutes
-    config.iters = 10**9
+    config.iters = None  # the time budget ends the run
     config.seed = args.seed
     run_dir = args.out / "run"
     print(f"[demo] training ANeRF ({args.preset}, {config.resolution} px) for {args.minutes:g} min -> {run_dir}")

@@ -89,7 +89,7 @@ def config_from_args(args: argparse.Namespace):
         config = merge_config_file(config, file_config, config_from_dict, args.config)
     if args.minutes is not None:
         config.minutes = args.minutes
-        config.iters = 10**9
+        config.iters = None  # the time budget ends the run (unless --iters bounds it too)
     if args.iters is not None:
         config.iters = args.iters
     for flag, key in (("downscale", "downscale"), ("rays", "rays_per_batch"), ("eval_every", "eval_every"),

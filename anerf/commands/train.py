@@ -91,7 +91,7 @@ def config_from_args(args: argparse.Namespace):
     apply_overrides(config, list(getattr(args, "overrides", None) or []))
     if args.minutes is not None:
         config.minutes = args.minutes
-        config.iters = 10**9
+        config.iters = None  # the time budget ends the run (unless --iters bounds it too)
     if args.iters is not None:
         config.iters = args.iters
     for flag, key in (("model", "model"), ("batch_size", "batch_size"), ("resolution", "resolution"),

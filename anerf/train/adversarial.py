@@ -114,7 +114,7 @@ PLAN_WARMUP_STEPS = 10
 def planned_images(config: GanConfig, seconds_per_step: float | None = None) -> int | None:
     """Images the run will see: ``iters x batch`` when the iteration count bounds it, else the time
     budget times the measured rate (``None`` until measured). Schedules are fractions of this."""
-    by_iters = config.iters * config.batch_size if config.iters < 10**8 else None
+    by_iters = config.iters * config.batch_size if config.iters is not None else None
     if config.minutes is None:
         return by_iters
     if seconds_per_step is None:
@@ -141,7 +141,8 @@ def _view_dependent(config: GanConfig, collection) -> bool:
 
 
 def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
-    """Values the data decides: pose prior, field of view, box, background, bands, view dependence."""
+    """Values the data decides: pose prior, field of view (unless the config names them: ``pose_prior``,
+    ``fov_deg``), box, background, bands, view dependence."""
     aabb = collection.aabb
     bank = 0
     if config.pose_source == "data":
@@ -151,7 +152,9 @@ def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
         bank = int(collection.poses.shape[0])
     elif config.pose_source != "prior":
         raise ValueError(f"pose_source must be 'prior' or 'data', got {config.pose_source!r}")
-    return {"pose_prior": collection.pose_prior, "fov_x": float(collection.fov_x), "aabb": aabb.tolist(),
+    pose_prior = collection.pose_prior if config.pose_prior is None else config.pose_prior
+    fov_x = float(collection.fov_x) if config.fov_deg is None else math.radians(config.fov_deg)
+    return {"pose_prior": pose_prior, "fov_x": fov_x, "aabb": aabb.tolist(),
             "background": collection.background, "coord_scale": 1.0 / float(aabb.abs().max()),
             "pos_bands": int(config.field.pos_bands) if config.use_positional_encoding else 0,
             "view_dependent": _view_dependent(config, collection) if config.model == "anerf" else False,
@@ -282,6 +285,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     info = dist_info if dist_info is not None else dd.init_distributed(device)
     device = info.device if info.enabled else torch.device(device)
     main = info.is_main
+    config.validate()
     folder = RunFolder(out, "gan", gan_config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
     if config.patch_size > config.resolution:
@@ -401,11 +405,11 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     def d_call(x, poses, blur):
         x = gaussian_blur(x, blur)
         return D(x, poses) if pose_cond else D(x)
-    # a time budget: show the iterations and their rate, not an ETA for the placeholder iteration cap
+    # a time budget alone: show the iterations and their rate, not an ETA
     bar = progress_bar(total=progress_total(config), initial=step, desc="train", unit="it", disable=not (progress and main))
 
     def budget_spent() -> bool:  # this rank's view: iterations, time, a signal, or the caller's step cap
-        return step >= config.iters or elapsed >= budget or stop.requested or (
+        return (config.iters is not None and step >= config.iters) or elapsed >= budget or stop.requested or (
             max_steps is not None and steps_this_call >= max_steps)
 
     def should_stop() -> bool:  # rank 0's clock and signals decide for everyone: all ranks stop at the same step

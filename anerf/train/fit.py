@@ -137,6 +137,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     main = info.is_main
     mine = dd.rank_slice(config.rays_per_batch, info)
     out = Path(out)
+    config.validate()
     folder = RunFolder(out, "fit", config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
 
@@ -154,11 +155,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     if config.compile:
         compile_fields(model)
     groups = model.param_groups(config)
-    if model.kind == "grid":
-        # fused Adam: one kernel over the (large) feature tables instead of several passes
-        optim = torch.optim.Adam(groups, eps=1e-15, fused=True)
-    else:
-        optim = torch.optim.Adam(groups, lr=config.lr, eps=1e-15 if config.preset == "fast" else 1e-8)
+    # grids: fused Adam, one kernel over the (large) feature tables instead of several passes
+    optim = torch.optim.Adam(groups, lr=config.lr, eps=config.adam_eps, fused=True if model.kind == "grid" else None)
 
     # all training rays, once
     o, d, n, f = (t.to(device) for t in data.rays(data.train))
@@ -199,7 +197,10 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     bar = progress_bar(total=progress_total(config), initial=step, desc="fit", unit="it", disable=not (progress and main))
 
     def keep_going() -> bool:  # rank 0's clock and signals decide, so every rank stops at the same step
-        return folder.keep_going(step < config.iters and elapsed < budget and not stop.requested)
+        return folder.keep_going(not iters_done() and elapsed < budget and not stop.requested)
+
+    def iters_done() -> bool:
+        return config.iters is not None and step >= config.iters
 
     rays_since, time_since, samples_since = 0, 0.0, 0.0
     loss_acc, loss_n = 0.0, 0
@@ -258,11 +259,11 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
             loss_acc += float(photometric.detach())
             loss_n += 1
             bar.update(1)
-            log_now = step % config.log_every == 0 or step >= config.iters or elapsed >= budget or stop.requested
+            log_now = step % config.log_every == 0 or iters_done() or elapsed >= budget or stop.requested
             crossed = [s for s in pending_evals if elapsed >= s]
             pending_evals = [s for s in pending_evals if elapsed < s]
             # an interrupted run checkpoints at once (a scheduler's grace period is short); no evaluation
-            eval_now = (step % config.eval_every == 0 or step >= config.iters or elapsed >= budget
+            eval_now = (step % config.eval_every == 0 or iters_done() or elapsed >= budget
                         or bool(crossed)) and not stop.requested
             if log_now or eval_now:
                 rec = {"step": step, "seconds": round(elapsed, 3), "train_loss": loss_acc / max(loss_n, 1),

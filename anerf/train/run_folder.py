@@ -140,8 +140,8 @@ def stop_on_signals() -> Iterator[StopRequest]:
 
 
 def progress_total(config: Any) -> int | None:
-    """The progress bar's total: the iterations, or none for a time budget (its iteration cap is a placeholder)."""
-    return None if config.minutes is not None and config.iters >= 10**8 else config.iters
+    """The progress bar's total: the iterations, or none when only a time budget bounds the run."""
+    return config.iters
 
 
 class RunFolder:

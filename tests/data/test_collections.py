@@ -90,8 +90,18 @@ def test_no_adversarial_ablation_trains_on_posed_data(chairs, tmp_path):
                                                                      skips=(), color_width=8, view_dependent=False),
                     shape_dim=2, appearance_dim=2, num_samples=6, patch_size=8, adversarial=False, batch_size=2,
                     iters=3, eval_every=0, log_every=1, sample_every=10, checkpoint_every=10, render_chunk=512)
+    from anerf.train.checkpoints import load_checkpoint
+
+    # one step, then the rest: without the adversary D is never trained (its weights stay as built)
+    # while G learns from the real views at their poses
+    first = train(chairs, tmp_path / "run", cfg, progress=False, max_steps=1)
+    s1 = load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")
     out = train(chairs, tmp_path / "run", cfg, progress=False)
-    assert out["step"] == 3 and np.isfinite(out["g_loss"]) and out["d_loss"] == 0.0
+    s3 = load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")
+    assert (first["step"], s1["step"], out["step"], s3["step"]) == (1, 1, 3, 3)
+    assert all(torch.equal(s1["D"][k], s3["D"][k]) for k in s3["D"])
+    assert not all(torch.equal(s1["G"][k], s3["G"][k]) for k in s3["G"])
+    assert np.isfinite(out["g_loss"]) and out["g_loss"] > 0.0  # an MSE of renders against real views
 
 
 def test_image_folder_background_from_borders(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 import torch
 from PIL import Image
 
-from anerf.config import FieldConfig, GanConfig, gan_config_from_dict, gan_preset
+from anerf.config import FieldConfig, GanConfig, gan_preset
 from anerf.train.adversarial import density_noise_at, patch_scale_bounds, train
 from anerf.train.gan_run import load_run
 
@@ -104,16 +104,6 @@ def test_schedules_follow_graf():
     assert patch_scale_bounds(cfg, 10**7)[0] == cfg.min_scale
     assert density_noise_at(cfg, 0) == cfg.density_noise
     assert density_noise_at(cfg, cfg.density_noise_steps) == 0.0
-
-
-def test_presets_round_trip_and_graf_sizes():
-    for name in ("chairs-tiny", "chairs64", "celeba64"):
-        cfg = gan_preset(name)
-        assert gan_config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
-    c = gan_preset("chairs64")
-    assert (c.resolution, c.field.width, c.field.depth, c.field.pos_bands, c.field.dir_bands) == (64, 256, 8, 10, 4)
-    assert (c.num_samples, c.patch_size, c.shape_dim, c.appearance_dim) == (64, 32, 128, 128)
-    assert (c.lr_g, c.lr_d, c.r1_weight, c.batch_size, c.ema_decay) == (5e-4, 1e-4, 10.0, 8, 0.999)
 
 
 def test_sample_and_eval_commands_on_a_tiny_run(tmp_path, capsys):

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from anerf.cli import main
-from anerf.config import config_from_dict, fit_preset
+from anerf.config import fit_preset
 from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
 from anerf.train.fit import fit
 
@@ -40,11 +40,19 @@ def test_fit_learns_logs_and_resumes(tiny_dataset, tmp_path):
     assert summary["derived"]["pos_bands"] >= 1
     assert (run / "checkpoints/latest.pt").is_file() and (run / "checkpoints/best.pt").is_file()
     assert (run / "samples/orbit.gif").is_file() and (run / "renders/test_000.png").is_file()
-    saved = json.loads((run / "config.json").read_text())
-    assert config_from_dict(saved["config"]).to_dict() == _tiny_config(30).to_dict()
+    saved = json.loads((run / "config.json").read_text())  # the settings of this run, as written
+    assert (saved["kind"], saved["config"]["preset"], saved["config"]["iters"]) == ("fit", "fast", 30)
+    assert (saved["config"]["rays_per_batch"], saved["config"]["occupancy"]["warmup_steps"]) == (256, 8)
+    assert saved["config"]["field"]["view_dependent"] is True and saved["config"]["adam_eps"] == 1e-15
+    # Adam ran with the config's eps (it was keyed on the preset's name before)
+    state = torch.load(run / "checkpoints/latest.pt", weights_only=False)
+    assert [g["eps"] for g in state["optim"]["param_groups"]] == [1e-15]
 
-    # resume: nothing left to do; another config is refused; a longer budget extends the run
-    fit(tiny_dataset, run, _tiny_config(30), progress=False)
+    # resume: nothing left to do (no step, no new log line); another config is refused; a longer budget
+    # extends the run
+    log_before = (run / "metrics.jsonl").read_text()
+    again = fit(tiny_dataset, run, _tiny_config(30), progress=False)
+    assert again["step"] == 30 and (run / "metrics.jsonl").read_text() == log_before
     other = _tiny_config(30)
     other.lr = 1e-2
     with pytest.raises(ValueError, match="another config"):
@@ -82,10 +90,28 @@ def test_adversarially_regularised_fit_trains_and_checkpoints_its_discriminator(
     assert np.isfinite(summary["test_psnr"])
     state = torch.load(run / "checkpoints/latest.pt", weights_only=False)
     assert state["adversary"] is not None and "D" in state["adversary"]
-    # a stopped adversarial fit resumes with its discriminator
-    cfg2 = _tiny_config(6)
-    cfg2.adversarial_weight, cfg2.adversarial_patch, cfg2.final_renders = 0.05, 8, False
-    fit(tiny_dataset, run, cfg2, progress=False)
+    # a stopped adversarial fit resumes with its discriminator: 6 steps, then 3 more, end exactly where
+    # 9 steps in one go end (the field and the discriminator, bit for bit)
+    cfg9 = _tiny_config(9)
+    cfg9.adversarial_weight, cfg9.adversarial_patch, cfg9.final_renders = 0.05, 8, False
+    resumed = fit(tiny_dataset, run, cfg9, progress=False)
+    whole = fit(tiny_dataset, tmp_path / "adv9", cfg9, progress=False)
+    assert resumed["step"] == whole["step"] == 9
+    a = torch.load(run / "checkpoints/latest.pt", weights_only=False)
+    b = torch.load(tmp_path / "adv9" / "checkpoints/latest.pt", weights_only=False)
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in b["model"])
+    d_a, d_b = a["adversary"]["D"], b["adversary"]["D"]
+    assert all(torch.equal(d_a[k], d_b[k]) for k in d_b)
+    assert not all(torch.equal(d_b[k], state["adversary"]["D"][k]) for k in d_b)  # D moved after step 6
+
+
+def test_a_time_budget_alone_ends_the_fit(tiny_dataset, tmp_path):
+    cfg = _tiny_config(30)
+    cfg.iters, cfg.minutes, cfg.final_renders = None, 0.5 / 60.0, False
+    out = fit(tiny_dataset, tmp_path / "timed", cfg, progress=False)
+    assert out["step"] >= 1 and out["seconds"] >= 0.5  # it stopped on the clock, after the budget
+    saved = json.loads((tmp_path / "timed" / "config.json").read_text())
+    assert saved["config"]["iters"] is None and saved["config"]["minutes"] == cfg.minutes
 
 
 def test_compiled_field_follows_the_eager_run(tiny_dataset, tmp_path):

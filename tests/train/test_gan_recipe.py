@@ -30,7 +30,7 @@ def test_ema_half_life_ramps_with_images_seen_and_caps_at_ema_kimg():
 
 def test_planned_images_from_iterations_or_the_time_budget():
     assert planned_images(GanConfig(iters=100, batch_size=8)) == 800
-    timed = GanConfig(iters=10**9, minutes=10.0, batch_size=16)
+    timed = GanConfig(iters=None, minutes=10.0, batch_size=16)
     assert planned_images(timed) is None  # not measured yet
     assert planned_images(timed, seconds_per_step=0.5) == 10 * 60 * 2 * 16
     both = GanConfig(iters=100, minutes=10.0, batch_size=16)

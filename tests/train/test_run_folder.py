@@ -153,7 +153,7 @@ def test_fit_extends_a_finished_run_and_logs_each_step_once(scene, tmp_path):
     assert not list(run.rglob(".*.tmp"))
     assert json.loads((run / "config.json").read_text())["config"]["iters"] == 7
     cfg = _tiny_fit(7)
-    cfg.minutes, cfg.iters = 5.0, 10**9  # --minutes instead of --iters: also only a budget
+    cfg.minutes, cfg.iters = 5.0, None  # --minutes instead of --iters: also only a budget
     assert config_differences(cfg.to_dict(), _tiny_fit(7).to_dict()) == []
     cfg.lr = 0.5
     assert config_differences(cfg.to_dict(), _tiny_fit(7).to_dict()) == ["lr"]

@@ -8,8 +8,8 @@ sources that render (fitted scenes, generators) each connected browser gets its 
   ``frame_time`` seconds at the measured rendering speed (never below ``min_height`` rows nor above
   the still frame), sent as the page's background image;
 * once the camera has been still for ``settle`` seconds, **refinements** of twice the rows of the
-  last frame each, up to the **still frame** of ``height`` rows; a frame in progress is dropped
-  between two chunks of rays when the camera moves again.
+  last frame each, up to the **still frame** of ``height`` rows (straight to it from a third of its
+  rows on); a frame in progress is dropped between two chunks of rays when the camera moves again.
 
 One lock serialises all renders (a CPU has no room for two at once). Datasets are drawn once as
 camera frustums (coloured by split, with the images on them); clicking a frustum moves the camera
@@ -378,7 +378,7 @@ class _ClientSession:
                     if done[1] < still:
                         still_for = time.monotonic() - self._moved_at
                         if still_for >= settle:
-                            rows = min(still, 2 * done[1])
+                            rows = 2 * done[1] if 3 * done[1] < still else still  # no refinement at 2/3 of it
                             return self._camera, v, rows, ("still" if rows >= still else "refine")
                         self._cond.wait(timeout=settle - still_for)
                         continue

@@ -260,6 +260,13 @@ class DatasetSource:
         scale = float(np.median(np.linalg.norm(centres - setup.look_at, axis=-1)))
         if not scale > 0:
             scale = 1.0
+        # start behind the first camera, far enough out to see every frustum (a 60 degree view at 2.2x
+        # the capture's radius holds a sphere of cameras around the focus)
+        reach = float(np.max(np.linalg.norm(centres - setup.look_at, axis=-1)))
+        away = setup.position - setup.look_at
+        away = away / max(float(np.linalg.norm(away)), 1e-9)
+        setup = CameraSetup(setup.look_at + away * 2.2 * max(reach, 1e-3), setup.look_at, setup.up,
+                            max(setup.fov_y, math.radians(60.0)))
         return cls(path, title, views, (all_cams.width, all_cams.height), setup, scale,
                    None if aabb is None else np.asarray(aabb, dtype=np.float64).reshape(2, 3))
 

@@ -20,9 +20,9 @@ import pytest
 pytest.importorskip("viser", reason="anerf view needs viser (pip install 'anerf[viewer]')")
 
 from PIL import Image  # noqa: E402
-from viewer_client import BrowserLikeClient  # noqa: E402
 
 from anerf.viewer.app import Viewer, ViewerSettings  # noqa: E402
+from anerf.viewer.client import BrowserLikeClient  # noqa: E402
 from anerf.viewer.sources import ViewCamera, open_source  # noqa: E402
 
 
@@ -98,21 +98,21 @@ def test_a_dataset_arrives_as_frustums_with_images_coloured_by_split(tiny_scene,
 
 def test_a_fitted_scene_renders_the_browser_camera_preview_first_then_still(tiny_fit_run, serve):
     source = open_source(tiny_fit_run)
-    viewer = serve(source, frame_time=1e-6, min_height=4, settle=0.2)
-    assert viewer.still_height == 10  # the fitted images' height
+    assert serve(source).still_height == 10  # by default the fitted images' height
+    viewer = serve(source, frame_time=1e-6, min_height=4, settle=0.2, height=40)
     cams = source.data.train
     with BrowserLikeClient(viewer.port) as client:
         client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
         client.send_camera(cams.c2w[1].double().numpy(), source.setup.fov_y, width=400, height=200)
         client.wait_for(lambda m: m["type"] == "BackgroundImageMessage" and m["rgb_data"]
-                        and _jpeg(m["rgb_data"]).shape[0] == 10)
+                        and _jpeg(m["rgb_data"]).shape[0] == 40)
     frames = _frames(client)
-    heights = [f.shape[0] for f in frames]
-    assert heights[0] == 4 and heights == sorted(heights) and heights[-1] == 10  # 4, 8, 10
+    # the preview at the smallest size (no time to spare), then twice the rows each, then the still frame
+    assert [f.shape[0] for f in frames] == [4, 8, 16, 40]
+    assert [f.kind for f in viewer.frames] == ["preview", "refine", "refine", "still"]
     assert all(f.shape[1] == 2 * f.shape[0] for f in frames)  # the canvas' aspect
-    expected = source.render(ViewCamera(cams.c2w[1].double().numpy(), source.setup.fov_y, 2.0), 10)
+    expected = source.render(ViewCamera(cams.c2w[1].double().numpy(), source.setup.fov_y, 2.0), 40)
     assert np.abs(frames[-1].astype(float) - expected).mean() < 8  # JPEG
-    assert [f.kind for f in viewer.frames][-1] == "still" and viewer.frames[0].kind == "preview"
 
 
 def test_a_moving_camera_gets_previews_sized_by_the_frame_time(tiny_fit_run, serve):

@@ -184,3 +184,23 @@ def test_llff_cameras_split_into_train_and_held_out_views(shared_data):
     source = open_source(shared_data / "llff_fern")
     assert source.splits["train"] + source.splits["test"] == 20 and source.splits["test"] >= 1
     assert source.size == (504, 378)
+
+
+def test_a_3d_chairs_tree_shows_one_model_at_a_time(tmp_path):
+    import imageio.v3 as iio
+
+    from anerf.data.parsers import parse_chairs3d
+
+    for model, names in {"m1": ["image_000_p020_t000_r096.png", "image_001_p020_t090_r096.png"],
+                         "m2": ["image_000_p030_t180_r096.png"]}.items():
+        renders = tmp_path / "rendered_chairs" / model / "renders"
+        renders.mkdir(parents=True)
+        for n in names:
+            iio.imwrite(renders / n, np.full((6, 6, 3), 128, np.uint8))
+    first, second = open_source(tmp_path), open_source(tmp_path, obj="m2")
+    assert len(first.views) == 2 and len(second.views) == 1 and "model m2" in second.title
+    expected = parse_chairs3d(tmp_path, ["m2"]).cameras.c2w[0].double().numpy()
+    assert np.allclose(second.views[0].c2w, expected)
+    assert np.allclose(first.setup.look_at, 0.0)  # the renders look at the origin
+    with pytest.raises(ViewerError, match="no object 'm3'"):
+        open_source(tmp_path, obj="m3")

@@ -1,11 +1,12 @@
-"""A websocket client that talks to an ``anerf view`` server as viser's browser page does (importable:
-conftest puts tests/ on sys.path).
+"""A headless client that talks to an ``anerf view`` server as viser's browser page does: for tests,
+benchmarks and scripted checks (needs viser's own dependencies: websockets, msgspec, zstandard).
 
 The page connects to ``ws://HOST:PORT`` with the subprotocol ``viser-v<version>`` (the server refuses
 other versions), receives binary frames -- ``[8 bytes msgpack length][8 bytes compressed length][zstd
 msgpack][padding to 8][binary buffers, each 8-aligned]`` whose msgpack is ``{"messages": [...],
 "binaryBufferLengths": [...]}`` with arrays and images replaced by ``{"__binary_index": i}`` -- and sends
-plain msgpack messages ``{"type": "ViewerCameraMessage", ...}``.
+plain msgpack messages such as ``{"type": "ViewerCameraMessage", ...}`` after every camera drag.
+Written against viser 1.1's wire format.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import msgspec
 import numpy as np
 import zstandard
 from websockets.sync.client import connect
+
+__all__ = ["BrowserLikeClient", "decode_frame"]
 
 
 def _resolve(obj: Any, buffers: list[bytes]) -> Any:
@@ -45,7 +48,7 @@ def decode_frame(frame: bytes) -> list[dict[str, Any]]:
 
 
 class BrowserLikeClient:
-    """One connection to a viser server, speaking its protocol."""
+    """One connection to a viser server, speaking its protocol (a context manager)."""
 
     def __init__(self, port: int, host: str = "127.0.0.1") -> None:
         import viser

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from typing import Any
+from pathlib import Path
 
 import torch
 from kornia.geometry.camera import unproject_points
@@ -37,7 +38,7 @@ from anerf.eval.multiview import reproject_depth
 from anerf.geometry.cameras import Cameras
 from anerf.geometry.conventions import invert_pose
 
-__all__ = ["warp_consistency"]
+__all__ = ["warp_consistency", "real_render_consistency"]
 
 
 def _check_image(x: torch.Tensor, name: str) -> torch.Tensor:
@@ -203,3 +204,88 @@ def warp_consistency(
         "valid_fraction_per_pair": frac_pp,
         "valid_mask": mask,
     }
+
+
+def real_render_consistency(
+    prepared: str | Path,
+    resolution: int,
+    n: int = 16,
+    delta_deg: float = 15.0,
+    supersample: int | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """The warp consistency of the *real* objects, measured as a generator's is: the reference for its target.
+
+    A sharp object of thin parts at a few dozen pixels loses colour to resampling when warped from
+    one view to the next, so even the meshes a collection was rendered from score below a blurred
+    or foggy generator. This renders ``n`` of a prepared collection's objects with the project's
+    renderer (world-fixed lights, as ``anerf prepare`` renders) from one of their own train poses
+    and from that pose turned ``delta_deg`` in azimuth about the pose prior's target (the pair
+    :func:`anerf.eval.model_metrics.generator_consistency` renders a generator from), at
+    ``resolution`` like the training images: colour and coverage rendered ``supersample`` times
+    larger and area-reduced (default: the stored size over ``resolution``, the reduction the
+    training images had), z-depth at the pixel centres. Then :func:`warp_consistency` with the
+    coverage as opacity. Needs headless OpenGL (pyrender), unlike the rest of this module.
+
+    Returns:
+        ``{"psnr", "l1", "valid_fraction", "objects", "delta_deg", "supersample", "resolution"}``.
+    """
+    import json
+
+    import torch.nn.functional as F
+
+    from anerf.data.parsers import parse_blender
+    from anerf.data.render.renderer import MeshRenderer
+    from anerf.eval.silhouette import rebuild_object_mesh
+    from anerf.geometry import Intrinsics, look_at, make_pose_sampler, pose_angles, spherical_to_cartesian
+
+    root = Path(prepared)
+    index = root / "index.json"
+    folders = ([root / o["path"] for o in json.loads(index.read_text()).get("objects", [])] if index.is_file()
+               else [root])
+    gen = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(folders), generator=gen).tolist()
+    rgb, depth, alpha, cams = {"a": [], "b": []}, {"a": [], "b": []}, {"a": [], "b": []}, {"a": [], "b": []}
+    used, intr = 0, None
+    for i in order:
+        if used >= n:
+            break
+        folder = folders[i]
+        manifest = json.loads((folder / "manifest.json").read_text())
+        mesh = rebuild_object_mesh(manifest, root)
+        if isinstance(mesh, str):
+            continue
+        scene = parse_blender(folder / "transforms_train.json").available()
+        ss = supersample or max(1, round(scene.width / resolution))
+        fov = float(scene.cameras.intrinsics.fov_x[0])
+        sampler = make_pose_sampler(manifest["sampler"]["name"], **manifest["sampler"].get("options", {}))
+        target = torch.tensor(sampler.target, dtype=torch.float64)
+        c2w = scene.cameras.c2w[int(torch.randint(len(scene), (1,), generator=gen))][None].double()
+        az, el, r = pose_angles(c2w, target=tuple(sampler.target))
+        eye = spherical_to_cartesian(az + math.radians(delta_deg), el, r) + target
+        c2w_b = look_at(eye, target.expand_as(eye), up=torch.tensor(sampler.up, dtype=torch.float64))
+        intr = Intrinsics.from_fov(fov, resolution, resolution)
+        big = Intrinsics.from_fov(fov, resolution * ss, resolution * ss)
+        for key, pose in (("a", c2w.float()), ("b", c2w_b.float())):
+            with MeshRenderer(resolution * ss, resolution * ss, background="white") as renderer:
+                renderer.set_mesh(mesh)
+                hi = renderer.render(Cameras(big, pose))
+            with MeshRenderer(resolution, resolution, background="white") as renderer:
+                renderer.set_mesh(mesh)
+                lo = renderer.render(Cameras(intr, pose))
+            rgba = hi.rgba.float().permute(0, 3, 1, 2)
+            if ss > 1:
+                rgba = F.interpolate(rgba, size=(resolution, resolution), mode="area")
+            rgb[key].append(rgba[:, :3].permute(0, 2, 3, 1))
+            alpha[key].append(rgba[:, 3])
+            depth[key].append(lo.depth.float())
+            cams[key].append(pose)
+        used += 1
+    if used == 0:
+        raise ValueError(f"{root}: no object mesh could be rebuilt")
+    cat = lambda d, k: torch.cat(d[k])  # noqa: E731
+    rep = warp_consistency(cat(rgb, "a"), cat(depth, "a"), Cameras(intr, cat(cams, "a")),
+                           cat(rgb, "b"), cat(depth, "b"), Cameras(intr, cat(cams, "b")),
+                           opacity_a=cat(alpha, "a"), opacity_b=cat(alpha, "b"))
+    return {"psnr": float(rep["psnr"]), "l1": float(rep["l1"]), "valid_fraction": float(rep["valid_fraction"]),
+            "objects": used, "delta_deg": delta_deg, "supersample": ss, "resolution": resolution}

@@ -44,6 +44,7 @@ __all__ = [
     "real_coverage",
     "render_reference_masks",
     "reference_from_meshes",
+    "rebuild_object_mesh",
     "reference_from_shared_views",
     "build_reference",
     "evaluate_silhouettes",
@@ -258,8 +259,9 @@ def _object_folders(root: Path) -> list[Path]:
     return [root]
 
 
-def _rebuild_mesh(manifest: dict[str, Any], root: Path):
-    """The object's mesh in the dataset's world frame, or a string saying why it cannot be rebuilt."""
+def rebuild_object_mesh(manifest: dict[str, Any], root: Path):
+    """A prepared object's mesh (from its ``manifest.json``) in the dataset's world frame, or a string saying
+    why it cannot be rebuilt (unknown source, missing or changed mesh file, no recorded normalisation)."""
     from anerf.data.meshes import ChairParams, MeshNormalisation, build_chair_mesh, load_mesh
 
     source = manifest.get("source") or {}
@@ -361,7 +363,7 @@ def reference_from_meshes(
             continue
         manifest = json.loads(manifest_path.read_text())
         try:
-            mesh = _rebuild_mesh(manifest, root)
+            mesh = rebuild_object_mesh(manifest, root)
         except Exception as exc:  # noqa: BLE001 - one unreadable mesh leaves only that object out
             mesh = f"{type(exc).__name__}: {exc}"
         if isinstance(mesh, str):

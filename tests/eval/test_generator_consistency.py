@@ -169,3 +169,16 @@ def test_errors(scene):
         _run(scene, depth_tolerance=0.0)
     with pytest.raises(ValueError, match="opacity_b has shape"):
         _run(scene, opacity_b=torch.ones(2, 5, 5))
+
+
+def test_real_render_consistency_is_exact_without_motion_and_lower_with_it(tiny_chairs):
+    from anerf.eval.generator_consistency import real_render_consistency
+
+    # (thin parts: a kept pixel needs B's whole 2 x 2 block on the object, so 32 px, not the stored 16)
+    still = real_render_consistency(tiny_chairs, 32, n=2, delta_deg=0.0)
+    assert still["objects"] == 2 and still["supersample"] == 1  # never below one render per pixel
+    assert still["l1"] < 1e-6 and still["psnr"] > 60.0  # the same render warped onto itself
+    assert still["valid_fraction"] > 0.2
+    turned = real_render_consistency(tiny_chairs, 32, n=2, delta_deg=15.0, supersample=2)
+    assert turned["supersample"] == 2
+    assert 15.0 < turned["psnr"] < 45.0 and 0.0 < turned["valid_fraction"] <= 1.0

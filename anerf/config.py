@@ -63,6 +63,9 @@ class GridConfig:
     geo_feat_dim: int = 15
     color_width: int = 64
     step_cells: float = 1.0  # marching step = step_cells * finest cell (replaces occupancy.step_ratio)
+    # NDC (LLFF): marching step in depth = the NDC depth change that moves a point this many pixels
+    # between neighbouring training views (median nearest-neighbour baseline); never below one finest cell
+    ndc_parallax_px: float = 0.5
     grid_lr: float = 1e-2  # Adam lr of the feature tables (the decoder uses FitConfig.lr)
     decoder_weight_decay: float = 0.0
     tv_weight: float = 0.0  # total variation of the dense levels (random vertices), added to the loss

@@ -2,7 +2,7 @@
 
 Examples::
 
-    anerf fit data/chair --out runs/chair --minutes 1      # auto: the grid preset (the scene has a box)
+    anerf fit data/chair --out runs/chair --minutes 1      # auto: the grid preset (in the scene box; LLFF: in NDC)
     anerf fit data/chair --preset fast --out runs/chair_mlp --minutes 10
     anerf fit ../shared/data/llff_fern --preset fast --out runs/fern --minutes 15
     anerf fit ../shared/data/nerf_synthetic_lego --preset vanilla --out runs/lego --iters 2000 --downscale 8
@@ -24,10 +24,9 @@ from anerf.commands.arg_types import device_arg, nonnegative_float, positive_flo
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="Blender/nerfstudio folder or transforms json, or an LLFF folder")
     parser.add_argument("--preset", default=None,
-                        help="auto (default: grid for scenes with a box -- Blender / prepared data --, fast for "
-                             "forward-facing LLFF scenes), grid (multi-resolution feature grids + tiny decoder, "
-                             "packed occupancy marching; bounded scenes only), fast (CPU-friendly MLP) or vanilla "
-                             "(NeRF paper defaults)")
+                        help="auto (default: grid), grid (multi-resolution feature grids + tiny decoder, "
+                             "packed occupancy marching; in the scene box, or in NDC for forward-facing LLFF "
+                             "scenes), fast (CPU-friendly MLP) or vanilla (NeRF paper defaults)")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     parser.add_argument("--config", type=Path, metavar="FILE", default=None,
                         help="YAML or JSON with the keys of RUN/config.json (a whole config.json, or its 'config' "
@@ -62,14 +61,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def resolve_preset(name: str, data: Path) -> str:
-    """The preset ``auto`` stands for: ``grid`` where the scene has a box to hold the grids (it
-    reached 27.9 dB in 10 s and 38 dB in 1 min on the benchmark chair, against 45 s and 34 dB for
-    ``fast``: ``bench/results/fit_grid.md``), ``fast`` for forward-facing LLFF scenes (NDC, no
-    box). Other names pass through."""
-    if name != "auto":
-        return name
-    path = Path(data)
-    return "fast" if path.is_dir() and (path / "poses_bounds.npy").is_file() else "grid"
+    """The preset ``auto`` stands for: ``grid``, in the scene box (it reached 27.9 dB in 10 s and
+    38 dB in 1 min on the benchmark chair, against 45 s and 34 dB for ``fast``:
+    ``bench/results/fit_grid.md``) or, for forward-facing LLFF scenes, in NDC, where the frustum is
+    a box (``bench/results/real_scenes/``). Other names pass through."""
+    return "grid" if name == "auto" else name
 
 
 def config_from_args(args: argparse.Namespace):

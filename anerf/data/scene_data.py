@@ -83,7 +83,9 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
         scene = parse_llff(path)
         if downscale != 1.0:
             warnings.warn("downscale is ignored for LLFF data; pick the images_N folder instead", stacklevel=2)
-        train_idx, test_idx = scene.metadata["i_train"], scene.metadata["i_test"]
+        train_idx, test_idx = scene.metadata["i_train"], scene.metadata["i_test"]  # every 8th held out (NeRF)
+        if max_test_views is not None:
+            test_idx = test_idx[:max_test_views]
         train, test = scene.subset(train_idx), scene.subset(test_idx)
         rgb_tr = train.load_images()[..., :3]
         rgb_te = test.load_images()[..., :3]

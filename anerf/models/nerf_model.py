@@ -35,8 +35,8 @@ class NeRFModel(torch.nn.Module):
         if f.kind not in ("mlp", "grid"):
             raise ValueError(f"config field.kind must be 'mlp' or 'grid', got {f.kind!r}")
         if f.kind == "grid" and (aabb is None or not config.occupancy.enabled):
-            raise ValueError("field.kind 'grid' needs a scene box (Blender-style data, not LLFF / NDC) and "
-                             "occupancy.enabled")
+            raise ValueError("field.kind 'grid' needs a box (the scene box, or for LLFF / NDC data the NDC box of "
+                             "its rays: derived 'ndc_aabb') and occupancy.enabled")
 
         def make_field():
             if f.kind == "grid":
@@ -77,8 +77,13 @@ class NeRFModel(torch.nn.Module):
         """The model of a run from its config and the values derived from the data (``config.json``).
 
         ``scene``: what the model needs of the data, its ``aabb`` (``(2, 3)`` or ``None``) and
-        ``unbounded`` (NDC rays), as a :class:`anerf.data.scene_data.SceneData` has them."""
-        return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], scene.aabb,
+        ``unbounded`` (NDC rays), as a :class:`anerf.data.scene_data.SceneData` has them. Without a
+        scene box, ``derived["ndc_aabb"]`` (the NDC box of the training rays, grid runs on LLFF data)
+        holds the grids and the occupancy grid; the rays march in NDC as in a box."""
+        aabb = scene.aabb
+        if aabb is None and derived.get("ndc_aabb") is not None:
+            aabb = torch.tensor(derived["ndc_aabb"], dtype=torch.float32)
+        return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], aabb,
                    derived["step_size"], unbounded=scene.unbounded, num_samples=derived.get("num_samples"),
                    num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"))
 

@@ -17,11 +17,17 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 * view dependence: off when the dataset has depth maps and the colours of the same surface
   point agree across views (median difference < 1/100), on otherwise;
 * marching step (occupancy mode): ``step_ratio`` x the pixel footprint;
-* sampling without a scene box (NDC): the occupancy preset switches to hierarchical sampling
-  (2/3 of the stratified budget coarse, 4/3 fine);
+* sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to
+  hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);
 * grid field (``field.kind = "grid"``, the ``grid`` preset): the finest grid resolution makes
   one cell ``grid.finest_cell_px`` pixel footprints across, and the marching step is
-  ``grid.step_cells`` finest cells; samples are packed (:mod:`anerf.models.packed`).
+  ``grid.step_cells`` finest cells; samples are packed (:mod:`anerf.models.packed`). On LLFF
+  data the grids, the occupancy grid and the marching live in NDC, where the frustum is a box
+  (DVGO v2, Plenoxels): the box of the training rays over ``t in [0, 1]``
+  (:func:`anerf.geometry.ndc_box`, ``derived["ndc_aabb"]``), the footprint ``2 / max(W, H)``;
+  depth needs less resolution than the image plane, so the step in ``t`` moves a point
+  ``grid.ndc_parallax_px`` pixels between neighbouring training views (:func:`ndc_parallax_step`),
+  at least one finest cell along NDC z.
 """
 
 from __future__ import annotations
@@ -43,7 +49,7 @@ from anerf.progress import progress_bar
 from anerf.train.fitted import render_views
 from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
 
-__all__ = ["fit", "derive_settings"]
+__all__ = ["fit", "derive_settings", "ndc_parallax_step"]
 
 
 def _view_dependence_from_data(data: SceneData) -> bool:
@@ -58,6 +64,27 @@ def _view_dependence_from_data(data: SceneData) -> bool:
         return True
     diff = report.get("median_color_diff")
     return diff is None or diff >= 0.01
+
+
+def ndc_parallax_step(data: SceneData, pixels: float, ndc_near: float = 1.0) -> float:
+    """The NDC marching step (in ``t``, ``dz_ndc / dt = 2``) that moves a point ``pixels`` pixels
+    between neighbouring training views.
+
+    A point at depth ``z`` seen by two cameras ``b`` apart (across the viewing direction) shifts
+    ``f b / z`` pixels between them; NDC depth is ``1 - 2 n / z``, so a change ``dz_ndc`` shifts it
+    by ``f b dz_ndc / (2 n)`` pixels at every depth. ``b``: the median over training cameras of the
+    lateral distance to the nearest other one (the parallax novel views between them see);
+    ``f``: the focal length in pixels; ``n``: the NDC near plane.
+    """
+    c = data.train.c2w[:, :3, 3].double()
+    if len(c) < 2:
+        raise ValueError(f"{data.source}: NDC marching needs at least 2 training views to measure parallax")
+    lateral = (c[:, None, :2] - c[None, :, :2]).norm(dim=-1).fill_diagonal_(math.inf)
+    b = float(lateral.min(1).values.median())
+    if not b > 0:
+        raise ValueError(f"{data.source}: training cameras share their position; no parallax to derive an NDC step")
+    f = float(data.train.intrinsics.fx[0])
+    return pixels * 2.0 * ndc_near / (f * b) / 2.0
 
 
 def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
@@ -77,32 +104,51 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
     if view_dep == "auto":
         view_dep = _view_dependence_from_data(data)
     step = config.occupancy.step_ratio * footprint / coord_scale  # world units
-    grid_resolution = None
-    if config.field.kind == "grid" and data.aabb is not None:
+    grid_resolution, box, ndc_aabb = None, data.aabb, None
+    if config.field.kind == "grid" and data.aabb is None:
+        # NDC (forward-facing): the frustum is a box -- the one that holds every training ray whole
+        from anerf.geometry import ndc_box
+
+        o, d, _, _ = data.rays(data.train)
+        box = ndc_box(o, d)
+        ndc_aabb = box.tolist()
+    if config.field.kind == "grid" and box is not None:
         g = config.grid
-        extent = float((data.aabb[1] - data.aabb[0]).max())
+        extent = float((box[1] - box[0]).max())
         grid_resolution = g.finest_resolution
         if grid_resolution == "auto":
             cell = g.finest_cell_px * footprint / coord_scale
             grid_resolution = min(max(math.ceil(extent / cell - 1e-6), g.base_resolution), g.max_resolution)
         grid_resolution = int(grid_resolution)
         step = g.step_cells * extent / grid_resolution
+        if ndc_aabb is not None:
+            # NDC rays cross z in [-1, 1] as t runs over [0, 1] (dz/dt = 2); depth needs less resolution
+            # than the image plane: one step moves a point ndc_parallax_px pixels between neighbouring views
+            cell_t = g.step_cells * float(box[1, 2] - box[0, 2]) / grid_resolution / 2.0
+            step = max(cell_t, ndc_parallax_step(data, g.ndc_parallax_px))
     num_samples, num_importance = config.num_samples, config.num_importance
-    if config.occupancy.enabled and data.aabb is None and num_importance == 0:
+    if config.occupancy.enabled and box is None and num_importance == 0:
         # no box to hold a grid (NDC, forward-facing): put the samples where the coarse pass found
         # density instead -- hierarchical sampling with the same budget of evaluations
         num_samples, num_importance = max(8, num_samples * 2 // 3), num_samples * 4 // 3
     return {"pos_bands": int(pos_bands), "view_dependent": bool(view_dep), "coord_scale": coord_scale,
             "pixel_footprint": footprint, "step_size": step, "num_samples": num_samples,
-            "num_importance": num_importance, **({"grid_resolution": grid_resolution} if grid_resolution else {})}
+            "num_importance": num_importance, **({"grid_resolution": grid_resolution} if grid_resolution else {}),
+            **({"ndc_aabb": ndc_aabb} if ndc_aabb is not None else {})}
 
 
-def _evaluate(model, data, background, chunk, pictures: list | None = None) -> dict[str, float]:
-    """Test PSNR / SSIM; with ``pictures``, appends a grid of (at most 4) test renders above their
-    targets ``(H, W, 3)`` in [0, 1] (for TensorBoard)."""
+def _evaluate(model, data, background, chunk, pictures: list | None = None,
+              renders: dict | None = None) -> dict[str, float]:
+    """Test PSNR / SSIM over the test views (``data.test``: at most ``eval_views``), each rendered once,
+    in chunks; with ``pictures``, appends a grid of (at most 4) test renders above their targets
+    ``(H, W, 3)`` in [0, 1] (for TensorBoard); ``renders`` receives ``rgb`` / ``depth`` (the final
+    renders reuse them instead of rendering the views again)."""
     from anerf.eval.metrics import psnr, ssim
 
-    rgb, _, spr = render_views(model, data.test, data, background, chunk)
+    t0 = time.perf_counter()
+    rgb, depth, spr = render_views(model, data.test, data, background, chunk)
+    if renders is not None:
+        renders.update(rgb=rgb, depth=depth)
     target = composite_targets(data.test_rgb, eval_background(background))[..., :3]
     p = psnr(rgb, target).mean().item()
     s = ssim(rgb, target).mean().item() if min(rgb.shape[1:3]) >= 11 else float("nan")
@@ -111,7 +157,7 @@ def _evaluate(model, data, background, chunk, pictures: list | None = None) -> d
 
         k = min(4, len(rgb))
         pictures.append(image_grid(torch.cat([rgb[:k], target[:k].cpu()]).numpy(), cols=k))
-    return {"test_psnr": p, "test_ssim": s, "test_samples_per_ray": spr}
+    return {"test_psnr": p, "test_ssim": s, "test_samples_per_ray": spr, "eval_seconds": time.perf_counter() - t0}
 
 
 def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: bool = True,
@@ -193,6 +239,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                     "adversary": None if adversary is None else adversary.state_dict()}, best=is_best)
 
     last: dict[str, Any] = {}
+    last_renders: dict[str, Any] = {}  # the test renders of the latest evaluation
     budget = config.minutes * 60.0 if config.minutes is not None else math.inf
     bar = progress_bar(total=progress_total(config), initial=step, desc="fit", unit="it", disable=not (progress and main))
 
@@ -275,7 +322,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 rec["world_size"] = info.world_size
                 pictures: list = []
                 if eval_now and main:
-                    rec.update(_evaluate(model, data, background, config.render_chunk, pictures))
+                    last_renders = {"step": step}
+                    rec.update(_evaluate(model, data, background, config.render_chunk, pictures, last_renders))
                 folder.log(rec)
                 for picture in pictures:
                     folder.log_image("test_renders", picture, step)
@@ -295,19 +343,26 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         checkpoint(False)
     folder.close()
     if config.final_renders and main and not stop.requested:
-        _write_renders(model, data, background, config, out)
+        # the evaluation of the last step rendered the test views already
+        _write_renders(model, data, background, config, out,
+                       test_renders=last_renders if last_renders.get("step") == step else None)
     return {**last, "step": step, "derived": derived, "best_test_psnr": best, "interrupted": stop.requested,
             "signal": stop.name}
 
 
-def _write_renders(model, data, background, config, out: Path, max_views: int = 4) -> None:
-    """Test-view renders (RGB + depth) and an orbit GIF under ``out/renders`` and ``out/samples``."""
+def _write_renders(model, data, background, config, out: Path, max_views: int = 4,
+                   test_renders: dict | None = None) -> None:
+    """Test-view renders (RGB + depth) and an orbit GIF under ``out/renders`` and ``out/samples``;
+    ``test_renders`` (``rgb``, ``depth`` of the test views at this step) are written as they are."""
     import imageio.v3 as iio
 
     from anerf.geometry import Intrinsics, orbit_poses, pose_angles
 
     cams = data.test[torch.arange(min(max_views, len(data.test)))]
-    rgb, depth, _ = render_views(model, cams, data, background, config.render_chunk)
+    if test_renders is not None:
+        rgb, depth = test_renders["rgb"][:len(cams)], test_renders["depth"][:len(cams)]
+    else:
+        rgb, depth, _ = render_views(model, cams, data, background, config.render_chunk)
     for k in range(len(cams)):
         atomic_save_image(out / "renders" / f"test_{k:03d}.png", (rgb[k].numpy() * 255 + 0.5).astype(np.uint8))
         d = depth[k].numpy()

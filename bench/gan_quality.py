@@ -142,6 +142,26 @@ def _run_group(names: list[str], args, work: Path, threads: int | None) -> None:
             _wait([(name, _anerf(cmd, log, threads))])
 
 
+def _real_reference(data: Path, work: Path, eval_n: int, resolution: int = 32, seed: int = 0) -> dict:
+    """The targets' yardstick: what the real objects themselves score on the two measures whose value depends
+    on the data -- ``coverage`` with as many samples per view as the evaluation scores (``real_coverage``) and
+    3D consistency of the meshes rendered as the training images are (``real_render_consistency``)."""
+    cache = work / f"real_reference_{resolution}.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    from anerf.eval.generator_consistency import real_render_consistency
+    from anerf.eval.silhouette import real_coverage, reference_from_meshes
+
+    ref = reference_from_meshes(data, resolution=resolution, views=8, seed=seed)  # the evaluation's views
+    cov = real_coverage(ref.masks, fakes_per_view=min(eval_n, 128) // 8, seed=seed)
+    cons = real_render_consistency(data, resolution, n=min(eval_n, 16), seed=seed)
+    row = {"row": "real", "what": "the real objects themselves (reference: coverage with as many samples, "
+           "consistency of their meshes' renders)", "setting": "data", "coverage": cov["coverage"],
+           "coverage_std": cov["coverage_std"], "consistency_psnr": cons["psnr"]}
+    cache.write_text(json.dumps(row, indent=2))
+    return row
+
+
 def _row(name: str, work: Path, setting: str) -> dict:
     run = work / "runs" / name
     rep = json.loads((run / "eval_random-conv.json").read_text())
@@ -253,14 +273,15 @@ def main(argv: list[str] | None = None) -> int:
     threads_all = os.cpu_count()
     rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
     rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]
+    real = _real_reference(args.data, work, args.eval_n)
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     with (out / "gan_quality.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]) + ["coverage_std"], restval="")
         w.writeheader()
-        w.writerows(rows)
-    (out / "gan_quality.json").write_text(json.dumps(rows, indent=2))
+        w.writerows(rows + [real])
+    (out / "gan_quality.json").write_text(json.dumps(rows + [real], indent=2))
     _curves(main_rows + abl_rows, work, out / "curves.png")
     pictures = []
     for name in main_rows + abl_rows:
@@ -282,14 +303,14 @@ def main(argv: list[str] | None = None) -> int:
         "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
         f"ablation with `{abl_rows[0] if abl_rows else 'ref'}` (the reference recipe in the same setting), not with "
         "`triplane`", "",
-        _table(rows), "", "Rows:", "",
+        _table(rows + [real]), "", "Rows:", "", f"- `real`: {real['what']}",
         *[f"- `{r['row']}`: {r['what']} (`--preset {ROWS[r['row']][1]}"
           + "".join(f" --set {x}" for x in ROWS[r['row']][2]) + "`)" for r in rows],
         "", "![curves](curves.png)", "",
         "| row | identities (canonical view) | depth (opacity > 0.5) | real view / sample at its pose |",
         "|---|---|---|---|", *pictures, ""]
     (out / "README.md").write_text("\n".join(readme))
-    print(_table(rows))
+    print(_table(rows + [real]))
     print(f"-> {out / 'README.md'}")
     return 0
 

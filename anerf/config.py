@@ -8,6 +8,7 @@ consistency, background from the images' alpha, marching step from the pixel foo
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import asdict, dataclass
 from dataclasses import field as dc_field
 from typing import Any
@@ -379,7 +380,7 @@ class GanConfig:
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{w}.{name}: must be >= 0, got {getattr(self, name)}")
         for name in ("pe_warmup_fraction", "density_noise_fraction", "blur_fraction", "opacity_prior_fraction",
-                     "ema_decay", "d_accuracy_gate"):
+                     "ema_decay"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:
                 raise ValueError(f"{w}.{name}: must lie in [0, 1], got {value}")
@@ -387,6 +388,9 @@ class GanConfig:
                                             != {"name", "options"}):
             raise ValueError(f"{w}.pose_prior: expected {{'name': ..., 'options': {{...}}}} or None, "
                              f"got {self.pose_prior!r}")
+        gate = self.d_accuracy_gate  # D's accuracy is in [0, 1]: a gate below 0 never steps D, 1 always does
+        if gate is not None and (isinstance(gate, bool) or not isinstance(gate, (int, float)) or not math.isfinite(gate)):
+            raise ValueError(f"{w}.d_accuracy_gate: must be a number or None, got {gate!r}")
         if self.fov_deg is not None and not 0.0 < self.fov_deg < 180.0:
             raise ValueError(f"{w}.fov_deg: must lie in (0, 180) degrees, got {self.fov_deg}")
         return self
@@ -399,8 +403,8 @@ def _check_budget(where: str, iters: int | None, minutes: float | None) -> None:
     if iters is None and minutes is None:
         raise ValueError(f"{where}.iters: None (no iteration bound) needs a time budget ({where}.minutes); "
                          "with neither the run would never end")
-    if iters is not None:
-        _check_int(f"{where}.iters", iters, minimum=1)
+    if iters is not None:  # 0: a run that only writes its initial state
+        _check_int(f"{where}.iters", iters, minimum=0)
     if minutes is not None and not minutes > 0:
         raise ValueError(f"{where}.minutes: must be > 0, got {minutes}")
 

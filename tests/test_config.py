@@ -70,7 +70,8 @@ def test_presets_validate_and_graf_chairs_sizes():
     ("adam_betas", (0.5, 1.0), r"GanConfig\.adam_betas"),
     ("fov_deg", 0.0, r"GanConfig\.fov_deg"),
     ("pose_prior", {"name": "sphere"}, r"GanConfig\.pose_prior"),
-    ("iters", 0, r"GanConfig\.iters: must be an integer >= 1"),
+    ("iters", -1, r"GanConfig\.iters: must be an integer >= 0"),
+    ("d_accuracy_gate", "0.6", r"GanConfig\.d_accuracy_gate: must be a number or None"),
 ])
 def test_gan_config_names_the_field_at_fault(field, value, message):
     cfg = gan_preset("chairs64")  # patches (chairs-tiny's full frames ignore patch_size)

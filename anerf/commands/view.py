@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             viewer.stop()
     frames = list(viewer.frames)
     summary: dict = {"frames": len(frames)}
-    for kind in ("preview", "still"):
+    for kind in ("preview", "refine", "still"):
         of = [f for f in frames if f.kind == kind]
         if of:
             summary[kind] = {"frames": len(of), "median_ms": round(1000 * sorted(f.seconds for f in of)[len(of) // 2], 1),

@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import copy
 import functools
-from dataclasses import replace
 
 import torch
 from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
 from anerf.geometry.random import randint, randn
-from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+from anerf.models.pipeline import RenderSettings, VolumeRenderer, conditional_field
+from anerf.models.samplers import PDFSampler, Rays, StratifiedSampler
 
 __all__ = ["PosedGenerator", "RadianceGenerator", "ema_update", "copy_for_ema"]
 
@@ -62,6 +62,17 @@ class PosedGenerator(nn.Module):
         self.register_buffer("background", None if background is None
                              else torch.as_tensor(background, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("pose_bank", torch.zeros(pose_bank_size, 4, 4))
+
+    def renderer(self, training: bool = True) -> VolumeRenderer:
+        """The volume renderer of this generator: ``settings.num_samples`` stratified samples per ray
+        (jittered while training when ``settings.perturb``), plus a hierarchical pass of
+        ``settings.num_importance`` samples when set."""
+        s = self.settings
+        perturb = s.perturb and training
+        bounds = dict(unbounded=s.unbounded, last_delta=s.last_delta)
+        importance = PDFSampler(s.num_importance, perturb, **bounds) if s.num_importance > 0 else None
+        return VolumeRenderer(StratifiedSampler(s.num_samples, perturb, **bounds), importance,
+                              early_stop_eps=s.early_stop_eps, segment=s.segment)
 
     @property
     def resolution(self) -> tuple[int, int]:
@@ -179,12 +190,12 @@ class RadianceGenerator(PosedGenerator):
         field = self.field
         if raw_noise_std > 0:
             field = functools.partial(self.field, raw_noise_std=raw_noise_std, generator=generator)
-        settings = self.settings if training else replace(self.settings, perturb=False)
-        kw = dict(background=self.background, z_shape=zs, z_app=za, generator=generator, training=training)
+        renderer, batch = self.renderer(training), Rays(origins, directions, near, far)
+        kw = dict(background=self.background, generator=generator, training=training)
         if chunk is None:
-            out = render_rays(field, origins, directions, near, far, settings, **kw)
+            out = renderer.render(batch, conditional_field(field, zs, za), **kw)
         else:
-            out = render_rays_chunked(field, origins, directions, near, far, settings, chunk=chunk, **kw)
+            out = renderer.render_chunked(batch, conditional_field(field, zs, za), chunk, **kw)
         return self.images(out, rays, size)
 
 

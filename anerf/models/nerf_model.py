@@ -2,7 +2,7 @@
 
 :class:`NeRFModel` is built from a :class:`~anerf.config.FitConfig` and the values a fit derived
 from its data (``config.json``'s ``derived``; see :mod:`anerf.train.fit`); it renders rays through
-:func:`anerf.models.pipeline.render_rays`.
+:class:`anerf.models.pipeline.VolumeRenderer` (composed by :meth:`NeRFModel.renderer`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+from anerf.models.pipeline import RenderSettings, VolumeRenderer, conditional_field
+from anerf.models.samplers import OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, StratifiedSampler
 
 if TYPE_CHECKING:
     from anerf.config import FitConfig
@@ -123,12 +124,29 @@ class NeRFModel(torch.nn.Module):
         settings = self.settings if training else RenderSettings(**{**self.settings.__dict__, "perturb": False})
         ctx = (torch.autocast(dev.type, dtype=torch.bfloat16) if self.precision == "bf16"
                else contextlib.nullcontext())
+        renderer, rays = self.renderer(training), Rays(origins, directions, near, far)
+        kw = dict(background=background, generator=generator, training=training,
+                  fine_rgb_sigma_fn=None if self.fine_field is None else conditional_field(self.fine_field))
         with ctx:
             kw = dict(fine_field=self.fine_field, occupancy=self.occupancy, background=background,
                       generator=generator, training=training)
             if chunk is None:
-                return render_rays(self.field, origins, directions, near, far, settings, **kw)
-            return render_rays_chunked(self.field, origins, directions, near, far, settings, chunk=chunk, **kw)
+                return renderer.render(rays, conditional_field(self.field), **kw)
+            return renderer.render_chunked(rays, conditional_field(self.field), chunk, **kw)
+
+    def renderer(self, training: bool = True) -> VolumeRenderer:
+        """The volume renderer of the fit: occupancy marching through the grid (packed samples for a
+        grid field) where the scene has a box, else stratified samples plus the hierarchical pass;
+        samples jittered only while training (``perturb``)."""
+        s = self.settings
+        perturb = s.perturb and training
+        stop = dict(early_stop_eps=s.early_stop_eps, segment=s.segment)
+        if self.occupancy is not None:
+            marcher = PackedOccupancySampler if s.packed else OccupancySampler
+            return VolumeRenderer(marcher(self.occupancy, s.step_size, perturb), **stop)
+        bounds = dict(unbounded=s.unbounded, last_delta=s.last_delta)
+        importance = PDFSampler(s.num_importance, perturb, **bounds) if s.num_importance > 0 else None
+        return VolumeRenderer(StratifiedSampler(s.num_samples, perturb, **bounds), importance, **stop)
 
 
 def compile_fields(model: NeRFModel) -> None:

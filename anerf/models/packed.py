@@ -33,7 +33,7 @@ from torch import Tensor
 from anerf.models.occupancy import OccupancyGrid
 from anerf.models.renderer import OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
 
-__all__ = ["PackedSamples", "composite_packed", "march_packed", "render_rays_packed", "segment_cumsum"]
+__all__ = ["PackedSamples", "composite_packed", "march_packed", "segment_cumsum"]
 
 
 @dataclass
@@ -230,91 +230,3 @@ def composite_packed(
         depth_median = torch.where(hit, median, torch.zeros_like(median))
     return {"rgb": color, "depth": depth, "depth_sum": depth_sum, "depth_median": depth_median,
             "opacity": opacity, "weights": weights, "transmittance": transmittance}
-
-
-def _evaluate(field, samples: PackedSamples, origins, directions, z_shape, z_app) -> tuple[Tensor, Tensor]:
-    ray = samples.ray_indices
-    pts = origins[ray] + samples.t[:, None].to(origins.dtype) * directions[ray]
-    sigma, rgb = field(pts, directions[ray], z_shape=None if z_shape is None else z_shape[ray],
-                       z_app=None if z_app is None else z_app[ray])
-    return sigma.float().reshape(-1), rgb.float().reshape(-1, 3)
-
-
-def render_rays_packed(
-    field,
-    origins: Tensor,
-    directions: Tensor,
-    near: Tensor,
-    far: Tensor,
-    settings,
-    *,
-    occupancy: OccupancyGrid,
-    background: Tensor | None = None,
-    z_shape: Tensor | None = None,
-    z_app: Tensor | None = None,
-    generator: torch.Generator | None = None,
-    training: bool = True,
-) -> dict[str, Tensor]:
-    """Occupancy marching with packed samples (``settings.packed``; see :func:`render_rays`).
-
-    Training (or ``early_stop_eps <= 0``): one march, one field call on every kept sample, one
-    packed composite (differentiable in the field's outputs). Inference: the steps are taken
-    ``settings.segment`` at a time and a ray stops once its transmittance is below
-    ``early_stop_eps`` (the rule of the padded pass, so the same samples are evaluated); the
-    evaluated samples are composited together at the end.
-
-    Args:
-        field: ``(x (N, 3), d (N, 3), z_shape=, z_app=) -> (sigma (N,), rgb (N, 3))``.
-        origins, directions: ``(R, 3)``; near, far: ``(R,)``.
-        settings: a :class:`~anerf.models.pipeline.RenderSettings` (step_size, perturb,
-            early_stop_eps, segment are used).
-        occupancy: the :class:`OccupancyGrid`.
-        background: ``(3,)`` / ``(R, 3)`` or ``None``; z_shape, z_app: ``(R, D)`` or ``None``.
-        generator: randomness of the per-ray offset (``settings.perturb``).
-        training: early termination only when False.
-
-    Returns:
-        ``rgb (R, 3)``, ``depth (R,)``, ``depth_median (R,)``, ``depth_sum (R,)``, ``opacity (R,)``;
-        packed ``weights (N,)``, ``ray_indices (N,)``, ``t (N,)``; ``samples_evaluated`` (float64
-        scalar: field evaluations, ``N``).
-    """
-    if occupancy is None:
-        raise ValueError("packed rendering needs an OccupancyGrid (settings.occupancy)")
-    r = origins.shape[0]
-    samples = march_packed(occupancy, origins, directions, near, far, settings.step_size,
-                           stratified=settings.perturb, generator=generator)
-    early = not training and settings.early_stop_eps > 0
-    if not early:
-        sigma, rgb = _evaluate(field, samples, origins, directions, z_shape, z_app)
-        used = samples
-    else:
-        segment = max(1, int(settings.segment))
-        log_eps = float(torch.log(torch.tensor(settings.early_stop_eps)))
-        log_t = torch.zeros(r, dtype=torch.float32, device=origins.device)
-        last_step = int(samples.steps.max().item()) if len(samples) else -1
-        parts: list[tuple[PackedSamples, Tensor, Tensor]] = []
-        for start in range(0, last_step + 1, segment):
-            in_seg = (samples.steps >= start) & (samples.steps < start + segment)
-            todo = samples.select(in_seg & (log_t > log_eps)[samples.ray_indices])
-            if len(todo) == 0:
-                continue
-            sg, cl = _evaluate(field, todo, origins, directions, z_shape, z_app)
-            parts.append((todo, sg, cl))
-            log_t = log_t - torch.zeros_like(log_t).index_add(0, todo.ray_indices, (sg * todo.deltas).detach())
-        if parts:
-            ray = torch.cat([p[0].ray_indices for p in parts])
-            order = torch.argsort(ray, stable=True)  # segments came in step order: stable keeps t sorted per ray
-            used = PackedSamples(ray[order], torch.cat([p[0].t for p in parts])[order],
-                                 torch.cat([p[0].deltas for p in parts])[order],
-                                 torch.cat([p[0].steps for p in parts])[order], r)
-            sigma = torch.cat([p[1] for p in parts])[order]
-            rgb = torch.cat([p[2] for p in parts])[order]
-        else:
-            used = samples.select(torch.zeros(len(samples), dtype=torch.bool, device=origins.device))
-            sigma = torch.zeros(0, device=origins.device)
-            rgb = torch.zeros(0, 3, device=origins.device)
-    out = composite_packed(sigma, rgb, used.t, used.deltas, used.ray_indices, r, background=background)
-    out["ray_indices"] = used.ray_indices
-    out["t"] = used.t
-    out["samples_evaluated"] = torch.tensor(float(len(used)), dtype=torch.float64)
-    return out

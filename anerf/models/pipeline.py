@@ -1,36 +1,53 @@
-"""Rays in, pixels out: sampler -> field -> volume renderer, in chunks.
+"""Rays in, pixels out: a sampler places samples, the field is evaluated through a callback, the
+compositor turns them into pixels (nerfstudio's sampler / field / renderer split, nerfacc's
+``sampling`` + ``rendering``).
 
-Three ways to place samples along a ray (nerfstudio's sampler / field / renderer split):
+:class:`VolumeRenderer` composes
 
-* **stratified** ``num_samples`` in ``[near, far]`` (NeRF's coarse pass),
-* plus **hierarchical** ``num_importance`` samples drawn from the coarse weights (NeRF's fine
-  pass; an optional separate fine field as in the paper),
-* or **occupancy marching**: uniform steps of ``step_size`` through the scene box where an
-  :class:`~anerf.models.occupancy.OccupancyGrid` says "occupied"; the field is evaluated only
-  at those samples (the dense ``(R, S)`` tensors carry a skip mask), and at inference rays stop
-  once their transmittance drops below ``early_stop_eps`` (early ray termination). With
-  ``packed=True`` the same samples travel flat with their ray indices
-  (:mod:`anerf.models.packed`): nothing is padded to the longest ray.
+* a **sampler** (:mod:`anerf.models.samplers`): :class:`~anerf.models.samplers.StratifiedSampler`,
+  :class:`~anerf.models.samplers.OccupancySampler` (padded, ``skip`` mask) or
+  :class:`~anerf.models.samplers.PackedOccupancySampler` (flat samples + ray indices);
+* optionally an **importance** pass, :class:`~anerf.models.samplers.PDFSampler` (NeRF's fine pass on
+  the coarse weights, with an optional separate fine field);
+* the **field** as ``rgb_sigma_fn(points, dirs, ray_indices) -> (sigma, rgb)``: padded samples come
+  as ``points (R, S, 3)``, ``dirs (R, 1, 3)``, ``ray_indices (R, 1)``; packed ones as ``(N, 3)``,
+  ``(N, 3)``, ``(N,)``; ``ray_indices`` index the rays given to :meth:`VolumeRenderer.render`, so
+  per-ray data (latent codes) is looked up by the callback (:func:`conditional_field` builds one for a
+  field that takes ``z_shape`` / ``z_app``). Any field (MLP, grids, tri-planes, voxels) plugs in;
+* the **compositor**: :func:`~anerf.models.renderer.composite` (padded) or
+  :func:`~anerf.models.packed.composite_packed` (packed). At inference (``training=False``,
+  ``early_stop_eps > 0``) marched samples are evaluated ``segment`` steps at a time and a ray stops
+  once its transmittance is below ``early_stop_eps`` (early ray termination).
 
-Latent codes (for the generator) are per ray, ``(R, D)``, and follow the samples they belong to.
+:class:`RenderSettings` describes a renderer by its settings (what configs and checkpoints carry);
+:meth:`VolumeRenderer.from_settings` composes the one it describes, and :func:`render_rays` /
+:func:`render_rays_chunked` are that composition applied to a field in one call.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
+from torch import Tensor
 
-from anerf.models.packed import render_rays_packed
-from anerf.models.renderer import composite, deltas_from_t
-from anerf.models.sampling import sample_edges, sample_pdf, stratified_samples
+from anerf.models.occupancy import OccupancyGrid
+from anerf.models.packed import PackedSamples, composite_packed
+from anerf.models.renderer import composite
+from anerf.models.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples, Sampler,
+                                   StratifiedSampler)
 
-__all__ = ["RenderSettings", "render_rays", "render_rays_chunked"]
+__all__ = ["RenderSettings", "RGBSigmaFn", "VolumeRenderer", "conditional_field", "render_rays",
+           "render_rays_chunked"]
+
+#: ``(points, dirs, ray_indices) -> (sigma, rgb)``; shapes in the module docstring
+RGBSigmaFn = Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
 
 
 @dataclass
 class RenderSettings:
-    """How rays are sampled and composited.
+    """How rays are sampled and composited (composed by :meth:`VolumeRenderer.from_settings`).
 
     Attributes:
         num_samples: stratified samples per ray (coarse pass).
@@ -42,8 +59,7 @@ class RenderSettings:
         segment: samples per segment between early-termination checks.
         last_delta: length of the last interval for unbounded rays (NDC); bounded rays end at far.
         unbounded: treat ``far`` as infinity (NDC, LLFF): the last interval is ``last_delta``.
-        packed: occupancy mode only: packed samples (flat + ray indices,
-            :func:`~anerf.models.packed.render_rays_packed`) instead of padded ``(R, S)`` tensors.
+        packed: occupancy mode only: packed samples (flat + ray indices) instead of padded ``(R, S)``.
     """
 
     num_samples: int = 64
@@ -58,146 +74,218 @@ class RenderSettings:
     packed: bool = False
 
 
-def _per_ray(z: torch.Tensor | None) -> torch.Tensor | None:
-    """Per-ray ``(R, D)`` -> ``(R, 1, D)``: the field broadcasts it over the samples of each ray."""
-    return None if z is None else z[:, None, :]
+def conditional_field(field, z_shape: Tensor | None = None, z_app: Tensor | None = None) -> RGBSigmaFn:
+    """The ``rgb_sigma_fn`` of a field ``(x, d, z_shape=, z_app=) -> (sigma, rgb)`` with per-ray codes
+    ``(R, D)`` (or ``None``): each sample gets the codes of its ray. Outputs in float32 at least."""
+
+    def rgb_sigma_fn(points: Tensor, dirs: Tensor, ray_indices: Tensor) -> tuple[Tensor, Tensor]:
+        sigma, rgb = field(points, dirs, z_shape=None if z_shape is None else z_shape[ray_indices],
+                           z_app=None if z_app is None else z_app[ray_indices])
+        return sigma.float(), rgb.float()
+
+    return rgb_sigma_fn
 
 
-def _evaluate(field, points, dirs, z_shape, z_app):
-    sigma, rgb = field(points, dirs, z_shape=z_shape, z_app=z_app)
-    return sigma.float(), rgb.float()
+def _shifted(fn: RGBSigmaFn, offset: int) -> RGBSigmaFn:
+    """``fn`` seen from a chunk of rays starting at ``offset``."""
+    return lambda points, dirs, ray_indices: fn(points, dirs, ray_indices + offset)
 
 
-def _stratified_pass(field, origins, directions, near, far, t, settings, background, z_shape, z_app):
-    pts = origins[:, None, :] + t[..., None] * directions[:, None, :]
-    sigma, rgb = _evaluate(field, pts, directions[:, None, :], _per_ray(z_shape), _per_ray(z_app))
-    deltas = deltas_from_t(t, None if settings.unbounded else far, last=settings.last_delta)
-    out = composite(sigma, rgb, t, deltas, background=background)
-    out["samples_evaluated"] = torch.tensor(t.numel(), dtype=torch.float64)
-    return out
-
-
-def _occupancy_pass(field, origins, directions, near, far, settings, occupancy, background, z_shape, z_app,
-                    generator, training):
-    t, skip = occupancy.march(origins, directions, near, far, settings.step_size, stratified=settings.perturb,
-                              generator=generator)
-    r, s = t.shape
-    sigma = torch.zeros(r, s, dtype=torch.float32, device=t.device)
-    rgb = torch.zeros(r, s, 3, dtype=torch.float32, device=t.device)
-    deltas = torch.full_like(t, settings.step_size)
-    evaluated = 0
-    # inference: march segment by segment and drop rays that are already opaque
-    segment = s if training or settings.early_stop_eps <= 0 else max(1, settings.segment)
-    log_t = torch.zeros(r, dtype=torch.float32, device=t.device)  # log transmittance so far
-    for start in range(0, s, segment):
-        stop = min(s, start + segment)
-        todo = ~skip[:, start:stop]
-        if not training and settings.early_stop_eps > 0:
-            todo &= (log_t > torch.log(torch.tensor(settings.early_stop_eps)))[:, None]
-        ray_idx, local = todo.nonzero(as_tuple=True)
-        if ray_idx.numel():
-            tt = t[ray_idx, start + local]
-            pts = origins[ray_idx] + tt[:, None] * directions[ray_idx]
-            sg, cl = _evaluate(field, pts, directions[ray_idx], None if z_shape is None else z_shape[ray_idx],
-                               None if z_app is None else z_app[ray_idx])
-            # index_put (not in-place slicing of a view) keeps autograd through the scatter
-            sigma = sigma.index_put((ray_idx, start + local), sg)
-            rgb = rgb.index_put((ray_idx, start + local), cl)
-            evaluated += ray_idx.numel()
-        log_t = log_t - (sigma[:, start:stop] * deltas[:, start:stop]).sum(1).detach()
-    not_evaluated = sigma == 0
-    out = composite(sigma, rgb, t, deltas, background=background, mask=skip & not_evaluated)
-    out["samples_evaluated"] = torch.tensor(float(evaluated), dtype=torch.float64)
-    return out
-
-
-def render_rays(
-    field,
-    origins: torch.Tensor,
-    directions: torch.Tensor,
-    near: torch.Tensor,
-    far: torch.Tensor,
-    settings: RenderSettings,
-    *,
-    fine_field=None,
-    occupancy=None,
-    background: torch.Tensor | None = None,
-    z_shape: torch.Tensor | None = None,
-    z_app: torch.Tensor | None = None,
-    generator: torch.Generator | None = None,
-    training: bool = True,
-) -> dict[str, torch.Tensor]:
-    """Render a batch of rays.
+class VolumeRenderer:
+    """``sampler`` (+ ``importance``) -> ``rgb_sigma_fn`` -> compositor; see the module docstring.
 
     Args:
-        field: callable ``(x (..., 3), d (..., 3), z_shape=, z_app=) -> (sigma (...), rgb (..., 3))``.
-        origins, directions: ``(R, 3)`` (directions unit for metric depth; NDC directions are not).
-        near, far: ``(R,)`` ray bounds (from the scene box, sphere or NDC ``[0, 1]``).
-        settings: :class:`RenderSettings`.
-        fine_field: field of the hierarchical pass (default: ``field``).
-        occupancy: an ``OccupancyGrid`` for ``settings.occupancy``.
-        background: ``(3,)`` or ``(R, 3)`` colour composited behind, or ``None``.
-        z_shape, z_app: ``(R, D)`` per-ray latent codes, or ``None``.
-        generator: randomness of sample jitter.
-        training: early termination only when ``False``.
-
-    Returns:
-        ``rgb (R, 3)``, ``depth (R,)`` (expected t), ``depth_median (R,)``, ``opacity (R,)``,
-        ``weights``, ``samples_evaluated`` (scalar, total field evaluations); with a fine pass also
-        ``rgb_coarse`` / ``opacity_coarse`` (the coarse pass is supervised too, as in NeRF).
-        Packed occupancy marching (``settings.packed``) returns ``weights`` packed ``(N,)`` with
-        ``ray_indices (N,)`` and ``t (N,)``.
+        sampler: a :class:`~anerf.models.samplers.Sampler`.
+        importance: a :class:`~anerf.models.samplers.PDFSampler` for a fine pass on the weights of
+            the first (padded samples without ``skip`` only), or ``None``.
+        early_stop_eps, segment: early ray termination of marched samples at inference.
     """
-    if settings.occupancy:
-        if occupancy is None:
-            raise ValueError("settings.occupancy needs an OccupancyGrid")
-        if settings.packed:
-            return render_rays_packed(field, origins, directions, near, far, settings, occupancy=occupancy,
-                                      background=background, z_shape=z_shape, z_app=z_app, generator=generator,
-                                      training=training)
-        return _occupancy_pass(field, origins, directions, near, far, settings, occupancy, background, z_shape,
-                               z_app, generator, training)
-    t = stratified_samples(near, far, settings.num_samples, perturb=settings.perturb, generator=generator)
-    coarse = _stratified_pass(field, origins, directions, near, far, t, settings, background, z_shape, z_app)
-    if settings.num_importance <= 0:
-        return coarse
-    edges = sample_edges(t, near, far)
-    t_fine = sample_pdf(edges, coarse["weights"].detach()[:, :edges.shape[1] - 1], settings.num_importance,
-                        deterministic=not settings.perturb, generator=generator)
-    t_all, _ = torch.sort(torch.cat([t, t_fine.detach()], -1), -1)
-    fine = _stratified_pass(fine_field or field, origins, directions, near, far, t_all, settings, background,
-                            z_shape, z_app)
-    fine["rgb_coarse"] = coarse["rgb"]
-    fine["opacity_coarse"] = coarse["opacity"]
-    fine["samples_evaluated"] = fine["samples_evaluated"] + coarse["samples_evaluated"]
-    return fine
+
+    def __init__(self, sampler: Sampler, importance: PDFSampler | None = None, *, early_stop_eps: float = 1e-4,
+                 segment: int = 32) -> None:
+        if importance is not None and not isinstance(sampler, StratifiedSampler):
+            raise ValueError("VolumeRenderer: the importance pass refines stratified samples only")
+        self.sampler, self.importance = sampler, importance
+        self.early_stop_eps, self.segment = float(early_stop_eps), int(segment)
+
+    @classmethod
+    def from_settings(cls, settings: RenderSettings, occupancy: OccupancyGrid | None = None) -> "VolumeRenderer":
+        """The renderer ``settings`` describe (``occupancy``: the grid of ``settings.occupancy``)."""
+        stop = dict(early_stop_eps=settings.early_stop_eps, segment=settings.segment)
+        if settings.occupancy:
+            if occupancy is None:
+                raise ValueError("settings.occupancy needs an OccupancyGrid")
+            kind = PackedOccupancySampler if settings.packed else OccupancySampler
+            return cls(kind(occupancy, settings.step_size, settings.perturb), **stop)
+        bounds = dict(unbounded=settings.unbounded, last_delta=settings.last_delta)
+        sampler = StratifiedSampler(settings.num_samples, settings.perturb, **bounds)
+        importance = (PDFSampler(settings.num_importance, settings.perturb, **bounds)
+                      if settings.num_importance > 0 else None)
+        return cls(sampler, importance, **stop)
+
+    # ------------------------------------------------------------------ one batch
+    def render(self, rays: Rays, rgb_sigma_fn: RGBSigmaFn, *, background: Tensor | None = None,
+               generator: torch.Generator | None = None, training: bool = True,
+               fine_rgb_sigma_fn: RGBSigmaFn | None = None) -> dict[str, Tensor]:
+        """Render ``rays``.
+
+        Args:
+            rays: :class:`~anerf.models.samplers.Rays` (unit directions for metric depth; NDC ones are not).
+            rgb_sigma_fn: the field, see the module docstring.
+            background: ``(3,)`` or ``(R, 3)`` composited behind, or ``None``.
+            generator: randomness of sample jitter.
+            training: early termination only when ``False``.
+            fine_rgb_sigma_fn: the field of the importance pass (default: ``rgb_sigma_fn``).
+
+        Returns:
+            ``rgb (R, 3)``, ``depth (R,)`` (expected t), ``depth_median (R,)``, ``opacity (R,)``,
+            ``weights``, ``samples_evaluated`` (float64 scalar, field evaluations); with an importance
+            pass also ``rgb_coarse`` / ``opacity_coarse``. Packed samples give ``weights (N,)`` with
+            ``ray_indices (N,)`` and ``t (N,)``.
+        """
+        samples = self.sampler.sample(rays, generator)
+        if isinstance(samples, PackedSamples):
+            return self._render_packed(rays, samples, rgb_sigma_fn, background, training)
+        coarse = self._render_padded(rays, samples, rgb_sigma_fn, background, training)
+        if self.importance is None:
+            return coarse
+        fine_samples = self.importance.resample(rays, samples, coarse["weights"], generator)
+        fine = self._render_padded(rays, fine_samples, fine_rgb_sigma_fn or rgb_sigma_fn, background, training)
+        fine["rgb_coarse"] = coarse["rgb"]
+        fine["opacity_coarse"] = coarse["opacity"]
+        fine["samples_evaluated"] = fine["samples_evaluated"] + coarse["samples_evaluated"]
+        return fine
+
+    def render_chunked(self, rays: Rays, rgb_sigma_fn: RGBSigmaFn, chunk: int = 8192, *,
+                       background: Tensor | None = None, **kwargs) -> dict[str, Tensor]:
+        """:meth:`render` over ``chunk`` rays at a time (fixed memory), per-ray outputs (rgb, depth,
+        depth_median, opacity) concatenated, ``samples_evaluated`` summed. A per-ray ``background
+        (R, 3)`` is split with the rays; the callbacks see the indices of the whole batch."""
+        keys = ("rgb", "depth", "depth_median", "opacity")
+        parts: dict[str, list[Tensor]] = {k: [] for k in keys}
+        evaluated = torch.zeros((), dtype=torch.float64)
+        r = len(rays)
+        fine = kwargs.pop("fine_rgb_sigma_fn", None)
+        for start in range(0, r, chunk):
+            sl = slice(start, min(r, start + chunk))
+            bg = background[sl] if isinstance(background, Tensor) and background.dim() >= 2 and \
+                background.shape[0] == r else background
+            out = self.render(rays[sl], _shifted(rgb_sigma_fn, start), background=bg,
+                              fine_rgb_sigma_fn=None if fine is None else _shifted(fine, start), **kwargs)
+            for k in keys:
+                parts[k].append(out[k])
+            evaluated = evaluated + out["samples_evaluated"]
+        result = {k: torch.cat(v) for k, v in parts.items()}
+        result["samples_evaluated"] = evaluated
+        return result
+
+    # ------------------------------------------------------------------ compositing
+    def _early_stop(self, training: bool) -> bool:
+        return not training and self.early_stop_eps > 0
+
+    def _render_padded(self, rays: Rays, samples: RaySamples, fn: RGBSigmaFn, background, training
+                       ) -> dict[str, Tensor]:
+        o, d, t = rays.origins, rays.directions, samples.t
+        if samples.skip is None:  # every slot is a sample: one field call
+            pts = o[:, None, :] + t[..., None] * d[:, None, :]
+            index = torch.arange(t.shape[0], device=t.device)[:, None]
+            sigma, rgb = fn(pts, d[:, None, :], index)
+            out = composite(sigma, rgb, t, samples.deltas, background=background)
+            out["samples_evaluated"] = torch.tensor(t.numel(), dtype=torch.float64)
+            return out
+        skip, deltas = samples.skip, samples.deltas
+        r, s = t.shape
+        sigma = torch.zeros(r, s, dtype=torch.float32, device=t.device)
+        rgb = torch.zeros(r, s, 3, dtype=torch.float32, device=t.device)
+        evaluated = 0
+        # inference: march segment by segment and drop rays that are already opaque
+        segment = max(1, self.segment) if self._early_stop(training) else s
+        log_t = torch.zeros(r, dtype=torch.float32, device=t.device)  # log transmittance so far
+        for start in range(0, s, segment):
+            stop = min(s, start + segment)
+            todo = ~skip[:, start:stop]
+            if self._early_stop(training):
+                todo &= (log_t > torch.log(torch.tensor(self.early_stop_eps)))[:, None]
+            ray_idx, local = todo.nonzero(as_tuple=True)
+            if ray_idx.numel():
+                tt = t[ray_idx, start + local]
+                pts = o[ray_idx] + tt[:, None] * d[ray_idx]
+                sg, cl = fn(pts, d[ray_idx], ray_idx)
+                # index_put (not in-place slicing of a view) keeps autograd through the scatter
+                sigma = sigma.index_put((ray_idx, start + local), sg)
+                rgb = rgb.index_put((ray_idx, start + local), cl)
+                evaluated += ray_idx.numel()
+            log_t = log_t - (sigma[:, start:stop] * deltas[:, start:stop]).sum(1).detach()
+        not_evaluated = sigma == 0
+        out = composite(sigma, rgb, t, deltas, background=background, mask=skip & not_evaluated)
+        out["samples_evaluated"] = torch.tensor(float(evaluated), dtype=torch.float64)
+        return out
+
+    def _render_packed(self, rays: Rays, samples: PackedSamples, fn: RGBSigmaFn, background, training
+                       ) -> dict[str, Tensor]:
+        o, d = rays.origins, rays.directions
+        r = len(rays)
+
+        def evaluate(s: PackedSamples) -> tuple[Tensor, Tensor]:
+            ray = s.ray_indices
+            sg, cl = fn(o[ray] + s.t[:, None].to(o.dtype) * d[ray], d[ray], ray)
+            return sg.reshape(-1), cl.reshape(-1, 3)
+
+        if not self._early_stop(training):
+            sigma, rgb = evaluate(samples)
+            used = samples
+        else:
+            segment = max(1, self.segment)
+            log_eps = float(torch.log(torch.tensor(self.early_stop_eps)))
+            log_t = torch.zeros(r, dtype=torch.float32, device=o.device)
+            last_step = int(samples.steps.max().item()) if len(samples) else -1
+            parts: list[tuple[PackedSamples, Tensor, Tensor]] = []
+            for start in range(0, last_step + 1, segment):
+                in_seg = (samples.steps >= start) & (samples.steps < start + segment)
+                todo = samples.select(in_seg & (log_t > log_eps)[samples.ray_indices])
+                if len(todo) == 0:
+                    continue
+                sg, cl = evaluate(todo)
+                parts.append((todo, sg, cl))
+                log_t = log_t - torch.zeros_like(log_t).index_add(0, todo.ray_indices, (sg * todo.deltas).detach())
+            if parts:
+                ray = torch.cat([p[0].ray_indices for p in parts])
+                order = torch.argsort(ray, stable=True)  # segments came in step order: stable keeps t sorted per ray
+                used = PackedSamples(ray[order], torch.cat([p[0].t for p in parts])[order],
+                                     torch.cat([p[0].deltas for p in parts])[order],
+                                     torch.cat([p[0].steps for p in parts])[order], r)
+                sigma = torch.cat([p[1] for p in parts])[order]
+                rgb = torch.cat([p[2] for p in parts])[order]
+            else:
+                used = samples.select(torch.zeros(len(samples), dtype=torch.bool, device=o.device))
+                sigma = torch.zeros(0, device=o.device)
+                rgb = torch.zeros(0, 3, device=o.device)
+        out = composite_packed(sigma, rgb, used.t, used.deltas, used.ray_indices, r, background=background)
+        out["ray_indices"] = used.ray_indices
+        out["t"] = used.t
+        out["samples_evaluated"] = torch.tensor(float(len(used)), dtype=torch.float64)
+        return out
 
 
-def _rows(value, sl: slice, r: int):
-    """Slice per-ray tensors (``(R, ...)`` with at least 2 dims: latents, per-ray backgrounds)."""
-    if isinstance(value, torch.Tensor) and value.dim() >= 2 and value.shape[0] == r:
-        return value[sl]
-    return value
+def render_rays(field, origins: Tensor, directions: Tensor, near: Tensor, far: Tensor, settings: RenderSettings, *,
+                fine_field=None, occupancy: OccupancyGrid | None = None, background: Tensor | None = None,
+                z_shape: Tensor | None = None, z_app: Tensor | None = None,
+                generator: torch.Generator | None = None, training: bool = True) -> dict[str, Tensor]:
+    """The renderer of ``settings`` applied to ``field`` ``(x, d, z_shape=, z_app=) -> (sigma, rgb)``
+    with per-ray codes ``z_shape`` / ``z_app`` ``(R, D)``; outputs as :meth:`VolumeRenderer.render`."""
+    renderer = VolumeRenderer.from_settings(settings, occupancy)
+    return renderer.render(Rays(origins, directions, near, far), conditional_field(field, z_shape, z_app),
+                           fine_rgb_sigma_fn=None if fine_field is None else conditional_field(fine_field, z_shape, z_app),
+                           background=background, generator=generator, training=training)
 
 
-def render_rays_chunked(field, origins, directions, near, far, settings: RenderSettings, chunk: int = 8192,
-                        **kwargs) -> dict[str, torch.Tensor]:
-    """:func:`render_rays` over ``chunk`` rays at a time (fixed memory), outputs concatenated.
-
-    Per-ray tensors (``background (R, 3)``, latents) are split with the rays. Only the per-ray
-    outputs (rgb, depth, depth_median, opacity) and ``samples_evaluated`` are kept.
-    """
-    keys = ("rgb", "depth", "depth_median", "opacity")
-    parts: dict[str, list[torch.Tensor]] = {k: [] for k in keys}
-    evaluated = torch.zeros((), dtype=torch.float64)
-    r = origins.shape[0]
-    for start in range(0, r, chunk):
-        sl = slice(start, min(r, start + chunk))
-        kw = {k: _rows(v, sl, r) for k, v in kwargs.items()}
-        out = render_rays(field, origins[sl], directions[sl], near[sl], far[sl], settings, **kw)
-        for k in keys:
-            parts[k].append(out[k])
-        evaluated = evaluated + out["samples_evaluated"]
-    result = {k: torch.cat(v) for k, v in parts.items()}
-    result["samples_evaluated"] = evaluated
-    return result
+def render_rays_chunked(field, origins, directions, near, far, settings: RenderSettings, chunk: int = 8192, *,
+                        fine_field=None, occupancy: OccupancyGrid | None = None, background: Tensor | None = None,
+                        z_shape: Tensor | None = None, z_app: Tensor | None = None,
+                        generator: torch.Generator | None = None, training: bool = True) -> dict[str, Tensor]:
+    """:func:`render_rays` over ``chunk`` rays at a time (:meth:`VolumeRenderer.render_chunked`)."""
+    renderer = VolumeRenderer.from_settings(settings, occupancy)
+    return renderer.render_chunked(Rays(origins, directions, near, far), conditional_field(field, z_shape, z_app),
+                                   chunk, background=background, generator=generator, training=training,
+                                   fine_rgb_sigma_fn=None if fine_field is None
+                                   else conditional_field(fine_field, z_shape, z_app))

@@ -41,7 +41,6 @@ for this baseline like for ANeRF. The discriminator is the shared DCGAN-like
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
@@ -52,7 +51,7 @@ from anerf.geometry.random import randn
 from anerf.models.generator import PosedGenerator
 from anerf.models.pipeline import RenderSettings
 from anerf.models.renderer import composite
-from anerf.models.sampling import stratified_samples
+from anerf.models.samplers import Rays
 
 __all__ = ["VoxelSynthesis", "PlatonicGenerator", "sample_volume", "PROJECTIONS"]
 
@@ -165,8 +164,8 @@ class PlatonicGenerator(PosedGenerator):
         ``rgb (B, 3, h, w)`` in ``[0, 1]``, ``opacity``, camera z-``depth (B, h, w)``, ``samples_evaluated``."""
         b = c2w.shape[0]
         origins, directions, near, far, rays, size = self.box_rays(c2w, grid)
-        settings = self.settings if training else replace(self.settings, perturb=False)
-        t = stratified_samples(near, far, settings.num_samples, perturb=settings.perturb, generator=generator)
+        # the generators' stratified sampler; the projections below are this model's own compositors
+        t = self.renderer(training).sampler.sample(Rays(origins, directions, near, far), generator).t
         x = self.box_coordinates(origins[:, None, :] + t[..., None] * directions[:, None, :])  # (R, S, 3)
         r, s = t.shape
         raw_pts = sample_volume(raw, x.reshape(b, -1, 3)).permute(0, 2, 1).reshape(r, s, raw.shape[1])

@@ -25,7 +25,7 @@ outside it the decoder is as free as without it. ``solid_start=False`` gives the
 ``blob_weight = 0``, bias 0, ``softplus(0) = 0.69`` per unit everywhere, the usual
 semi-transparent start.
 
-Rendering reuses :func:`anerf.models.pipeline.render_rays` (stratified samples in the ray's
+Rendering reuses the generators' :class:`~anerf.models.pipeline.VolumeRenderer` (stratified samples in the ray's
 segment inside the box): the field callable sees the rays of whole images in order, so the
 plane batch lines up with the points by a reshape. Inference with ``chunk`` renders whole
 images at a time.
@@ -34,7 +34,6 @@ images at a time.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
@@ -43,7 +42,8 @@ from torch import Tensor, nn
 from anerf.geometry import Intrinsics, PoseSampler
 from anerf.geometry.random import randn
 from anerf.models.generator import PosedGenerator
-from anerf.models.pipeline import RenderSettings, render_rays
+from anerf.models.pipeline import RenderSettings, conditional_field
+from anerf.models.samplers import Rays
 
 __all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "plane_total_variation",
            "EMPTY_BIAS"]
@@ -261,9 +261,8 @@ class TriplaneGenerator(PosedGenerator):
     def _render_images(self, z_shape, z_app, origins, directions, near, far, training, generator, noise):
         planes = self.synthesis(z_shape)
         field = self._field(planes, z_app if self.appearance_dim else None, noise if training else 0.0, generator)
-        settings = self.settings if training else replace(self.settings, perturb=False)
-        out = render_rays(field, origins, directions, near, far, settings, background=self.background,
-                          generator=generator, training=training)
+        out = self.renderer(training).render(Rays(origins, directions, near, far), conditional_field(field),
+                                             background=self.background, generator=generator, training=training)
         if training and self.plane_tv > 0:
             out["regularizer"] = self.plane_tv * plane_total_variation(planes) * planes.shape[0]  # summed over images
         return out

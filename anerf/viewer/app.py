@@ -199,7 +199,8 @@ class Viewer:
     def _build_renderer_gui(self) -> None:
         gui, src = self.server.gui, self.source
         with gui.add_folder("Rendering"):
-            self._gui["still"] = gui.add_number("still rows", initial_value=self.still_height, min=8, max=2048,
+            self._gui["still"] = gui.add_number("still rows", initial_value=self.still_height, min=min(8, self.still_height),
+                                                max=max(4096, self.still_height),
                                                 step=1, hint="height of the frame rendered once the camera stops")
             self._gui["frame_time"] = gui.add_slider("preview s", min=min(0.01, self.settings.frame_time),
                                                      max=max(2.0, self.settings.frame_time), step=0.01,

@@ -10,8 +10,9 @@ import torch
 from anerf.geometry import intersect_aabb
 from anerf.models.grid_field import GridField
 from anerf.models.occupancy import OccupancyGrid
-from anerf.models.packed import composite_packed, march_packed, render_rays_packed, segment_cumsum
-from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+from anerf.models.packed import composite_packed, march_packed, segment_cumsum
+from anerf.models.pipeline import RenderSettings, VolumeRenderer, conditional_field, render_rays, render_rays_chunked
+from anerf.models.samplers import PackedOccupancySampler, Rays
 from anerf.models.renderer import composite
 
 KEYS = ("rgb", "depth", "depth_sum", "depth_median", "opacity")
@@ -233,7 +234,8 @@ def test_chunked_and_empty_batches():
     torch.manual_seed(0)
     gf = GridField(num_levels=2, base_resolution=4, finest_resolution=8, log2_table_size=10, hidden_width=8,
                    color_width=8)
-    out = render_rays_packed(gf, o, d, n, f, s, occupancy=grid, background=torch.ones(3), training=True)
+    renderer = VolumeRenderer(PackedOccupancySampler(grid, step, perturb=False))
+    out = renderer.render(Rays(o, d, n, f), conditional_field(gf), background=torch.ones(3), training=True)
     assert float(out["samples_evaluated"]) == 0.0 and torch.equal(out["rgb"], torch.ones(64, 3))
     with pytest.raises(ValueError, match="OccupancyGrid"):
-        render_rays_packed(field, o, d, n, f, s, occupancy=None)
+        render_rays(field, o, d, n, f, s, occupancy=None)

@@ -121,15 +121,12 @@ class NeRFModel(torch.nn.Module):
         origins, directions, near, far = (t.to(dev) for t in (origins, directions, near, far))
         if background is not None:
             background = background.to(dev)
-        settings = self.settings if training else RenderSettings(**{**self.settings.__dict__, "perturb": False})
         ctx = (torch.autocast(dev.type, dtype=torch.bfloat16) if self.precision == "bf16"
                else contextlib.nullcontext())
         renderer, rays = self.renderer(training), Rays(origins, directions, near, far)
         kw = dict(background=background, generator=generator, training=training,
                   fine_rgb_sigma_fn=None if self.fine_field is None else conditional_field(self.fine_field))
         with ctx:
-            kw = dict(fine_field=self.fine_field, occupancy=self.occupancy, background=background,
-                      generator=generator, training=training)
             if chunk is None:
                 return renderer.render(rays, conditional_field(self.field), **kw)
             return renderer.render_chunked(rays, conditional_field(self.field), chunk, **kw)

@@ -43,6 +43,7 @@ class ViewerSettings:
     max_images: int = 300  # dataset views that show their image on the frustum
     thumbnail: int = 64  # their height in pixels
     show_cameras: bool = False  # fitted scenes: draw the training cameras too
+    seed: int | None = None  # of the seeds the "new shape / appearance" buttons draw (None: fresh each run)
 
 
 @dataclass
@@ -233,7 +234,7 @@ class Viewer:
             new_both = gui.add_button("new object")
         self._gui.update({"shape_seed": shape, "appearance_seed": app, "new_shape": new_shape,
                           "new_appearance": new_app, "new_object": new_both})
-        rng = np.random.default_rng()
+        rng = np.random.default_rng(self.settings.seed)
 
         def set_seeds(shape_seed: int | None = None, appearance_seed: int | None = None) -> None:
             if shape_seed is not None:
@@ -359,6 +360,9 @@ class _ClientSession:
         view = ViewCamera.from_wxyz(camera.wxyz, camera.position, camera.fov,
                                     camera.image_width / max(1, camera.image_height))
         with self._cond:
+            if self._camera is not None and np.array_equal(view.c2w, self._camera.c2w) \
+                    and view.fov_y == self._camera.fov_y and view.aspect == self._camera.aspect:
+                return  # the same camera again (the first message is seen twice; pages repeat themselves)
             self._camera = view
             self._version += 1
             self._moved_at = time.monotonic()

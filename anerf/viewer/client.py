@@ -95,9 +95,9 @@ class BrowserLikeClient:
                 return
             if isinstance(frame, str):
                 continue
-            for m in decode_frame(frame):
-                self.received.append(m)
-                yield m
+            batch = decode_frame(frame)
+            self.received.extend(batch)  # the whole frame, even when the caller stops at its first message
+            yield from batch
 
     def wait_for(self, predicate, seconds: float = 10.0) -> dict[str, Any]:
         """The first message (already received or arriving within ``seconds``) for which ``predicate`` holds."""

@@ -96,6 +96,30 @@ def test_a_dataset_arrives_as_frustums_with_images_coloured_by_split(tiny_scene,
     assert by_split == {s: {SPLIT_COLORS[s]} for s in source.splits}
 
 
+def test_clicking_a_frustum_moves_the_camera_into_it(tiny_scene, serve):
+    source = open_source(tiny_scene)
+    viewer = serve(source)
+    view = source.views[3]
+    name = f"/cameras/{view.split}/00003"
+    with BrowserLikeClient(viewer.port) as client:
+        client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
+        setup = source.setup
+        client.send_camera(_start_c2w(source), setup.fov_y, look_at=setup.look_at, up=setup.up)
+        client.collect(0.3)
+        sent_at = len(client.received)
+        client.send("SceneNodeClickMessage", name=name, instance_index=None, ray_origin=[0.0, 0.0, 0.0],
+                    ray_direction=[0.0, 0.0, 1.0], screen_pos=[0.5, 0.5], modifier=None, owner="")
+        client.wait_for(lambda m: m["type"] == "SetCameraPositionMessage"
+                        and np.allclose(m["position"], view.c2w[:3, 3], atol=1e-5))
+        client.collect(0.5)
+    after = client.received[sent_at:]
+    look = next(m for m in after if m["type"] == "SetCameraLookAtMessage")
+    fov = next(m for m in after if m["type"] == "SetCameraFovMessage")
+    assert np.isclose(fov["fov"], view.fov_y)
+    direction = np.asarray(look["look_at"]) - view.c2w[:3, 3]
+    assert np.allclose(direction / np.linalg.norm(direction), view.c2w[:3, 2], atol=1e-5)  # along its optical axis
+
+
 def test_a_fitted_scene_renders_the_browser_camera_preview_first_then_still(tiny_fit_run, serve):
     source = open_source(tiny_fit_run)
     assert serve(source).still_height == 10  # by default the fitted images' height
@@ -134,7 +158,7 @@ def _button(client, label):
 
 def test_a_generator_renders_and_its_buttons_change_shape_or_appearance(tiny_gan_run, serve):
     source = open_source(tiny_gan_run)
-    viewer = serve(source, height=16, settle=0.1, frame_time=10.0)
+    viewer = serve(source, height=16, settle=0.1, frame_time=10.0, seed=0)
     with BrowserLikeClient(viewer.port) as client:
         client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
         client.send_camera(_start_c2w(source), source.setup.fov_y, width=320, height=320)

@@ -10,7 +10,8 @@ Three kinds of path, told apart by :func:`~anerf.viewer.sources.open_source`:
 
 :mod:`anerf.viewer.sources` loads and renders (torch only, no viser);
 :mod:`anerf.viewer.app` serves them (imports viser, an optional dependency: ``pip install
-'anerf[viewer]'``). Nothing else in anerf imports viser.
+'anerf[viewer]'``); :mod:`anerf.viewer.client` speaks the page's websocket protocol without a browser
+(tests, ``bench/bench_viewer.py``). Nothing else in anerf imports viser.
 """
 
 from anerf.viewer.sources import (

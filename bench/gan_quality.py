@@ -247,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-n", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="smoke run: 0.3 min, rows triplane and no-blur")
+    p.add_argument("--real-only", action="store_true",
+                   help="only the 'real' reference row (coverage, 3D consistency of the data): OUT/real_reference.json")
     args = p.parse_args(argv)
     if args.quick:
         args.minutes, args.main, args.ablations, args.eval_n = 0.3, "triplane", "no-blur", 32
@@ -256,6 +258,12 @@ def main(argv: list[str] | None = None) -> int:
     (work / "logs").mkdir(parents=True, exist_ok=True)
     args.data = args.data or work / "chairs"
     _prepare(args.data)
+    if args.real_only:
+        real = _real_reference(args.data, work, args.eval_n)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "real_reference.json").write_text(json.dumps(real, indent=2))
+        print(_table([real]))
+        return 0
     if args.chair_features and not Path(args.chair_features).is_file():
         print(f"[gan_quality] no chair-feature weights at {args.chair_features}: the chairs space is skipped "
               "(make them with: anerf make-chair-features --out PATH)", flush=True)

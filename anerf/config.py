@@ -615,7 +615,9 @@ def gan_config_from_dict(d: dict[str, Any]) -> GanConfig:
 
 def _parse_value(text: str, current: Any) -> Any:
     low = text.strip().lower()
-    if low in ("none", "null"):
+    # "null" is always None; "none" too, except for a setting whose value is a word, where "none" is
+    # one of the words (disc_norm=none: no normalisation)
+    if low == "null" or (low == "none" and not isinstance(current, str)):
         return None
     if isinstance(current, bool) or low in ("true", "false"):
         if low not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
@@ -635,7 +637,8 @@ def _parse_value(text: str, current: Any) -> Any:
 def apply_overrides(config: Any, overrides: list[str]) -> Any:
     """Set ``section.key=value`` strings on a config dataclass in place (``anerf train --set``).
 
-    Values are parsed after the current value's type (bool, int, float, tuple as ``a,b``; ``none``).
+    Values are parsed after the current value's type (bool, int, float, tuple as ``a,b``; ``null`` for
+    None, and ``none`` too unless the current value is a string such as ``disc_norm``).
 
     Raises:
         ValueError: naming the override whose key is unknown or whose value does not parse.

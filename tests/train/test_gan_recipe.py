@@ -55,6 +55,9 @@ def test_overrides_parse_types_and_name_bad_keys():
     apply_overrides(cfg, ["triplane.solid_start=false", "blur_sigma=0", "ema_kimg=none", "adam_betas=0,0.99"])
     assert cfg.triplane.solid_start is False and cfg.blur_sigma == 0.0 and cfg.ema_kimg is None
     assert cfg.adam_betas == (0.0, 0.99)
+    # a word-valued setting keeps the word "none" (no normalisation), "null" is None everywhere
+    apply_overrides(cfg, ["disc_norm=none", "density_noise_fraction=null"])
+    assert cfg.disc_norm == "none" and cfg.density_noise_fraction is None
     with pytest.raises(ValueError, match="unknown key 'triplane.nope'"):
         apply_overrides(cfg, ["triplane.nope=1"])
     with pytest.raises(ValueError, match="expected a boolean"):

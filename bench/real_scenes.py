@@ -64,11 +64,13 @@ def scene_path(scene: str) -> Path:
     return path
 
 
-def run_one(scene: str, preset: str, out: Path, points: list[float], threads: int, lego_val: int) -> dict:
-    """Train one (scene, preset) in this process; returns its record."""
+def run_one(scene: str, preset: str, out: Path, points: list[float], threads: int, lego_val: int,
+            overrides: list[str] | None = None) -> dict:
+    """Train one (scene, preset) in this process (``overrides``: ``key=value`` as ``anerf train --set``);
+    returns its record."""
     import torch
 
-    from anerf.config import fit_preset
+    from anerf.config import apply_overrides, fit_preset
     from anerf.train.fit import fit
 
     torch.set_num_threads(threads)
@@ -82,6 +84,7 @@ def run_one(scene: str, preset: str, out: Path, points: list[float], threads: in
     config.eval_views = 3 if scene == "fern" else lego_val
     config.checkpoint_every = 10**9
     config.final_renders = True  # part of the wall time a user sees (reuses the last evaluation's renders)
+    apply_overrides(config, list(overrides or []))
     summary = fit(scene_path(scene), out, config, progress=False, tensorboard=False)
     wall = time.perf_counter() - wall0
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
@@ -91,7 +94,7 @@ def run_one(scene: str, preset: str, out: Path, points: list[float], threads: in
     rays = steps * config.rays_per_batch
     spr_train = sum(r["samples_per_ray"] * r["rays_per_s"] for r in train) / max(sum(r["rays_per_s"] for r in train), 1e-9)
     return {
-        "scene": scene, "preset": preset, "threads": threads,
+        "scene": scene, "preset": preset + "".join(f" {o}" for o in overrides or []), "threads": threads,
         "evals": [{k: r.get(k) for k in ("step", "seconds", "test_psnr", "test_ssim", "test_samples_per_ray",
                                          "eval_seconds", "occupied_fraction")} for r in evals],
         "iterations": steps, "train_seconds": secs, "rays_per_s": rays / max(secs, 1e-9),
@@ -103,9 +106,10 @@ def run_one(scene: str, preset: str, out: Path, points: list[float], threads: in
     }
 
 
-def _subprocess(scene: str, preset: str, out: Path, points: list[float], threads: int, lego_val: int) -> dict:
+def _subprocess(scene: str, preset: str, out: Path, points: list[float], threads: int, lego_val: int,
+                overrides: list[str]) -> dict:
     cmd = [sys.executable, __file__, "--one", scene, preset, str(out), "--points", *map(str, points),
-           "--threads", str(threads), "--lego-val", str(lego_val)]
+           "--threads", str(threads), "--lego-val", str(lego_val), *(["--set", *overrides] if overrides else [])]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if res.returncode != 0:
@@ -128,7 +132,7 @@ def _at(rec: dict, seconds: float, key: str):
 def write_tables(runs: list[dict]) -> None:
     points = sorted({p for c in runs for p in c["points"]})
     head = (["scene", "preset"] + [f"PSNR @{p / 60:g} min" for p in points] + [f"SSIM @{p / 60:g} min" for p in points]
-            + ["iterations", "rays/s (train)", "samples/ray (train)", "samples/ray (test)", "eval s (all points)",
+            + ["iterations at the points", "rays/s (train)", "samples/ray (train)", "samples/ray (test)", "eval s (all points)",
                "wall s (incl. eval)", "peak RSS MB", "threads", "load before -> after (1 min avg)", "date"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * 2 + "---:|" * (len(head) - 4) + "---|---|"]
     for call in runs:
@@ -136,7 +140,7 @@ def write_tables(runs: list[dict]) -> None:
             lines.append("| " + " | ".join(
                 [r["scene"], r["preset"]] + [_fmt(_at(r, p, "test_psnr")) for p in points]
                 + [_fmt(_at(r, p, "test_ssim"), ".3f") for p in points]
-                + [str(r["iterations"]), f"{r['rays_per_s']:.0f}", f"{r['samples_per_ray_train']:.1f}",
+                + [" / ".join(str(e["step"]) for e in r["evals"]), f"{r['rays_per_s']:.0f}", f"{r['samples_per_ray_train']:.1f}",
                    _fmt(r["evals"][-1]["test_samples_per_ray"] if r["evals"] else None, ".1f"),
                    f"{r['eval_seconds_total']:.0f}", f"{r['wall_seconds']:.0f}", f"{r['peak_rss_mb']:.0f}",
                    str(r["threads"]), f"{r['loadavg_before'][0]:.1f} -> {r['loadavg_after'][0]:.1f}",
@@ -157,13 +161,15 @@ def main() -> None:
                    help="training seconds at which to evaluate; the last ends the run")
     p.add_argument("--threads", type=int, default=2, help="torch threads per run (default: 2)")
     p.add_argument("--lego-val", type=int, default=20, help="lego val views measured (the first N)")
+    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="config overrides for every run (e.g. grid.ndc_parallax_px=1.0); named in the preset column")
     p.add_argument("--quick", action="store_true", help="smoke run: 10 and 20 s")
     p.add_argument("--replot", action="store_true", help="only rewrite real_scenes.md from real_scenes.json")
     p.add_argument("--one", nargs=3, metavar=("SCENE", "PRESET", "OUT"), help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.one:
         scene, preset, out = args.one
-        print(json.dumps(run_one(scene, preset, Path(out), args.points, args.threads, args.lego_val)))
+        print(json.dumps(run_one(scene, preset, Path(out), args.points, args.threads, args.lego_val, args.set)))
         return
     RESULTS.mkdir(parents=True, exist_ok=True)
     store = RESULTS / "real_scenes.json"
@@ -179,7 +185,8 @@ def main() -> None:
         for scene in args.scenes:
             for preset in args.presets:
                 t0 = time.perf_counter()
-                rec = _subprocess(scene, preset, Path(tmp) / f"{scene}_{preset}", points, args.threads, args.lego_val)
+                rec = _subprocess(scene, preset, Path(tmp) / f"{scene}_{preset}", points, args.threads, args.lego_val,
+                                  args.set)
                 call["records"].append(rec)
                 print(f"{scene}/{preset}: " + ", ".join(f"{e['seconds']:.0f}s {e['test_psnr']:.2f} dB" for e in rec["evals"])
                       + f"; wall {time.perf_counter() - t0:.0f} s", flush=True)

@@ -336,6 +336,9 @@ class GridField(nn.Module):
             color_dims += (self.appearance_dim,)
         self.color_hidden = SplitLinear(color_dims, color_width)
         self.color_out = nn.Linear(color_width, 3)
+        # the direction encoding's BARF window is a plain attribute: restore it from the grid's saved
+        # progress, so a field loaded mid coarse-to-fine renders as it was trained (set_progress sets both)
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._sync_dir_progress())
 
     def extra_repr(self) -> str:
         return (f"shape_dim={self.shape_dim}, appearance_dim={self.appearance_dim}, "
@@ -347,6 +350,10 @@ class GridField(nn.Module):
         """Largest edge of a cell of the finest level (world units): the natural marching step."""
         extent = (self.encoding.aabb_max - self.encoding.aabb_min).max()
         return float(extent) / self.encoding.resolutions[-1]
+
+    def _sync_dir_progress(self) -> None:
+        if self.dir_encoding is not None:
+            self.dir_encoding.set_progress(float(self.encoding.progress))
 
     def set_progress(self, progress: float) -> None:
         """Coarse-to-fine progress in ``[0, 1]``: grid levels (see :class:`GridEncoding`) and the

@@ -256,3 +256,21 @@ def test_fits_a_smooth_colour_quickly():
         loss.backward()
         opt.step()
     assert float(loss) < first / 5
+
+
+def test_loaded_field_mid_coarse_to_fine_gives_the_same_outputs():
+    """The direction encoding's BARF window follows the grid's saved progress after load_state_dict
+    (before the fix a reloaded view-dependent field used every direction band at once)."""
+    kw = dict(num_levels=4, base_resolution=4, finest_resolution=16, log2_table_size=10, view_dependent=True,
+              dir_bands=4, start_levels=2, init_scale=0.5)
+    torch.manual_seed(0)
+    a = GridField(**kw, generator=torch.Generator().manual_seed(0))
+    a.set_progress(0.1)
+    torch.manual_seed(1)
+    b = GridField(**kw, generator=torch.Generator().manual_seed(1))
+    b.load_state_dict(a.state_dict())
+    x = torch.rand(64, 3) * 2 - 1
+    d = torch.nn.functional.normalize(torch.randn(64, 3), dim=-1)
+    with torch.no_grad():
+        for out_a, out_b in zip(a(x, d), b(x, d)):
+            torch.testing.assert_close(out_b, out_a, rtol=0, atol=0)

@@ -130,3 +130,18 @@ def test_auto_preset_is_the_grid_for_llff(llff_scene):
 
     assert resolve_preset("auto", llff_scene) == "grid"
     assert resolve_preset("fast", llff_scene) == "fast"
+
+
+def test_ndc_grid_run_reloads_and_renders_as_it_was_evaluated(llff_scene, tmp_path):
+    """The checkpoint of an NDC grid run (box in derived.ndc_aabb) rebuilds the same model: a test view
+    rendered from the reloaded run equals the final render written at the end of training."""
+    from anerf.train.fitted import load_fitted_run, render_views
+
+    cfg = fit_preset("grid")
+    cfg.iters, cfg.eval_every, cfg.log_every, cfg.rays_per_batch, cfg.eval_views = 3, 3, 3, 64, 1
+    fit(llff_scene, tmp_path / "run", cfg, progress=False, tensorboard=False)
+    run = load_fitted_run(tmp_path / "run", checkpoint="latest", max_test_views=1)
+    assert run.derived["ndc_aabb"] is not None and run.model.occupancy is not None
+    rgb, _, _ = render_views(run.model, run.data.test, run.data, run.background, run.config.render_chunk)
+    written = torch.from_numpy(iio.imread(tmp_path / "run" / "renders" / "test_000.png").astype(np.float32) / 255)
+    torch.testing.assert_close(rgb[0], written, rtol=0, atol=0.5 / 255 + 1e-6)

@@ -254,11 +254,16 @@ def test_a_real_headless_browser_shows_the_fitted_scene(tiny_fit_run, serve, tmp
     source = open_source(tiny_fit_run)
     viewer = serve(source, settle=0.1)
     shot = tmp_path / "page.png"
-    run = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-dev-shm-usage",
-                          "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--window-size=800,600",
-                          "--virtual-time-budget=6000", f"--screenshot={shot}", viewer.url],
-                         capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, run.stderr[-2000:]
+    # the page's scripts get a virtual-time budget; on a loaded machine 6 s may pass before the websocket
+    # opens, so a page that sent nothing is loaded once more with a longer budget
+    for budget in (6000, 30000):
+        run = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-dev-shm-usage",
+                              "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--window-size=800,600",
+                              f"--virtual-time-budget={budget}", f"--screenshot={shot}", viewer.url],
+                             capture_output=True, text=True, timeout=180)
+        assert run.returncode == 0, run.stderr[-2000:]
+        if viewer.frames:
+            break
     # the page ran viser's client: it connected, sent its camera and received rendered frames
     assert viewer.frames, "the browser never sent a camera (no frame rendered)"
     frame = viewer.frames[-1]

@@ -445,6 +445,17 @@ def _chairs64() -> GanConfig:
     return GanConfig(preset="chairs64")
 
 
+def _chairs_tiny_silhouette() -> GanConfig:
+    # chairs-tiny with D judging the silhouette (RGB + alpha, as GET3D's silhouette discriminator), R1 alone on
+    # D (no spectral norm, as StyleGAN2 / EG3D) and a stronger opacity prior against the fog the alpha channel
+    # lets in. At the demo's length (1943 iterations, bench/results/gan_screen_v3/) its samples are the first
+    # with legs; coverage 0.34 against 0.2-0.3, fog at the data's level, nearest-real IoU 0.59. Not yet the
+    # demo's preset: it has not had a quiet 10-minute run in bench/gan_quality.py.
+    cfg = _chairs_tiny()
+    cfg.preset, cfg.disc_alpha, cfg.disc_norm, cfg.opacity_prior = "chairs-tiny-silhouette", True, "none", 1.0
+    return cfg
+
+
 def _chairs_tiny_mlp() -> GanConfig:
     # The GRAF-like MLP generator at CPU size (the demo's preset before the tri-planes; kept for
     # the reproduction tables and bench/gan_quality.py). Minutes on 2 CPU cores: 32 px, a 4 x 64 field, 24 samples, 16 x 16 patches whose scale
@@ -583,7 +594,8 @@ def _chairs64_hologan() -> GanConfig:
 MODEL_PRESETS = {"platonicgan": "chairs-tiny-platonicgan", "hologan": "chairs-tiny-hologan"}
 
 GAN_PRESETS = {"chairs64": _chairs64, "chairs64-triplane": _chairs64_triplane, "chairs-tiny": _chairs_tiny,
-               "chairs-tiny-mlp": _chairs_tiny_mlp, "celeba64": _celeba64,
+               "chairs-tiny-mlp": _chairs_tiny_mlp, "chairs-tiny-silhouette": _chairs_tiny_silhouette,
+               "celeba64": _celeba64,
                "chairs-tiny-platonicgan": _chairs_tiny_platonicgan, "chairs-tiny-hologan": _chairs_tiny_hologan,
                "chairs64-platonicgan": _chairs64_platonicgan, "chairs64-hologan": _chairs64_hologan}
 

@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="prepared dataset, rendered_chairs folder, or image folder")
     parser.add_argument("--preset", default=None,
                         help="chairs-tiny (tri-planes, CPU minutes; the default), chairs-tiny-mlp (GRAF-like MLP, CPU), "
-                             "chairs64 (GRAF, GPU), chairs64-triplane (GPU), celeba64; the baselines' recipes "
+                             "chairs-tiny-silhouette (tri-planes, D sees the silhouette: legs, more variety; CPU), chairs64 (GRAF, GPU), chairs64-triplane (GPU), celeba64; the baselines' recipes "
                              "chairs-tiny-platonicgan / chairs-tiny-hologan (CPU), chairs64-platonicgan / "
                              "chairs64-hologan (GPU) -- the default for --model platonicgan / hologan")
     parser.add_argument("--out", type=Path, required=True, help="run folder")

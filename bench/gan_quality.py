@@ -47,6 +47,8 @@ _BLUR = ["blur_sigma=2.0"]
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "mlp": ("GRAF-like MLP (chairs-tiny-mlp)", "chairs-tiny-mlp", []),
     "triplane": ("tri-planes (chairs-tiny, the demo's)", "chairs-tiny", []),
+    "silhouette": ("tri-planes, D sees the silhouette, R1 alone, opacity prior 1.0 (chairs-tiny-silhouette)",
+                   "chairs-tiny-silhouette", []),
     "ref": ("tri-planes with D-input blur (the ablation reference)", "chairs-tiny", _BLUR),
     "no-solid-start": ("... without the opaque blob start", "chairs-tiny", _BLUR + ["triplane.solid_start=false"]),
     "patches": ("... 16 x 16 GRAF patches instead of full frames", "chairs-tiny",

@@ -266,20 +266,21 @@ def real_render_consistency(
         c2w_b = look_at(eye, target.expand_as(eye), up=torch.tensor(sampler.up, dtype=torch.float64))
         intr = Intrinsics.from_fov(fov, resolution, resolution)
         big = Intrinsics.from_fov(fov, resolution * ss, resolution * ss)
-        for key, pose in (("a", c2w.float()), ("b", c2w_b.float())):
-            with MeshRenderer(resolution * ss, resolution * ss, background="white") as renderer:
-                renderer.set_mesh(mesh)
-                hi = renderer.render(Cameras(big, pose))
-            with MeshRenderer(resolution, resolution, background="white") as renderer:
-                renderer.set_mesh(mesh)
-                lo = renderer.render(Cameras(intr, pose))
-            rgba = hi.rgba.float().permute(0, 3, 1, 2)
-            if ss > 1:
-                rgba = F.interpolate(rgba, size=(resolution, resolution), mode="area")
-            rgb[key].append(rgba[:, :3].permute(0, 2, 3, 1))
-            alpha[key].append(rgba[:, 3])
-            depth[key].append(lo.depth.float())
-            cams[key].append(pose)
+        poses = torch.cat([c2w, c2w_b]).float()  # both views in one render call per renderer
+        with MeshRenderer(resolution * ss, resolution * ss, background="white") as renderer:
+            renderer.set_mesh(mesh)
+            hi = renderer.render(Cameras(big, poses))
+        with MeshRenderer(resolution, resolution, background="white") as renderer:
+            renderer.set_mesh(mesh)
+            lo = renderer.render(Cameras(intr, poses))
+        rgba = hi.rgba.float().permute(0, 3, 1, 2)
+        if ss > 1:
+            rgba = F.interpolate(rgba, size=(resolution, resolution), mode="area")
+        for k, key in enumerate(("a", "b")):
+            rgb[key].append(rgba[k:k + 1, :3].permute(0, 2, 3, 1))
+            alpha[key].append(rgba[k:k + 1, 3])
+            depth[key].append(lo.depth[k:k + 1].float())
+            cams[key].append(poses[k:k + 1])
         used += 1
     if used == 0:
         raise ValueError(f"{root}: no object mesh could be rebuilt")

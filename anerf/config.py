@@ -98,6 +98,7 @@ class FitConfig:
     compile: bool = False  # torch.compile of the field (bench/results/precision.md: slower on this CPU)
     background: str = "auto"  # auto: white when images have alpha, else none; white/black/random
     downscale: float = 1.0
+    train_views: int | None = None  # fit on this many training views, spread evenly (sparse-view runs)
     eval_every: int = 2500
     eval_at_seconds: tuple[float, ...] = ()  # also evaluate when the training time passes each of these
     eval_views: int = 8
@@ -105,6 +106,7 @@ class FitConfig:
     checkpoint_every: int = 2500
     render_chunk: int = 4096
     final_renders: bool = True  # test-view renders and an orbit GIF when training ends
+    progress_renders: bool = True  # the first test view as rendered at each evaluation: progress/step_NNNNNNN.png
     perturb: bool = True  # jittered samples along rays while training (False: deterministic, e.g. tests)
     adversarial_weight: float = 0.0  # > 0: GAN loss of rendered vs real patches (the paper's Figure 6)
     adversarial_patch: int = 16
@@ -130,6 +132,8 @@ class FitConfig:
         _check_positive("FitConfig.lr", self.lr)
         _check_positive("FitConfig.adam_eps", self.adam_eps)
         _check_positive("FitConfig.downscale", self.downscale)
+        if self.train_views is not None:
+            _check_int("FitConfig.train_views", self.train_views, minimum=1)
         return self
 
 

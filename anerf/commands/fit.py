@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     budget.add_argument("--minutes", type=positive_float, help="wall-clock training budget (in all, over resumes)")
     parser.add_argument("--downscale", type=positive_float, default=None, help="divide the Blender image size by this")
     parser.add_argument("--rays", type=positive_int, default=None, help="rays per batch")
+    parser.add_argument("--train-views", type=positive_int, default=None,
+                        help="fit on N of the training views, spread evenly over the list (sparse-view runs; "
+                             "the test views stay as they are)")
     parser.add_argument("--eval-every", type=positive_int, default=None,
                         help="test PSNR / SSIM every N iterations (default: the preset's)")
     parser.add_argument("--eval-views", type=positive_int, default=None,
@@ -88,7 +91,8 @@ def config_from_args(args: argparse.Namespace):
         config.iters = None  # the time budget ends the run (unless --iters bounds it too)
     if args.iters is not None:
         config.iters = args.iters
-    for flag, key in (("downscale", "downscale"), ("rays", "rays_per_batch"), ("eval_every", "eval_every"),
+    for flag, key in (("downscale", "downscale"), ("rays", "rays_per_batch"), ("train_views", "train_views"),
+                      ("eval_every", "eval_every"),
                       ("eval_views", "eval_views"), ("precision", "precision"), ("compile", "compile"), ("background", "background"),
                       ("seed", "seed"), ("adversarial_weight", "adversarial_weight")):
         value = getattr(args, flag, None)

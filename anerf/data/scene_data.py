@@ -18,7 +18,8 @@ import torch
 
 from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
 
-__all__ = ["SceneData", "load_scene_data", "composite_targets", "eval_background", "background_color"]
+__all__ = ["SceneData", "load_scene_data", "composite_targets", "eval_background", "background_color",
+           "spread_subset"]
 
 
 @dataclass
@@ -67,9 +68,27 @@ def _first_existing(path: Path, names) -> Path | None:
     return None
 
 
+def spread_subset(count: int, keep: int | None) -> list[int]:
+    """``keep`` indices of ``count`` views spread evenly over the list (first and last included), for
+    sparse-view fits; all of them when ``keep`` is None or not smaller than ``count``.
+
+    Blender's and LLFF's frame lists are ordered along the capture path, so even spacing in the list
+    spreads the kept cameras over the views (the subset does not depend on a seed)."""
+    if keep is None or keep >= count:
+        return list(range(count))
+    if keep < 1:
+        raise ValueError(f"train_views must be >= 1, got {keep}")
+    if keep == 1:
+        return [0]
+    return sorted({round(i * (count - 1) / (keep - 1)) for i in range(keep)})
+
+
 def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = "auto",
-                    max_test_views: int | None = None) -> tuple[SceneData, str]:
+                    max_test_views: int | None = None,
+                    train_views: int | None = None) -> tuple[SceneData, str]:
     """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background.
+    ``train_views``: fit on that many of the training views, spread evenly (:func:`spread_subset`);
+    the test views do not change.
 
     A folder's ``transforms_train.json`` (Blender) is read before its ``transforms.json``
     (nerfstudio). A nerfstudio ``transforms.json`` with ``train_filenames`` / ``val_filenames`` /
@@ -86,6 +105,7 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
         train_idx, test_idx = scene.metadata["i_train"], scene.metadata["i_test"]  # every 8th held out (NeRF)
         if max_test_views is not None:
             test_idx = test_idx[:max_test_views]
+        train_idx = [train_idx[i] for i in spread_subset(len(train_idx), train_views)]
         train, test = scene.subset(train_idx), scene.subset(test_idx)
         rgb_tr = train.load_images()[..., :3]
         rgb_te = test.load_images()[..., :3]
@@ -113,6 +133,8 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
         _no_images(train_file)
     if len(test) == 0:
         test = train
+    if train_views is not None and train_views < len(train):
+        train = train.subset(spread_subset(len(train), train_views))
     if max_test_views is not None and len(test) > max_test_views:
         test = test.subset(list(range(max_test_views)))
     img_tr = train.load_images()

@@ -160,6 +160,12 @@ def _evaluate(model, data, background, chunk, pictures: list | None = None,
     return {"test_psnr": p, "test_ssim": s, "test_samples_per_ray": spr, "eval_seconds": time.perf_counter() - t0}
 
 
+def _save_progress_render(out: Path, step: int, rgb: torch.Tensor) -> None:
+    """The first test view ``(H, W, 3)`` in [0, 1] as rendered at ``step``: ``out/progress/step_NNNNNNN.png``."""
+    image = (rgb.clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+    atomic_save_image(out / "progress" / f"step_{step:07d}.png", image)
+
+
 def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: bool = True,
         on_log: Callable[[dict], None] | None = None, dist_info=None,
         device: str | torch.device = "cpu", tensorboard: bool | None = None) -> dict[str, Any]:
@@ -190,7 +196,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     data, background = load_scene_data(data_path, config.downscale, config.background,
-                                       max_test_views=config.eval_views)
+                                       max_test_views=config.eval_views, train_views=config.train_views)
     fingerprint = data.fingerprint()
     folder.check_data(fingerprint)
     derived = derive_settings(config, data)
@@ -324,6 +330,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 if eval_now and main:
                     last_renders = {"step": step}
                     rec.update(_evaluate(model, data, background, config.render_chunk, pictures, last_renders))
+                    if config.progress_renders:  # a picture of the run's progress (Figure 4 of the seed)
+                        _save_progress_render(out, step, last_renders["rgb"][0])
                 folder.log(rec)
                 for picture in pictures:
                     folder.log_image("test_renders", picture, step)

@@ -81,3 +81,41 @@ def test_anerf_fit_trains_on_the_listed_frames_only(tiny_scene, tmp_path, capsys
     assert main(["fit", str(folder), "--out", str(tmp_path / "run"), "--iters", "2", *TINY_FIT]) == 0
     saved = json.loads((tmp_path / "run" / "config.json").read_text())
     assert saved["data_fingerprint"]["train_views"] == len(meta["train_filenames"]) < len(meta["frames"])
+
+
+@pytest.mark.parametrize("count,keep,expected", [(100, 8, [0, 14, 28, 42, 57, 71, 85, 99]), (5, 3, [0, 2, 4]),
+                                                 (5, 1, [0]), (5, 5, [0, 1, 2, 3, 4]), (5, 9, [0, 1, 2, 3, 4]),
+                                                 (5, None, [0, 1, 2, 3, 4])])
+def test_spread_subset_keeps_evenly_spaced_views(count, keep, expected):
+    from anerf.data.scene_data import spread_subset
+
+    assert spread_subset(count, keep) == expected
+
+
+def test_sparse_train_views_keep_the_spread_cameras_and_every_test_view(tiny_scene):
+    full, _ = load_scene_data(tiny_scene)
+    assert len(full.train) == 4
+    sparse, _ = load_scene_data(tiny_scene, train_views=2)
+    assert len(sparse.train) == 2 and sparse.train_rgb.shape[0] == 2
+    assert torch.equal(sparse.train.c2w, full.train.c2w[[0, 3]])
+    assert torch.equal(sparse.train_rgb, full.train_rgb[[0, 3]])
+    assert torch.equal(sparse.test.c2w, full.test.c2w)
+    assert sparse.fingerprint()["train_views"] == 2
+
+
+def test_anerf_fit_train_views_and_progress_renders(tiny_scene, tmp_path):
+    from tiny_cli import TINY_FIT
+
+    from anerf.cli import main
+
+    run = tmp_path / "run"
+    assert main(["fit", str(tiny_scene), "--out", str(run), "--iters", "4", "--eval-every", "2",
+                 "--train-views", "3", *TINY_FIT]) == 0
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["data_fingerprint"]["train_views"] == 3 and saved["config"]["train_views"] == 3
+    # one progress picture per evaluation: the first test view at the test image size
+    import imageio.v3 as iio
+
+    pictures = sorted((run / "progress").glob("step_*.png"))
+    assert [p.name for p in pictures] == ["step_0000002.png", "step_0000004.png"]
+    assert iio.imread(pictures[0]).shape == (10, 10, 3)

@@ -145,3 +145,11 @@ def test_ndc_grid_run_reloads_and_renders_as_it_was_evaluated(llff_scene, tmp_pa
     rgb, _, _ = render_views(run.model, run.data.test, run.data, run.background, run.config.render_chunk)
     written = torch.from_numpy(iio.imread(tmp_path / "run" / "renders" / "test_000.png").astype(np.float32) / 255)
     torch.testing.assert_close(rgb[0], written, rtol=0, atol=0.5 / 255 + 1e-6)
+
+
+def test_sparse_llff_views_come_from_the_training_split_only(llff_scene):
+    full, _ = load_scene_data(llff_scene)
+    sparse, _ = load_scene_data(llff_scene, train_views=3)
+    keep = [round(i * (len(full.train) - 1) / 2) for i in range(3)]
+    assert torch.equal(sparse.train.c2w, full.train.c2w[keep])
+    assert torch.equal(sparse.test.c2w, full.test.c2w)  # the held-out views do not move

@@ -449,14 +449,23 @@ def _chairs64() -> GanConfig:
     return GanConfig(preset="chairs64")
 
 
+def _chairs_tiny() -> GanConfig:
+    # The demo's preset: the tri-plane recipe below (chairs-tiny-rgb) with D judging the silhouette (RGB + alpha,
+    # as GET3D's silhouette discriminator), R1 alone on D (no spectral norm, as StyleGAN2 / EG3D) and a stronger
+    # opacity prior against the fog the alpha channel lets in. Third round of issue 13 (bench/results/
+    # gan_quality_v3/, 10 minutes alone on 2 threads, beside chairs-tiny-rgb): coverage 0.44 against 0.16,
+    # KID 0.0001 against 0.0002 (random-conv) and 0.19 against 0.57 (chairs features), 3D consistency 31.9 dB
+    # against 26.0, fog 0.101 (the data's 0.107); the first samples with legs. Nearest-real IoU 0.571 against 0.671.
+    # Needs object masks (prepared renders, 3D Chairs): chairs-tiny-rgb trains on image folders.
+    cfg = _chairs_tiny_rgb()
+    cfg.preset, cfg.disc_alpha, cfg.disc_norm, cfg.opacity_prior = "chairs-tiny", True, "none", 1.0
+    return cfg
+
+
 def _chairs_tiny_silhouette() -> GanConfig:
-    # chairs-tiny with D judging the silhouette (RGB + alpha, as GET3D's silhouette discriminator), R1 alone on
-    # D (no spectral norm, as StyleGAN2 / EG3D) and a stronger opacity prior against the fog the alpha channel
-    # lets in. At the demo's length (1943 iterations, bench/results/gan_screen_v3/) its samples are the first
-    # with legs; coverage 0.34 against 0.2-0.3, fog at the data's level, nearest-real IoU 0.59. Not yet the
-    # demo's preset: it has not had a quiet 10-minute run in bench/gan_quality.py.
+    # the name chairs-tiny had while it was screened (runs of 2026-12-16 carry it)
     cfg = _chairs_tiny()
-    cfg.preset, cfg.disc_alpha, cfg.disc_norm, cfg.opacity_prior = "chairs-tiny-silhouette", True, "none", 1.0
+    cfg.preset = "chairs-tiny-silhouette"
     return cfg
 
 
@@ -494,8 +503,8 @@ def _celeba64() -> GanConfig:
                          "v_range": [0.32898992833716556, 0.45642212862617093]}})
 
 
-def _chairs_tiny() -> GanConfig:
-    # The demo's preset: the tri-plane generator at 32 px, full frames, solid start, the data's poses,
+def _chairs_tiny_rgb() -> GanConfig:
+    # chairs-tiny's base, the demo's preset until 2026-12-17 (D sees RGB only; trains on image folders too): the tri-plane generator at 32 px, full frames, solid start, the data's poses,
     # schedules sized to the run, and two priors that the data decides (bench/results/gan_quality):
     # without the opacity prior the short run ended in fog, without the coverage prior G filled the box
     # with background-coloured density (invisible to D) or emptied it. First tuning round on the demo's
@@ -510,7 +519,7 @@ def _chairs_tiny() -> GanConfig:
     # semi-transparent pixels 0.074 against 0.062, coverage 0.27 against 0.17, single-coloured objects.
     # Tried and dropped there: R1 0.5 (KID 5x worse), MSGAN's mode seeking 0.3 and plane TV 1e-3 (fog).
     return GanConfig(
-        preset="chairs-tiny", model="triplane", resolution=32, full_frames=True, patch_size=32,
+        preset="chairs-tiny-rgb", model="triplane", resolution=32, full_frames=True, patch_size=32,
         min_scale=1.0, max_scale=1.0, shape_dim=64, appearance_dim=16, num_samples=24,
         triplane=TriplaneConfig(features=16, base_channels=128, mapping_width=128, hidden=32, bounded_planes=True),
         disc_minibatch_std=4,
@@ -524,7 +533,7 @@ def _chairs_tiny() -> GanConfig:
 
 def _chairs64_triplane() -> GanConfig:
     # The tri-plane generator at GRAF's chairs size for GPUs: 64 px full frames, 64 samples, 32-channel planes
-    cfg = _chairs_tiny()
+    cfg = _chairs_tiny()  # with its silhouette D and R1 alone, as EG3D's D
     cfg.preset, cfg.resolution, cfg.patch_size, cfg.num_samples = "chairs64-triplane", 64, 64, 64
     cfg.shape_dim, cfg.appearance_dim = 128, 128
     cfg.triplane = TriplaneConfig(features=32, base_channels=256, mapping_width=256, hidden=64, bounded_planes=True)
@@ -598,6 +607,7 @@ def _chairs64_hologan() -> GanConfig:
 MODEL_PRESETS = {"platonicgan": "chairs-tiny-platonicgan", "hologan": "chairs-tiny-hologan"}
 
 GAN_PRESETS = {"chairs64": _chairs64, "chairs64-triplane": _chairs64_triplane, "chairs-tiny": _chairs_tiny,
+               "chairs-tiny-rgb": _chairs_tiny_rgb,
                "chairs-tiny-mlp": _chairs_tiny_mlp, "chairs-tiny-silhouette": _chairs_tiny_silhouette,
                "celeba64": _celeba64,
                "chairs-tiny-platonicgan": _chairs_tiny_platonicgan, "chairs-tiny-hologan": _chairs_tiny_hologan,

@@ -1,7 +1,7 @@
 """Generator quality at a fixed wall-clock budget: the MLP preset against the tri-planes, and each
 part of the tri-plane recipe switched off one at a time.
 
-    python bench/gan_quality.py --minutes 10 --data out/demo/chairs --work out/gan_quality_v2
+    python bench/gan_quality.py --minutes 10 --data out/demo/chairs --work out/gan_quality_v3 --out bench/results/gan_quality_v3 --ablations ""
     python bench/gan_quality.py --minutes 10 --ablations ref,no-solid-start,...   # the first round's rows
     python bench/gan_quality.py --quick            # a 20-second smoke run of two rows
     python bench/gan_quality.py --minutes 30 --main triplane64 --ablations "" --out bench/results/gan_quality_64
@@ -41,41 +41,41 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: name -> (description, preset, --set overrides)
-#: the recipe the ablations start from: chairs-tiny as it was tuned, with EG3D's blur of D's inputs (2 px,
-#: fading over the first third); the benchmark found the run better without it, so chairs-tiny has none now
+#: the recipe the first round's ablations start from: chairs-tiny-rgb (the demo's preset then) with EG3D's blur of
+#: D's inputs (2 px, fading over the first third); the benchmark found the run better without it, so it has none now
 _BLUR = ["blur_sigma=2.0"]
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "mlp": ("GRAF-like MLP (chairs-tiny-mlp)", "chairs-tiny-mlp", []),
-    "triplane": ("tri-planes (chairs-tiny, the demo's)", "chairs-tiny", []),
-    "silhouette": ("tri-planes, D sees the silhouette, R1 alone, opacity prior 1.0 (chairs-tiny-silhouette)",
-                   "chairs-tiny-silhouette", []),
-    "ref": ("tri-planes with D-input blur (the ablation reference)", "chairs-tiny", _BLUR),
-    "no-solid-start": ("... without the opaque blob start", "chairs-tiny", _BLUR + ["triplane.solid_start=false"]),
-    "patches": ("... 16 x 16 GRAF patches instead of full frames", "chairs-tiny",
+    "triplane": ("tri-planes, D sees RGB (chairs-tiny-rgb: the demo's until 2026-12-17)", "chairs-tiny-rgb", []),
+    "silhouette": ("tri-planes, D sees the silhouette, R1 alone, opacity prior 1.0 (chairs-tiny, the demo's)",
+                   "chairs-tiny", []),
+    "ref": ("tri-planes with D-input blur (the ablation reference)", "chairs-tiny-rgb", _BLUR),
+    "no-solid-start": ("... without the opaque blob start", "chairs-tiny-rgb", _BLUR + ["triplane.solid_start=false"]),
+    "patches": ("... 16 x 16 GRAF patches instead of full frames", "chairs-tiny-rgb",
                 _BLUR + ["full_frames=false", "patch_size=16", "min_scale=0.5", "max_scale=1.0", "scale_anneal=1.0"]),
-    "no-blur": ("... without the blur of D's inputs (= chairs-tiny)", "chairs-tiny", []),
+    "no-blur": ("... without the blur of D's inputs (= chairs-tiny-rgb)", "chairs-tiny-rgb", []),
     "step-schedules": ("... schedules in steps, not sized to the run (EMA 0.99, noise over 500 steps)",
-                       "chairs-tiny", _BLUR + ["ema_kimg=none", "ema_decay=0.99", "density_noise_fraction=none",
+                       "chairs-tiny-rgb", _BLUR + ["ema_kimg=none", "ema_decay=0.99", "density_noise_fraction=none",
                                                "density_noise_steps=500"]),
-    "prior-poses": ("... poses from the sampler, not the data's list", "chairs-tiny", _BLUR + ["pose_source=prior"]),
-    "no-opacity-prior": ("... without the annealed opacity prior", "chairs-tiny", _BLUR + ["opacity_prior=0"]),
-    "no-coverage-prior": ("... without the coverage prior", "chairs-tiny", _BLUR + ["coverage_prior=0"]),
-    "pose-cond-d": ("... plus a pose-conditioned discriminator", "chairs-tiny", _BLUR + ["d_pose_conditioned=true"]),
-    "mbstd": ("... plus a minibatch-std channel in D", "chairs-tiny", _BLUR + ["disc_minibatch_std=4"]),
-    "triplane64": ("tri-planes at 64 px (chairs-tiny recipe, 32 samples, 64 px planes)", "chairs-tiny",
+    "prior-poses": ("... poses from the sampler, not the data's list", "chairs-tiny-rgb", _BLUR + ["pose_source=prior"]),
+    "no-opacity-prior": ("... without the annealed opacity prior", "chairs-tiny-rgb", _BLUR + ["opacity_prior=0"]),
+    "no-coverage-prior": ("... without the coverage prior", "chairs-tiny-rgb", _BLUR + ["coverage_prior=0"]),
+    "pose-cond-d": ("... plus a pose-conditioned discriminator", "chairs-tiny-rgb", _BLUR + ["d_pose_conditioned=true"]),
+    "mbstd": ("... plus a minibatch-std channel in D", "chairs-tiny-rgb", _BLUR + ["disc_minibatch_std=4"]),
+    "triplane64": ("tri-planes at 64 px (chairs-tiny recipe, 32 samples, 64 px planes)", "chairs-tiny-rgb",
                    ["resolution=64", "patch_size=64", "num_samples=32"]),
-    "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny", _BLUR + ["triplane.blob_fade=0.2"]),
-    # second round (He init of the plane CNN in every row): the new parts of chairs-tiny switched off
-    "ref2": ("tri-planes, chairs-tiny as it is (reference of the second round)", "chairs-tiny", []),
-    "unbounded-planes": ("... planes without tanh (features grow unbounded)", "chairs-tiny",
+    "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny-rgb", _BLUR + ["triplane.blob_fade=0.2"]),
+    # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
+    "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),
+    "unbounded-planes": ("... planes without tanh (features grow unbounded)", "chairs-tiny-rgb",
                          ["triplane.bounded_planes=false"]),
-    "no-mbstd": ("... without the minibatch-std channel in D", "chairs-tiny", ["disc_minibatch_std=0"]),
-    "blob045": ("... with a smaller initial blob (radius 0.45 box units instead of 0.6)", "chairs-tiny",
+    "no-mbstd": ("... without the minibatch-std channel in D", "chairs-tiny-rgb", ["disc_minibatch_std=0"]),
+    "blob045": ("... with a smaller initial blob (radius 0.45 box units instead of 0.6)", "chairs-tiny-rgb",
                 ["triplane.blob_radius=0.45"]),
-    "lr2e-4": ("... with the first round's learning rates (2e-4 for G and D)", "chairs-tiny",
+    "lr2e-4": ("... with the first round's learning rates (2e-4 for G and D)", "chairs-tiny-rgb",
                ["lr_g=2e-4", "lr_d=2e-4"]),
 }
-MAIN_ROWS = ["mlp", "triplane"]
+MAIN_ROWS = ["mlp", "triplane", "silhouette"]
 #: the first round's ablations (before the He init and the bounded planes): rows ref .. pose-cond-d
 FIRST_ROUND_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedules", "prior-poses", "no-opacity-prior",
                     "no-coverage-prior", "pose-cond-d"]

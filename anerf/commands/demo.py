@@ -6,7 +6,7 @@
 2. ``chairs/``: procedural CAD chairs rendered into a nerfstudio / Blender dataset (RGBA,
    z-depth, masks), ``chairs.png`` (colour, depth and mask of the first chairs' first view)
    and the multiview-consistency check of that dataset.
-3. ``run/``: ANeRF trained on those renders with the ``chairs-tiny`` preset (tri-planes) for
+3. ``run/``: ANeRF trained on those renders with the ``chairs-tiny`` preset (tri-planes, D sees colour + silhouette) for
    ``--minutes`` (10 by default) on the CPU: ``run/metrics.jsonl`` (losses, time per iteration,
    the KID to the real images and the silhouette metrics from step 0 on), ``run/samples/``,
    checkpoints (a rerun resumes).

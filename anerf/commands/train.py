@@ -29,8 +29,9 @@ from anerf.commands.arg_types import device_arg, nonnegative_int, positive_float
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="prepared dataset, rendered_chairs folder, or image folder")
     parser.add_argument("--preset", default=None,
-                        help="chairs-tiny (tri-planes, CPU minutes; the default), chairs-tiny-mlp (GRAF-like MLP, CPU), "
-                             "chairs-tiny-silhouette (tri-planes, D sees the silhouette: legs, more variety; CPU), chairs64 (GRAF, GPU), chairs64-triplane (GPU), celeba64; the baselines' recipes "
+                        help="chairs-tiny (tri-planes, D sees the silhouette, CPU minutes; the default; needs masks), "
+                             "chairs-tiny-rgb (the same, D sees RGB only: image folders), chairs-tiny-mlp (GRAF-like "
+                             "MLP, CPU), chairs64 (GRAF, GPU), chairs64-triplane (GPU), celeba64; the baselines' recipes "
                              "chairs-tiny-platonicgan / chairs-tiny-hologan (CPU), chairs64-platonicgan / "
                              "chairs64-hologan (GPU) -- the default for --model platonicgan / hologan")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
@@ -114,6 +115,7 @@ def config_from_args(args: argparse.Namespace):
         config.pose_source = "prior"  # it has no camera
         config.full_frames = True
         config.d_pose_conditioned = False
+        config.disc_alpha = False  # nor an opacity for D's silhouette channel
     if config.full_frames:
         config.patch_size = config.resolution
         config.min_scale = config.max_scale = 1.0

@@ -389,11 +389,15 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     pose_cond = config.d_pose_conditioned
     with_alpha = config.disc_alpha
     if with_alpha and collection.alphas is None:
-        raise ValueError(f"{data_path}: disc_alpha needs object masks; a {collection.kind} collection has none")
+        raise ValueError(f"{data_path}: disc_alpha needs object masks; a {collection.kind} collection has none "
+                         "(use --preset chairs-tiny-rgb, or --set disc_alpha=false)")
 
     def d_input(out: dict) -> torch.Tensor:
         """What D sees of a render: colour in [-1, 1], plus the opacity as a 4th channel with disc_alpha."""
         rgb = out["rgb"].float()
+        if with_alpha and "opacity" not in out:
+            raise ValueError(f"disc_alpha: the {config.model} generator renders no opacity for D's silhouette channel "
+                             "(use --set disc_alpha=false, or a preset without it such as chairs-tiny-rgb)")
         if with_alpha:
             rgb = torch.cat([rgb, out["opacity"].float()[:, None]], 1)
         return rgb * 2.0 - 1.0

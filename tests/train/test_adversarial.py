@@ -140,6 +140,7 @@ def test_gan2d_baseline_trains_through_the_same_loop(tmp_path):
                               no_positional_encoding=False, no_latent=False)
     c = config_from_args(args)
     assert c.patch_size == c.resolution and c.min_scale == c.max_scale == 1.0
+    assert not c.disc_alpha  # the 2D baseline renders no silhouette for the demo preset's D
 
 
 def test_ablations_run_and_no_adversarial_needs_poses(tmp_path):

@@ -37,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,10 +65,49 @@ def scene_path(scene: str) -> Path:
     return path
 
 
+def figure4_picture(scene: str, preset: str, out: Path, evals: list[dict], total: float) -> Path:
+    """The seed's Figure 4 for one run: the first test view after 1 %, 10 % and 100 % of the training
+    time (the evaluations nearest those times, from ``out/progress``) beside the real view;
+    ``RESULTS/figure4_<scene>_<preset>.png``."""
+    import imageio.v3 as iio
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from anerf.data.scene_data import load_scene_data
+
+    picks = []
+    for frac in (0.01, 0.1, 1.0):
+        e = min(evals, key=lambda r: abs(r["seconds"] - frac * total))
+        picks.append((frac, e, iio.imread(out / "progress" / f"step_{e['step']:07d}.png")))
+    data, _ = load_scene_data(scene_path(scene), max_test_views=1)
+    from anerf.data.scene_data import composite_targets, eval_background
+
+    background = json.loads((out / "config.json").read_text()).get("background", "white")
+    real = composite_targets(data.test_rgb, eval_background(background))[0, ..., :3].numpy()
+    fig, axes = plt.subplots(1, 4, figsize=(4 * 3.2, 3.2 * real.shape[0] / real.shape[1] + 0.5))
+    for ax, (frac, e, img) in zip(axes, picks):
+        ax.imshow(img)
+        ax.set_title(f"{frac:.0%}: {e['seconds']:.0f} s, it {e['step']}, {e['test_psnr']:.2f} dB", fontsize=9)
+    axes[3].imshow(real)
+    axes[3].set_title("held-out view", fontsize=9)
+    for ax in axes:
+        ax.axis("off")
+    fig.suptitle(f"{scene}, preset {preset}: the first held-out view during one {total / 60:.3g}-minute run", fontsize=10)
+    fig.tight_layout()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"figure4_{scene}_{preset}.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
 def run_one(scene: str, preset: str, out: Path, points: list[float], threads: int, lego_val: int,
-            overrides: list[str] | None = None) -> dict:
+            overrides: list[str] | None = None, figure4: bool = False) -> dict:
     """Train one (scene, preset) in this process (``overrides``: ``key=value`` as ``anerf train --set``);
-    returns its record."""
+    returns its record. ``figure4``: also evaluate at 1 % and 10 % of the run and draw
+    :func:`figure4_picture`."""
     import torch
 
     from anerf.config import apply_overrides, fit_preset
@@ -80,7 +120,7 @@ def run_one(scene: str, preset: str, out: Path, points: list[float], threads: in
     config.minutes = max(points) / 60.0
     config.iters = 10**9
     config.eval_every = 10**9  # only at the time points
-    config.eval_at_seconds = tuple(points)
+    config.eval_at_seconds = tuple(sorted(set(points) | ({0.01 * max(points), 0.1 * max(points)} if figure4 else set())))
     config.eval_views = 3 if scene == "fern" else lego_val
     config.checkpoint_every = 10**9
     config.final_renders = True  # part of the wall time a user sees (reuses the last evaluation's renders)
@@ -89,6 +129,8 @@ def run_one(scene: str, preset: str, out: Path, points: list[float], threads: in
     wall = time.perf_counter() - wall0
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in records if "test_psnr" in r]
+    if figure4:
+        figure4_picture(scene, preset, out, evals, max(points))
     train = [r for r in records if "rays_per_s" in r]
     steps, secs = records[-1]["step"], records[-1]["seconds"]
     rays = steps * config.rays_per_batch
@@ -107,9 +149,10 @@ def run_one(scene: str, preset: str, out: Path, points: list[float], threads: in
 
 
 def _subprocess(scene: str, preset: str, out: Path, points: list[float], threads: int, lego_val: int,
-                overrides: list[str]) -> dict:
+                overrides: list[str], figure4: bool) -> dict:
     cmd = [sys.executable, __file__, "--one", scene, preset, str(out), "--points", *map(str, points),
-           "--threads", str(threads), "--lego-val", str(lego_val), *(["--set", *overrides] if overrides else [])]
+           "--threads", str(threads), "--lego-val", str(lego_val), *(["--set", *overrides] if overrides else []),
+           *(["--figure4"] if figure4 else [])]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if res.returncode != 0:
@@ -143,7 +186,8 @@ def write_tables(runs: list[dict]) -> None:
                 + [" / ".join(str(e["step"]) for e in r["evals"]), f"{r['rays_per_s']:.0f}", f"{r['samples_per_ray_train']:.1f}",
                    _fmt(r["evals"][-1]["test_samples_per_ray"] if r["evals"] else None, ".1f"),
                    f"{r['eval_seconds_total']:.0f}", f"{r['wall_seconds']:.0f}", f"{r['peak_rss_mb']:.0f}",
-                   str(r["threads"]), f"{r['loadavg_before'][0]:.1f} -> {r['loadavg_after'][0]:.1f}",
+                   str(r["threads"]) + (" (scenes side by side)" if call.get("parallel") else ""),
+                   f"{r['loadavg_before'][0]:.1f} -> {r['loadavg_after'][0]:.1f}",
                    call["date"]]) + " |")
     scenes = sorted({r["scene"] for c in runs for r in c["records"]})
     papers = ["", "The papers' numbers (PSNR / SSIM on the same held-out views):", ""]
@@ -163,13 +207,18 @@ def main() -> None:
     p.add_argument("--lego-val", type=int, default=20, help="lego val views measured (the first N)")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
                    help="config overrides for every run (e.g. grid.ndc_parallax_px=1.0); named in the preset column")
+    p.add_argument("--figure4", action="store_true",
+                   help="also evaluate at 1 %% and 10 %% of each run and draw figure4_<scene>_<preset>.png")
+    p.add_argument("--parallel", action="store_true",
+                   help="the scenes' runs side by side (one process each; use with --threads 1 on 2 cores)")
     p.add_argument("--quick", action="store_true", help="smoke run: 10 and 20 s")
     p.add_argument("--replot", action="store_true", help="only rewrite real_scenes.md from real_scenes.json")
     p.add_argument("--one", nargs=3, metavar=("SCENE", "PRESET", "OUT"), help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.one:
         scene, preset, out = args.one
-        print(json.dumps(run_one(scene, preset, Path(out), args.points, args.threads, args.lego_val, args.set)))
+        print(json.dumps(run_one(scene, preset, Path(out), args.points, args.threads, args.lego_val, args.set,
+                                 args.figure4)))
         return
     RESULTS.mkdir(parents=True, exist_ok=True)
     store = RESULTS / "real_scenes.json"
@@ -179,14 +228,18 @@ def main() -> None:
         return
     points = [10.0, 20.0] if args.quick else sorted(args.points)
     call = {"command": " ".join([".venv/bin/python", "bench/real_scenes.py", *sys.argv[1:]]),
-            "date": datetime.date.today().isoformat(), "points": points,
+            "date": datetime.date.today().isoformat(), "points": points, "parallel": bool(args.parallel),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores", "records": []}
     with tempfile.TemporaryDirectory(prefix="real_scenes_", dir=ROOT / "out" if (ROOT / "out").is_dir() else None) as tmp:
-        for scene in args.scenes:
-            for preset in args.presets:
-                t0 = time.perf_counter()
-                rec = _subprocess(scene, preset, Path(tmp) / f"{scene}_{preset}", points, args.threads, args.lego_val,
-                                  args.set)
+        jobs = [(scene, preset) for preset in args.presets for scene in args.scenes]
+        groups = [jobs[i:i + len(args.scenes)] for i in range(0, len(jobs), len(args.scenes))] if args.parallel \
+            else [[j] for j in jobs]
+        for group in groups:
+            t0 = time.perf_counter()
+            with ThreadPoolExecutor(len(group)) as pool:
+                recs = list(pool.map(lambda job: _subprocess(job[0], job[1], Path(tmp) / f"{job[0]}_{job[1]}", points,
+                                                             args.threads, args.lego_val, args.set, args.figure4), group))
+            for (scene, preset), rec in zip(group, recs):
                 call["records"].append(rec)
                 print(f"{scene}/{preset}: " + ", ".join(f"{e['seconds']:.0f}s {e['test_psnr']:.2f} dB" for e in rec["evals"])
                       + f"; wall {time.perf_counter() - t0:.0f} s", flush=True)

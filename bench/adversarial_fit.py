@@ -41,14 +41,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from bench.real_scenes import _fmt, scene_path  # noqa: E402  (the shared data folder; table cells)
+
 RESULTS = ROOT / "bench" / "results" / "adversarial_fit"
 MSE_TARGET = 6e-3  # the paper's Figure 6 threshold
 PSNR_TARGET = -10.0 * math.log10(MSE_TARGET)  # 22.22 dB
 
 
 def _lego() -> Path:
-    from bench.real_scenes import scene_path
-
     return scene_path("lego200")
 
 
@@ -86,35 +86,28 @@ def _subprocess(job: dict, out: Path) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
-def crossing(evals: list[dict], key: str, level: float = PSNR_TARGET) -> float | None:
-    """``key`` ("step" or "seconds") where val PSNR first reaches ``level``, linear between evaluations;
-    None when it never does."""
+def _first_reach(evals: list[dict], by: str, level: float, key: str) -> float | None:
+    """``key`` where ``by`` first reaches ``level`` over the evaluations, linear between the two around it
+    (the first evaluation's value when that one already reaches it); None when it never does."""
     prev = None
     for e in evals:
-        if e["test_psnr"] >= level:
+        if e[by] >= level:
             if prev is None:
                 return float(e[key])
-            f = (level - prev["test_psnr"]) / max(e["test_psnr"] - prev["test_psnr"], 1e-12)
+            f = (level - prev[by]) / max(e[by] - prev[by], 1e-12)
             return prev[key] + f * (e[key] - prev[key])
         prev = e
     return None
 
 
+def crossing(evals: list[dict], key: str, level: float = PSNR_TARGET) -> float | None:
+    """``key`` ("step" or "seconds") where val PSNR first reaches ``level``; None when it never does."""
+    return _first_reach(evals, "test_psnr", level, key)
+
+
 def psnr_at_seconds(evals: list[dict], seconds: float) -> float | None:
-    """Val PSNR at training time ``seconds``, linear between evaluations (None past the run's end)."""
-    prev = None
-    for e in evals:
-        if e["seconds"] >= seconds:
-            if prev is None:
-                return e["test_psnr"]
-            f = (seconds - prev["seconds"]) / max(e["seconds"] - prev["seconds"], 1e-12)
-            return prev["test_psnr"] + f * (e["test_psnr"] - prev["test_psnr"])
-        prev = e
-    return None
-
-
-def _fmt(v, spec: str = ".2f") -> str:
-    return "-" if v is None else format(v, spec)
+    """Val PSNR at training time ``seconds`` (None past the run's end)."""
+    return _first_reach(evals, "seconds", seconds, "test_psnr")
 
 
 def pair_rows(runs: list[dict]) -> list[dict]:

@@ -41,7 +41,10 @@ class OccupancyConfig:
     """Occupancy grid for empty-space skipping (bounded scenes only)."""
 
     enabled: bool = False
-    resolution: int = 64
+    resolution: int | str = 64  # cells per axis, or "auto": one cell spans cell_px pixel footprints
+    cell_px: float = 8.0  # "auto" resolution: cell size in pixel footprints (4 finest cells of the grid preset)
+    auto_min_resolution: int = 32  # "auto" stays within [auto_min_resolution, auto_max_resolution]:
+    auto_max_resolution: int = 96  # a finer grid skips more, but its updates cost more than they save
     update_every: int = 16
     warmup_steps: int = 256
     threshold: float = 0.01  # on sigma * step (opacity of one step), as nerfacc
@@ -72,6 +75,9 @@ class GridConfig:
     tv_weight: float = 0.0  # total variation of the dense levels (random vertices), added to the loss
     tv_vertices: int = 4096
     sparsity_weight: float = 0.0  # mean opacity of one step at random box points, added to the loss
+    # mip-NeRF 360's distortion loss of the training rays (in t), added to the loss; "auto": 0.01 in NDC
+    # (forward-facing: the occupancy grid cannot empty the frustum), 0 in a box (occupancy + sparsity do)
+    distortion_weight: float | str = 0.0
     sparsity_points: int = 4096
     c2f_steps: int = 0  # coarse-to-fine: levels switch on over this many steps (0: all from the start)
     c2f_start_levels: int = 4
@@ -92,6 +98,7 @@ class FitConfig:
     lr: float = 5e-4
     lr_decay_steps: int = 250_000  # lr * 0.1 ** (step / lr_decay_steps), as nerf-pytorch
     adam_eps: float = 1e-8  # Adam's epsilon (instant-NGP's 1e-15 for small fields and grids)
+    adam_betas: tuple[float, float] = (0.9, 0.999)  # instant-NGP: (0.9, 0.99) for the grids' sparse gradients
     iters: int | None = 200_000  # None: no iteration bound (the time budget `minutes` ends the run)
     minutes: float | None = None  # wall-clock training budget (ends the run when reached before iters)
     precision: str = "fp32"  # or "bf16" (autocast of the field; compositing stays fp32)
@@ -125,12 +132,22 @@ class FitConfig:
         _check_choice("FitConfig.background", self.background, ("auto", "white", "black", "random", "none"))
         _check_band("FitConfig.field.pos_bands", self.field.pos_bands)
         _check_auto_bool("FitConfig.field.view_dependent", self.field.view_dependent)
+        if self.grid.distortion_weight != "auto":
+            _check_nonnegative("FitConfig.grid.distortion_weight", self.grid.distortion_weight)
+        if self.occupancy.resolution != "auto":
+            _check_int("FitConfig.occupancy.resolution", self.occupancy.resolution, minimum=1)
+        _check_positive("FitConfig.occupancy.cell_px", self.occupancy.cell_px)
+        _check_int("FitConfig.occupancy.auto_min_resolution", self.occupancy.auto_min_resolution, minimum=1)
+        _check_int("FitConfig.occupancy.auto_max_resolution", self.occupancy.auto_max_resolution,
+                   minimum=self.occupancy.auto_min_resolution)
         for name in ("num_samples", "rays_per_batch", "lr_decay_steps", "log_every", "eval_every", "checkpoint_every",
                      "render_chunk", "eval_views"):
             _check_int(f"FitConfig.{name}", getattr(self, name), minimum=1)
         _check_int("FitConfig.num_importance", self.num_importance, minimum=0)
         _check_positive("FitConfig.lr", self.lr)
         _check_positive("FitConfig.adam_eps", self.adam_eps)
+        if len(self.adam_betas) != 2 or not all(0.0 <= b < 1.0 for b in self.adam_betas):
+            raise ValueError(f"FitConfig.adam_betas must be two numbers in [0, 1), got {self.adam_betas!r}")
         _check_positive("FitConfig.downscale", self.downscale)
         if self.train_views is not None:
             _check_int("FitConfig.train_views", self.train_views, minimum=1)
@@ -157,7 +174,8 @@ def _vanilla() -> FitConfig:
 
 def _grid() -> FitConfig:
     # Multi-resolution grids (dense up to 100^3 vertices, hashed above) + a tiny decoder, packed
-    # occupancy marching at one finest cell (2 pixel footprints) per step; 2048 rays per step
+    # occupancy marching at one finest cell (2 pixel footprints) per step through an occupancy grid of
+    # 8-footprint cells (32^3 for a 64 px chair, 73^3 for lego 200 px, 32^3 in NDC); 2048 rays per step
     # amortise the per-step cost of the tables; levels switch on over the first 300 steps.
     # Grids overfit small images: without the sparsity term and the faster lr decay, test PSNR on
     # the 64 px chair peaked at ~2.4k steps and fell 1.6 dB by 5k while empty space filled up
@@ -165,9 +183,9 @@ def _grid() -> FitConfig:
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
-        grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3),
+        grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, distortion_weight="auto"),
         separate_fine_field=False, num_samples=48, num_importance=0,
-        occupancy=OccupancyConfig(enabled=True, resolution=32, update_every=8, warmup_steps=128),
+        occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128),
         rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay_steps=5_000, iters=20_000, eval_every=500, eval_views=8,
         log_every=50, checkpoint_every=500, render_chunk=8192,
     )
@@ -195,8 +213,9 @@ def config_from_dict(d: dict[str, Any]) -> FitConfig:
     fld.skips = tuple(fld.skips)
     occ = OccupancyConfig(**d.pop("occupancy", {}))
     grid = GridConfig(**d.pop("grid", {}))
-    if "eval_at_seconds" in d:
-        d["eval_at_seconds"] = tuple(d["eval_at_seconds"])
+    for key in ("eval_at_seconds", "adam_betas"):
+        if key in d:
+            d[key] = tuple(d[key])
     known = {f.name for f in dataclasses.fields(FitConfig)}
     unknown = set(d) - known
     if unknown:
@@ -416,6 +435,11 @@ def _check_budget(where: str, iters: int | None, minutes: float | None) -> None:
 def _check_int(name: str, value: Any, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+
+
+def _check_nonnegative(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+        raise ValueError(f"{name}: must be a number >= 0, got {value!r}")
 
 
 def _check_positive(name: str, value: Any) -> None:
@@ -652,7 +676,8 @@ def _parse_value(text: str, current: Any) -> Any:
     if isinstance(current, (tuple, list)):
         return tuple(_parse_value(p, current[0] if current else 0.0) for p in text.split(","))
     for kind in (int, float):
-        if isinstance(current, kind) or current is None:
+        # "auto": a number or the word (finest_resolution, occupancy.resolution, pos_bands)
+        if isinstance(current, kind) or current is None or current == "auto":
             try:
                 return kind(text)
             except ValueError:

@@ -10,7 +10,7 @@ import math
 import pytest
 import torch
 
-from anerf.config import (FIT_PRESETS, GAN_PRESETS, FitConfig, GanConfig, config_from_dict, fit_preset,
+from anerf.config import (FIT_PRESETS, GAN_PRESETS, FitConfig, GanConfig, apply_overrides, config_from_dict, fit_preset,
                           gan_config_from_dict, gan_preset)
 
 
@@ -146,3 +146,16 @@ def test_celeba64_has_grafs_celeba_camera(tmp_path):
     assert 0.0 <= float(az.min()) < 1.0 and 89.0 < float(az.max()) <= 90.0
     assert 5.0 - 1e-6 <= float(el.min()) < 5.5 and 19.5 < float(el.max()) <= 20.0 + 1e-6
     assert 9.5 - 1e-6 <= float(r.min()) < 9.55 and 10.45 < float(r.max()) <= 10.5 + 1e-6
+
+
+def test_overrides_of_auto_settings_parse_numbers():
+    """A setting that is "auto" in a preset takes a number from --set as a number, and "auto" back."""
+    cfg = fit_preset("grid")
+    apply_overrides(cfg, ["occupancy.resolution=48", "grid.finest_resolution=128", "adam_betas=0.9,0.99"])
+    assert (cfg.occupancy.resolution, cfg.grid.finest_resolution, cfg.adam_betas) == (48, 128, (0.9, 0.99))
+    cfg.validate()
+    apply_overrides(cfg, ["occupancy.resolution=auto"])
+    assert cfg.occupancy.resolution == "auto"
+    cfg.adam_betas = (0.9, 1.0)
+    with pytest.raises(ValueError, match="adam_betas"):
+        cfg.validate()

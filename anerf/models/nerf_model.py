@@ -27,7 +27,7 @@ class NeRFModel(torch.nn.Module):
     def __init__(self, config: FitConfig, pos_bands: int, view_dependent: bool, coord_scale: float,
                  aabb: torch.Tensor | None, step_size: float, unbounded: bool,
                  num_samples: int | None = None, num_importance: int | None = None,
-                 grid_resolution: int | None = None):
+                 grid_resolution: int | None = None, occupancy_resolution: int | None = None):
         super().__init__()
         from anerf.models.field import RadianceField
 
@@ -65,7 +65,11 @@ class NeRFModel(torch.nn.Module):
             from anerf.models.occupancy import OccupancyGrid
 
             o = config.occupancy
-            self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=o.resolution,
+            resolution = o.resolution if occupancy_resolution is None else occupancy_resolution
+            if resolution == "auto":
+                raise ValueError("occupancy.resolution 'auto' is resolved from the data: pass occupancy_resolution "
+                                 "(derive_settings' 'occupancy_resolution')")
+            self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=int(resolution),
                                            ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
         self.settings = RenderSettings(num_samples=num_samples, num_importance=num_importance,
                                        perturb=config.perturb, occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
@@ -86,7 +90,8 @@ class NeRFModel(torch.nn.Module):
             aabb = torch.tensor(derived["ndc_aabb"], dtype=torch.float32)
         return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], aabb,
                    derived["step_size"], unbounded=scene.unbounded, num_samples=derived.get("num_samples"),
-                   num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"))
+                   num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"),
+                   occupancy_resolution=derived.get("occupancy_resolution"))
 
     def param_groups(self, config: FitConfig) -> list[dict[str, Any]]:
         """Adam parameter groups: one group for an MLP run (at ``config.lr``); for a grid run the

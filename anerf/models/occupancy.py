@@ -163,6 +163,23 @@ class OccupancyGrid(nn.Module):
         flat, inside = self._flat_index(points)
         return self.binaries.reshape(-1)[flat] & inside
 
+    def occupied_box(self, pad_cells: float = 0.5) -> tuple[Tensor, Tensor] | None:
+        """The box of the occupied cells, grown by ``pad_cells`` cells on every side (and kept inside
+        the grid's box): ``(lo (3,), hi (3,))``, or ``None`` when no cell is occupied.
+
+        Every point that :meth:`occupied` calls occupied lies inside it; the padding covers the rounding
+        of a point computed elsewhere (``o + t d``) that sits on the border of an occupied cell."""
+        occ = self.binaries
+        axes = [occ.any(dim=(1, 2)), occ.any(dim=(0, 2)), occ.any(dim=(0, 1))]  # along x, y, z
+        if not bool(axes[0].any()):
+            return None
+        first = torch.stack([a.float().argmax() for a in axes])
+        last = torch.stack([self.resolution - 1 - a.flip(0).float().argmax() for a in axes])
+        cell = self.cell_size
+        lo = torch.maximum(self.aabb_min + (first.to(cell.dtype) - pad_cells) * cell, self.aabb_min)
+        hi = torch.minimum(self.aabb_min + (last.to(cell.dtype) + 1 + pad_cells) * cell, self.aabb_max)
+        return lo, hi
+
     def fraction_occupied(self) -> float:
         """Fraction of cells currently occupied, in ``[0, 1]``."""
         return float(self.binaries.float().mean().item())

@@ -30,10 +30,11 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from anerf.geometry.bounds import intersect_aabb
 from anerf.models.occupancy import OccupancyGrid
 from anerf.models.renderer import OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
 
-__all__ = ["PackedSamples", "composite_packed", "march_packed", "segment_cumsum"]
+__all__ = ["PackedSamples", "composite_packed", "distortion_loss_packed", "march_packed", "segment_cumsum"]
 
 
 @dataclass
@@ -100,13 +101,25 @@ def march_packed(
     t0, t1, hit, extent, num, u = occupancy.march_segments(o, d, near, far, step_size, max_samples, stratified,
                                                            generator)
 
-    # candidates per ray: an upper bound (t_k <= t1 is re-checked below with march's own arithmetic)
-    cand = torch.where(hit, torch.ceil(extent / step_size).long() + 1, torch.zeros_like(t0, dtype=torch.long))
-    cand = cand.clamp(0, num)
+    # candidates per ray: steps k in [k_lo, k_hi), an upper bound (t_k <= t1 is re-checked below with
+    # march's own arithmetic); only the stretch through the box of the occupied cells can keep a sample,
+    # so the candidates start and end there (the step grid t_k stays march's: same samples, far fewer
+    # candidates -- most rays of an object scene pass beside it)
+    k_hi = torch.where(hit, torch.ceil(extent / step_size).long() + 1, torch.zeros_like(t0, dtype=torch.long))
+    k_hi = k_hi.clamp(0, num)
+    k_lo = torch.zeros_like(k_hi)
+    box = occupancy.occupied_box()
+    if box is None:
+        k_hi = torch.zeros_like(k_hi)
+    else:
+        t_in, t_out, crosses = intersect_aabb(o, d, box[0].to(o.dtype), box[1].to(o.dtype))
+        k_lo = torch.where(crosses, torch.floor((t_in - t0) / step_size - u).long() - 1, k_hi).clamp_min(0)
+        k_hi = torch.where(crosses, torch.minimum(k_hi, torch.ceil((t_out - t0) / step_size - u).long() + 2), k_lo)
+    cand = (k_hi - k_lo).clamp_min(0)
     total = int(cand.sum().item())
     ray_idx = torch.repeat_interleave(torch.arange(r, device=o.device), cand, output_size=total)
     starts = torch.cumsum(cand, 0) - cand
-    k = torch.arange(total, device=o.device) - starts[ray_idx]
+    k = torch.arange(total, device=o.device) - starts[ray_idx] + k_lo[ray_idx]
     t = t0[ray_idx] + (k.to(o.dtype) + u[ray_idx]) * step_size
     keep = t <= t1[ray_idx]
     points = o[ray_idx] + t[:, None] * d[ray_idx]
@@ -230,3 +243,41 @@ def composite_packed(
         depth_median = torch.where(hit, median, torch.zeros_like(median))
     return {"rgb": color, "depth": depth, "depth_sum": depth_sum, "depth_median": depth_median,
             "opacity": opacity, "weights": weights, "transmittance": transmittance}
+
+
+def distortion_loss_packed(weights: Tensor, t: Tensor, deltas: Tensor, ray_indices: Tensor, num_rays: int) -> Tensor:
+    """Mip-NeRF 360's distortion loss of packed samples, averaged over the rays.
+
+    Per ray, with interval midpoints ``s_i = t_i`` and widths ``delta_i`` (the samples are the
+    intervals' centres)::
+
+        L = sum_{i,j} w_i w_j |s_i - s_j| + 1/3 sum_i w_i^2 delta_i
+          = 2 sum_i w_i (s_i W_{<i} - S_{<i}) + 1/3 sum_i w_i^2 delta_i
+
+    ``W_{<i}``, ``S_{<i}``: the exclusive in-ray sums of ``w`` and ``w s`` (:func:`segment_cumsum`,
+    samples sorted by ``t`` inside each ray), so the cost is ``O(N log S)``, not ``O(N S)``. The loss
+    pulls each ray's weight together into one short stretch: it removes floaters and haze in front
+    of and behind surfaces. ``t`` is in the ray's own units (NDC ``t`` in ``[0, 1]`` for LLFF).
+
+    Args:
+        weights: ``(N,)`` compositing weights.
+        t, deltas: ``(N,)`` sample positions (interval centres) and interval lengths.
+        ray_indices: ``(N,)`` int64, non-decreasing.
+        num_rays: ``R`` (the mean is over all ``R`` rays, empty ones count 0).
+
+    Returns:
+        A scalar (float32 at least), 0 without samples.
+    """
+    n = weights.shape[0]
+    if t.shape != (n,) or deltas.shape != (n,) or ray_indices.shape != (n,) or weights.dim() != 1:
+        raise ValueError(f"weights {tuple(weights.shape)}, t {tuple(t.shape)}, deltas {tuple(deltas.shape)} and "
+                         f"ray_indices {tuple(ray_indices.shape)} must all be (N,)")
+    if n == 0 or num_rays == 0:
+        return weights.new_zeros((), dtype=torch.promote_types(weights.dtype, torch.float32))
+    dtype = torch.promote_types(weights.dtype, torch.float32)
+    w, s, dl = weights.to(dtype), t.to(dtype), deltas.to(dtype)
+    w_before = segment_cumsum(w, ray_indices, num_rays, exclusive=True)
+    ws_before = segment_cumsum(w * s, ray_indices, num_rays, exclusive=True)
+    inter = 2.0 * (w * (s * w_before - ws_before)).sum()
+    intra = (w * w * dl).sum() / 3.0
+    return (inter + intra) / num_rays

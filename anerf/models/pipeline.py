@@ -263,6 +263,7 @@ class VolumeRenderer:
         out = composite_packed(sigma, rgb, used.t, used.deltas, used.ray_indices, r, background=background)
         out["ray_indices"] = used.ray_indices
         out["t"] = used.t
+        out["deltas"] = used.deltas
         out["samples_evaluated"] = torch.tensor(float(len(used)), dtype=torch.float64)
         return out
 

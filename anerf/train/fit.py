@@ -17,6 +17,10 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 * view dependence: off when the dataset has depth maps and the colours of the same surface
   point agree across views (median difference < 1/100), on otherwise;
 * marching step (occupancy mode): ``step_ratio`` x the pixel footprint;
+* occupancy grid (``occupancy.resolution = "auto"``, the ``grid`` preset): one cell spans
+  ``occupancy.cell_px`` pixel footprints, within ``[auto_min_resolution, auto_max_resolution]``
+  cells per axis (lego 200 px: 73; the 64 px chair: 32); in NDC the minimum (the scene fills its box);
+* distortion loss (``grid.distortion_weight = "auto"``, the ``grid`` preset): 0.01 in NDC, 0 in a box;
 * sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to
   hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);
 * grid field (``field.kind = "grid"``, the ``grid`` preset): the finest grid resolution makes
@@ -126,6 +130,28 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
             # than the image plane: one step moves a point ndc_parallax_px pixels between neighbouring views
             cell_t = g.step_cells * float(box[1, 2] - box[0, 2]) / grid_resolution / 2.0
             step = max(cell_t, ndc_parallax_step(data, g.ndc_parallax_px))
+    occupancy_resolution = config.occupancy.resolution
+    if occupancy_resolution == "auto":
+        o = config.occupancy
+        if box is None or ndc_aabb is not None:
+            # forward-facing (NDC): the scene fills about half of its NDC box at any resolution (fern: 48 %
+            # of the cells at 32^3 and at 96^3, 42.5 vs 43.4 samples per ray), and every update evaluates
+            # the occupied cells again, so finer cells only cost (0.7 dB less after 8 minutes at 96^3)
+            occupancy_resolution = o.auto_min_resolution
+        else:
+            # bounded: one cell spans cell_px pixel footprints; finer cells skip more of the empty space
+            # around the surfaces, but every update evaluates a quarter of the cells (lego 200 px: 64^3
+            # took 15.6 samples per ray where 32^3 took 20.7, and 128^3 lost more to its updates)
+            extent = float((box[1] - box[0]).max())
+            occupancy_resolution = math.ceil(extent / (o.cell_px * footprint / coord_scale) - 1e-6)
+            occupancy_resolution = min(max(occupancy_resolution, o.auto_min_resolution), o.auto_max_resolution)
+    distortion = config.grid.distortion_weight if config.field.kind == "grid" else 0.0
+    if distortion == "auto":
+        # forward-facing (NDC): the scene fills half of its box, so the occupancy grid keeps the haze in
+        # front of the surfaces; the distortion loss gathers each ray's weight (fern, 8 minutes: 29 instead
+        # of 43 samples per ray, 32 % instead of 48 % of the cells occupied, +0.2 dB). In a box the occupancy
+        # grid and the sparsity term hold the samples at the surfaces already (lego: 5 % occupied)
+        distortion = 0.01 if ndc_aabb is not None else 0.0
     num_samples, num_importance = config.num_samples, config.num_importance
     if config.occupancy.enabled and box is None and num_importance == 0:
         # no box to hold a grid (NDC, forward-facing): put the samples where the coarse pass found
@@ -133,7 +159,9 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
         num_samples, num_importance = max(8, num_samples * 2 // 3), num_samples * 4 // 3
     return {"pos_bands": int(pos_bands), "view_dependent": bool(view_dep), "coord_scale": coord_scale,
             "pixel_footprint": footprint, "step_size": step, "num_samples": num_samples,
-            "num_importance": num_importance, **({"grid_resolution": grid_resolution} if grid_resolution else {}),
+            "num_importance": num_importance, "occupancy_resolution": int(occupancy_resolution),
+            "distortion_weight": float(distortion),
+            **({"grid_resolution": grid_resolution} if grid_resolution else {}),
             **({"ndc_aabb": ndc_aabb} if ndc_aabb is not None else {})}
 
 
@@ -208,7 +236,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         compile_fields(model)
     groups = model.param_groups(config)
     # grids: fused Adam, one kernel over the (large) feature tables instead of several passes
-    optim = torch.optim.Adam(groups, lr=config.lr, eps=config.adam_eps, fused=True if model.kind == "grid" else None)
+    optim = torch.optim.Adam(groups, lr=config.lr, eps=config.adam_eps, betas=tuple(config.adam_betas), fused=True if model.kind == "grid" else None)
 
     # all training rays, once
     o, d, n, f = (t.to(device) for t in data.rays(data.train))
@@ -290,6 +318,11 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
             reg = model.regularization(config, gen)
             if reg is not None:
                 loss = loss + reg
+            if derived.get("distortion_weight", 0.0) > 0:  # each ray's weight gathered into one stretch
+                from anerf.models.packed import distortion_loss_packed
+
+                loss = loss + derived["distortion_weight"] * distortion_loss_packed(
+                    res["weights"], res["t"], res["deltas"], res["ray_indices"], len(idx))
             if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
                 patch = adversary.sample(gen)
                 bg_patch = (None if background == "none" else bg if bg is not None and bg.dim() == 1

@@ -239,3 +239,61 @@ def test_chunked_and_empty_batches():
     assert float(out["samples_evaluated"]) == 0.0 and torch.equal(out["rgb"], torch.ones(64, 3))
     with pytest.raises(ValueError, match="OccupancyGrid"):
         render_rays(field, o, d, n, f, s, occupancy=None)
+
+
+@pytest.mark.parametrize("stratified", [False, True])
+def test_march_packed_clipped_to_the_occupied_box_keeps_march_samples(stratified):
+    """Candidates start and end at the box of the occupied cells; the kept samples stay exactly
+    march's, for rays from outside and inside the grid, grazing the occupied box's faces too."""
+    grid = OccupancyGrid(resolution=24)
+    g = _gen(3)
+    grid.binaries[3:9, 14:20, 0:5] = torch.rand(6, 6, 5, generator=g) < 0.3
+    lo, hi = grid.occupied_box(pad_cells=0.0)
+    cell = 2.0 / 24
+    first = [3, 14, 0]
+    torch.testing.assert_close(lo, torch.tensor([-1.0 + c * cell for c in first]))  # the occupied cells' bounds
+    assert bool((hi <= torch.tensor([-1.0 + 9 * cell, -1.0 + 20 * cell, -1.0 + 5 * cell]) + 1e-6).all())
+    n = 400
+    origins = torch.cat([(torch.rand(n // 2, 3, generator=g) - 0.5) * 1.8,  # inside the grid
+                         torch.nn.functional.normalize(torch.randn(n // 2, 3, generator=g), dim=-1) * 3.0])
+    target = lo + (hi - lo) * torch.rand(n, 3, generator=g) * 1.4 - 0.2 * (hi - lo)  # around the occupied box
+    dirs = torch.nn.functional.normalize(target - origins, dim=-1)
+    dirs[:10, 1:] = 0.0  # axis-parallel rays
+    dirs[:10, 0] = 1.0
+    near, far, _ = intersect_aabb(origins, dirs, (-1, -1, -1), (1, 1, 1), min_near=0.0)
+    step = 0.013
+    t, skip = grid.march(origins, dirs, near, far, step, stratified=stratified, generator=_gen(9))
+    packed = march_packed(grid, origins, dirs, near, far, step, stratified=stratified, generator=_gen(9))
+    ray, col = (~skip).nonzero(as_tuple=True)
+    assert len(ray) > 200
+    assert torch.equal(packed.ray_indices, ray) and torch.equal(packed.steps, col)
+    assert torch.equal(packed.t, t[ray, col])
+    grid.binaries.fill_(False)
+    assert grid.occupied_box() is None and len(march_packed(grid, origins, dirs, near, far, step)) == 0
+
+
+def test_distortion_loss_packed_equals_the_double_sum():
+    """The O(N log S) form equals mip-NeRF 360's double sum per ray (float64), empty rays count 0,
+    and weight gathered at one point costs less than the same weight spread along the ray."""
+    from anerf.models.packed import distortion_loss_packed
+
+    g = _gen(4)
+    counts = torch.tensor([3, 0, 7, 1, 12])
+    ray = torch.repeat_interleave(torch.arange(len(counts)), counts)
+    w = torch.rand(len(ray), generator=g, dtype=torch.float64)
+    deltas = torch.rand(len(ray), generator=g, dtype=torch.float64) * 0.1
+    t = torch.cat([torch.sort(torch.rand(int(c), generator=g, dtype=torch.float64)).values for c in counts])
+    ref = 0.0
+    for r in range(len(counts)):
+        m = ray == r
+        wr, tr = w[m], t[m]
+        ref += float((wr[:, None] * wr[None, :] * (tr[:, None] - tr[None, :]).abs()).sum() + (wr**2 * deltas[m]).sum() / 3)
+    got = distortion_loss_packed(w, t, deltas, ray, len(counts))
+    assert float(got) == pytest.approx(ref / len(counts), rel=1e-12)
+    one = torch.zeros(10, dtype=torch.long)
+    tt = torch.linspace(0.05, 0.95, 10, dtype=torch.float64)
+    dd = torch.full((10,), 0.1, dtype=torch.float64)
+    spread = distortion_loss_packed(torch.full((10,), 0.1, dtype=torch.float64), tt, dd, one, 1)
+    peak = distortion_loss_packed(torch.eye(10, dtype=torch.float64)[4], tt, dd, one, 1)
+    assert float(peak) == pytest.approx(0.1 / 3) and float(spread) > 10 * float(peak)
+    assert float(distortion_loss_packed(w[:0], t[:0], deltas[:0], ray[:0], 3)) == 0.0

@@ -34,6 +34,7 @@ def _tiny_config(iters: int = 30):
     # every optional part on, so resuming has to restore all of it
     cfg.grid.c2f_steps, cfg.grid.c2f_start_levels = 20, 2
     cfg.grid.tv_weight, cfg.grid.sparsity_weight, cfg.grid.tv_vertices, cfg.grid.sparsity_points = 1e-3, 1e-3, 256, 256
+    cfg.grid.distortion_weight = 1e-3
     cfg.final_renders = False
     return cfg
 
@@ -60,11 +61,40 @@ def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
         NeRFModel.from_derived(cfg, derived, data)
 
 
+def test_auto_occupancy_resolution_spans_cell_px_footprints(tiny_dataset):
+    """occupancy.resolution "auto" (the grid preset): one cell spans cell_px pixel footprints (rounded up
+    to whole cells), clamped to [auto_min_resolution, auto_max_resolution]; the model's grid has it."""
+    data, _ = load_scene_data(tiny_dataset, max_test_views=1)
+    cfg = _tiny_config()
+    assert fit_preset("grid").occupancy.resolution == "auto"
+    cfg.occupancy.cell_px, cfg.occupancy.auto_min_resolution = 1.0, 1  # no clamping at 16 px
+    derived = derive_settings(cfg, data)
+    extent = float((data.aabb[1] - data.aabb[0]).max())
+    footprint = derived["pixel_footprint"] / derived["coord_scale"]
+    res = derived["occupancy_resolution"]
+    assert extent / res <= footprint < extent / (res - 1)
+    assert NeRFModel.from_derived(cfg, derived, data).occupancy.resolution == res
+    cfg.occupancy.auto_max_resolution = res - 3
+    assert derive_settings(cfg, data)["occupancy_resolution"] == res - 3
+    cfg.occupancy.cell_px, cfg.occupancy.auto_min_resolution, cfg.occupancy.auto_max_resolution = 8.0, 32, 96
+    assert derive_settings(cfg, data)["occupancy_resolution"] == 32  # 16 px: 2 cells, clamped up
+    cfg.occupancy.resolution = 20  # a number is taken as it is
+    derived = derive_settings(cfg, data)
+    assert derived["occupancy_resolution"] == 20 and NeRFModel.from_derived(cfg, derived, data).occupancy.resolution == 20
+    assert derive_settings(fit_preset("grid"), data)["distortion_weight"] == 0.0  # "auto" in a box: off
+    cfg.occupancy.resolution = "fine"
+    with pytest.raises(ValueError, match="occupancy.resolution"):
+        cfg.validate()
+
+
 def test_grid_fit_learns_and_renders(tiny_dataset, tmp_path):
     run = tmp_path / "run"
     cfg = _tiny_config(30)
     cfg.final_renders = True
+    cfg.adam_betas = (0.9, 0.99)
     fit(tiny_dataset, run, cfg, progress=False)
+    saved = torch.load(run / "checkpoints" / "latest.pt", weights_only=False)
+    assert all(tuple(g["betas"]) == (0.9, 0.99) for g in saved["optim"]["param_groups"])
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert lines[-1]["step"] == 30 and lines[-1]["train_loss"] < lines[0]["train_loss"]
     assert lines[-1]["samples_per_ray"] < 64

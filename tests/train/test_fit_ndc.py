@@ -88,6 +88,9 @@ def test_grid_preset_in_ndc_derives_box_resolution_and_step(llff_scene):
     assert derived["step_size"] == pytest.approx(max(parallax, cell), rel=1e-6)
     model = NeRFModel.from_derived(cfg, derived, data)
     assert model.settings.occupancy and model.settings.packed
+    # NDC: the scene fills its box, so "auto" keeps the coarsest occupancy grid allowed
+    assert derived["occupancy_resolution"] == cfg.occupancy.auto_min_resolution == model.occupancy.resolution
+    assert cfg.grid.distortion_weight == "auto" and derived["distortion_weight"] == 0.01  # NDC: on
     torch.testing.assert_close(model.occupancy.aabb_min, box[0])
     torch.testing.assert_close(model.field.encoding.aabb_max, box[1])
     # the MLP presets keep hierarchical sampling in NDC (no box)

@@ -148,9 +148,10 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
     distortion = config.grid.distortion_weight if config.field.kind == "grid" else 0.0
     if distortion == "auto":
         # forward-facing (NDC): the scene fills half of its box, so the occupancy grid keeps the haze in
-        # front of the surfaces; the distortion loss gathers each ray's weight (fern, 8 minutes: 29 instead
-        # of 43 samples per ray, 32 % instead of 48 % of the cells occupied, +0.2 dB). In a box the occupancy
-        # grid and the sparsity term hold the samples at the surfaces already (lego: 5 % occupied)
+        # front of the surfaces; the distortion loss gathers each ray's weight (fern: 25 instead of 42 samples
+        # per ray, 1.5x the iterations in 30 minutes; +0.1 dB at 10 minutes, -0.15 dB at 30: speed, not a
+        # higher end point). In a box the occupancy grid and the sparsity term hold the samples at the
+        # surfaces already (lego: 5 % of the cells occupied)
         distortion = 0.01 if ndc_aabb is not None else 0.0
     num_samples, num_importance = config.num_samples, config.num_importance
     if config.occupancy.enabled and box is None and num_importance == 0:
@@ -236,7 +237,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         compile_fields(model)
     groups = model.param_groups(config)
     # grids: fused Adam, one kernel over the (large) feature tables instead of several passes
-    optim = torch.optim.Adam(groups, lr=config.lr, eps=config.adam_eps, betas=tuple(config.adam_betas), fused=True if model.kind == "grid" else None)
+    optim = torch.optim.Adam(groups, lr=config.lr, eps=config.adam_eps, betas=tuple(config.adam_betas),
+                             fused=True if model.kind == "grid" else None)
 
     # all training rays, once
     o, d, n, f = (t.to(device) for t in data.rays(data.train))

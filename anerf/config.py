@@ -146,8 +146,7 @@ class FitConfig:
         _check_int("FitConfig.num_importance", self.num_importance, minimum=0)
         _check_positive("FitConfig.lr", self.lr)
         _check_positive("FitConfig.adam_eps", self.adam_eps)
-        if len(self.adam_betas) != 2 or not all(0.0 <= b < 1.0 for b in self.adam_betas):
-            raise ValueError(f"FitConfig.adam_betas must be two numbers in [0, 1), got {self.adam_betas!r}")
+        _check_betas("FitConfig.adam_betas", self.adam_betas)
         _check_positive("FitConfig.downscale", self.downscale)
         if self.train_views is not None:
             _check_int("FitConfig.train_views", self.train_views, minimum=1)
@@ -394,8 +393,7 @@ class GanConfig:
                       ("emission_absorption", "absorption_only", "visual_hull"))
         if self.triplane.plane_resolution != "auto":
             _check_power_of_two(f"{w}.triplane.plane_resolution", self.triplane.plane_resolution, 8)
-        if len(self.adam_betas) != 2 or not all(0.0 <= b < 1.0 for b in self.adam_betas):
-            raise ValueError(f"{w}.adam_betas: need two numbers in [0, 1), got {self.adam_betas}")
+        _check_betas(f"{w}.adam_betas", self.adam_betas)
         for name in ("lr_g", "lr_d"):
             _check_positive(f"{w}.{name}", getattr(self, name))
         for name in ("r1_weight", "density_noise", "blur_sigma", "opacity_prior", "coverage_prior", "mode_seeking",
@@ -435,6 +433,11 @@ def _check_budget(where: str, iters: int | None, minutes: float | None) -> None:
 def _check_int(name: str, value: Any, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+
+
+def _check_betas(name: str, value: Any) -> None:
+    if len(value) != 2 or not all(0.0 <= b < 1.0 for b in value):
+        raise ValueError(f"{name}: need two numbers in [0, 1), got {value}")
 
 
 def _check_nonnegative(name: str, value: Any) -> None:

@@ -49,6 +49,7 @@ from anerf.data.scene_data import SceneData, composite_targets, eval_background,
 from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
 from anerf.models.nerf_model import NeRFModel, compile_fields
+from anerf.models.packed import distortion_loss_packed
 from anerf.progress import progress_bar
 from anerf.train.fitted import render_views
 from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
@@ -320,9 +321,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
             reg = model.regularization(config, gen)
             if reg is not None:
                 loss = loss + reg
-            if derived.get("distortion_weight", 0.0) > 0:  # each ray's weight gathered into one stretch
-                from anerf.models.packed import distortion_loss_packed
-
+            if derived["distortion_weight"] > 0:  # each ray's weight gathered into one stretch
                 loss = loss + derived["distortion_weight"] * distortion_loss_packed(
                     res["weights"], res["t"], res["deltas"], res["ray_indices"], len(idx))
             if adversary is not None:  # rendered patches should look like real ones to a patch discriminator

@@ -115,6 +115,10 @@ class FitConfig:
     final_renders: bool = True  # test-view renders and an orbit GIF when training ends
     progress_renders: bool = True  # the first test view as rendered at each evaluation: progress/step_NNNNNNN.png
     perturb: bool = True  # jittered samples along rays while training (False: deterministic, e.g. tests)
+    # "auto": the box of the visual hull of the training silhouettes when the images have alpha (and the
+    # occupancy grid starts inside the hull); "file": the dataset's box (its aabb, or +-1.5 for Blender)
+    scene_box: str = "file"
+    hull_resolution: int = 64  # cells per axis of the hull that decides the "auto" box
     adversarial_weight: float = 0.0  # > 0: GAN loss of rendered vs real patches (the paper's Figure 6)
     adversarial_patch: int = 16
     adversarial_batch: int = 2
@@ -129,6 +133,8 @@ class FitConfig:
         _check_choice("FitConfig.field.kind", self.field.kind, ("mlp", "grid"))
         _check_choice("FitConfig.field.density_activation", self.field.density_activation, _DENSITY_ACTIVATIONS)
         _check_choice("FitConfig.precision", self.precision, ("fp32", "bf16"))
+        _check_choice("FitConfig.scene_box", self.scene_box, ("file", "auto"))
+        _check_int("FitConfig.hull_resolution", self.hull_resolution, minimum=1)
         _check_choice("FitConfig.background", self.background, ("auto", "white", "black", "random", "none"))
         _check_band("FitConfig.field.pos_bands", self.field.pos_bands)
         _check_auto_bool("FitConfig.field.view_dependent", self.field.view_dependent)
@@ -183,7 +189,7 @@ def _grid() -> FitConfig:
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
         grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, distortion_weight="auto"),
-        separate_fine_field=False, num_samples=48, num_importance=0,
+        separate_fine_field=False, num_samples=48, num_importance=0, scene_box="auto",
         occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128),
         rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay_steps=5_000, iters=20_000, eval_every=500, eval_views=8,
         log_every=50, checkpoint_every=500, render_chunk=8192,

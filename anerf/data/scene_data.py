@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +38,18 @@ class SceneData:
     scene_radius: float
     source: Path
     ndc_intrinsics: Any = None
+
+    @property
+    def train_masks(self) -> torch.Tensor | None:
+        """``(N, H, W)`` bool silhouettes of the training views (alpha > 0), or ``None`` without alpha."""
+        if not self.has_alpha or self.train_rgb.shape[-1] != 4:
+            return None
+        return self.train_rgb[..., 3] > 0
+
+    def with_box(self, aabb: torch.Tensor) -> "SceneData":
+        """The same views in another scene box ``(2, 3)``: per-ray bounds, centre and radius follow it."""
+        box = torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3)
+        return replace(self, aabb=box, scene_center=box.mean(0), scene_radius=float((box[1] - box[0]).norm() / 2))
 
     @property
     def unbounded(self) -> bool:

@@ -9,7 +9,10 @@ State (persistent buffers, so they go into ``state_dict`` / checkpoints and foll
 
 * ``density_ema`` ``(res, res, res)`` float32: a decayed running max of sampled densities;
 * ``occupied`` ``(res, res, res)`` bool: the binary grid used for skipping;
-* ``aabb_min``, ``aabb_max`` ``(3,)`` float32.
+* ``aabb_min``, ``aabb_max`` ``(3,)`` float32;
+* ``prior`` ``(res, res, res)`` bool: the cells that may hold anything (all by default;
+  :meth:`OccupancyGrid.restrict` narrows it, e.g. to the visual hull of the training silhouettes).
+  Cells outside it are never evaluated and never occupied.
 
 Note on the name ``occupied``: the contract wants both a buffer ``occupied`` (the state-dict
 key) and a method ``occupied(points)``. The method wins attribute lookup, so the buffer is
@@ -22,13 +25,15 @@ Update rule (nerfacc's ``OccGridEstimator._update``), applied when ``step % upda
 1. cells: all of them while ``step < warmup_steps``; afterwards a random quarter
    (``res**3 // 4`` distinct cells, drawn without replacement) united with every currently
    occupied cell (nerfacc caps the occupied ones at a quarter as well; we take all of them);
+   in both cases only the cells of ``prior``;
 2. one point per evaluated cell, uniform in the cell (``aabb_min + (ijk + U[0,1)^3) * cell``);
 3. ``sigma = density_fn(points)`` in chunks of :attr:`chunk_size` under ``torch.no_grad()``;
    NaN densities count as 0 (one NaN would otherwise poison the mean and empty the grid);
 4. for evaluated cells only: ``density_ema = max(density_ema * ema_decay, sigma)``;
    cells not evaluated keep their value (no decay);
-5. ``occupied = density_ema > min(threshold, density_ema.mean())`` over *all* cells
-   (strict ``>``: an all-zero grid is all empty), then dilated by :attr:`dilation` cells.
+5. ``occupied = density_ema > min(threshold, density_ema.mean())`` over *all* cells of ``prior``
+   (strict ``>``: an all-zero grid is all empty), then dilated by :attr:`dilation` cells and
+   cut back to ``prior``.
 
 ``threshold`` is in the units ``density_fn`` returns: pass ``sigma`` for a density threshold, or
 ``sigma * step_size`` (nerfacc's convention, an opacity-like value) to threshold on that.
@@ -49,6 +54,7 @@ from torch import Tensor, nn
 
 from anerf.geometry.bounds import intersect_aabb
 from anerf.geometry.random import rand, randperm
+from anerf.geometry.visual_hull import box_of_cells
 
 __all__ = ["OccupancyGrid"]
 
@@ -105,6 +111,13 @@ class OccupancyGrid(nn.Module):
         # register_buffer refuses a name that is also a method; write the buffer dict directly
         # so "occupied" is the state-dict key while occupied(points) stays the lookup method.
         self._buffers["occupied"] = torch.zeros(res, res, res, dtype=torch.bool)
+        self.register_buffer("prior", torch.ones(res, res, res, dtype=torch.bool))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints from before the prior existed: every cell may hold something
+        if prefix + "occupied" in state_dict and prefix + "prior" not in state_dict:
+            state_dict[prefix + "prior"] = torch.ones_like(state_dict[prefix + "occupied"])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -169,22 +182,23 @@ class OccupancyGrid(nn.Module):
 
         Every point that :meth:`occupied` calls occupied lies inside it; the padding covers the rounding
         of a point computed elsewhere (``o + t d``) that sits on the border of an occupied cell."""
-        occ = self.binaries
-        axes = [occ.any(dim=(1, 2)), occ.any(dim=(0, 2)), occ.any(dim=(0, 1))]  # along x, y, z
-        if not bool(axes[0].any()):
-            return None
-        first = torch.stack([a.float().argmax() for a in axes])
-        last = torch.stack([self.resolution - 1 - a.flip(0).float().argmax() for a in axes])
-        cell = self.cell_size
-        lo = torch.maximum(self.aabb_min + (first.to(cell.dtype) - pad_cells) * cell, self.aabb_min)
-        hi = torch.minimum(self.aabb_min + (last.to(cell.dtype) + 1 + pad_cells) * cell, self.aabb_max)
-        return lo, hi
+        return box_of_cells(self.binaries, self.aabb_min, self.aabb_max, pad_cells)
 
     def fraction_occupied(self) -> float:
         """Fraction of cells currently occupied, in ``[0, 1]``."""
         return float(self.binaries.float().mean().item())
 
     # ------------------------------------------------------------------ update
+    @torch.no_grad()
+    def restrict(self, cells: Tensor) -> None:
+        """Narrow :attr:`prior` to ``cells (res, res, res)`` bool (``True``: may hold something); the
+        occupied cells outside it are emptied at once."""
+        if tuple(cells.shape) != (self.resolution,) * 3:
+            raise ValueError(f"cells must be {(self.resolution,) * 3}, got {tuple(cells.shape)}")
+        self.prior.logical_and_(cells.to(device=self.prior.device, dtype=torch.bool))
+        self.binaries.logical_and_(self.prior)
+        self.density_ema.masked_fill_(~self.prior, 0.0)
+
     @torch.no_grad()
     def update(
         self,
@@ -205,13 +219,15 @@ class OccupancyGrid(nn.Module):
         device = self.density_ema.device
         ema = self.density_ema.view(-1)
         n = self.num_cells
+        prior = self.prior.reshape(-1)
+        full = bool(prior.all())
         if step < self.warmup_steps:
-            cells = torch.arange(n, device=device)
+            cells = torch.arange(n, device=device) if full else prior.nonzero().squeeze(-1)
         else:
             # Boolean union: no duplicate ids, so the indexed write below is deterministic.
             chosen = self.binaries.reshape(-1).clone()
             chosen[randperm(n, generator, device)[: n // 4]] = True
-            cells = chosen.nonzero().squeeze(-1)
+            cells = (chosen if full else chosen & prior).nonzero().squeeze(-1)
         if cells.numel() == 0:
             return
         jitter = rand((cells.numel(), 3), generator, device)
@@ -225,10 +241,12 @@ class OccupancyGrid(nn.Module):
         sigma = torch.nan_to_num(sigma, nan=0.0)
 
         ema[cells] = torch.maximum(ema[cells] * self.ema_decay, sigma)
-        thre = torch.clamp(ema.mean(), max=self.threshold)
+        thre = torch.clamp(ema.mean() if full else ema[prior].mean(), max=self.threshold)
         self.binaries.copy_(self.density_ema > thre)
         if self.dilation > 0:
             self.dilate(self.dilation)
+            if not full:
+                self.binaries.logical_and_(self.prior)
 
     @torch.no_grad()
     def dilate(self, cells: int = 1) -> None:

@@ -9,7 +9,10 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 
 * bounds: the scene box of the transforms file (``aabb``) or +-1.5 (NeRF-Synthetic, as
   nerfstudio); per-ray near / far from the box; rays that miss it get background only;
-  LLFF: NDC, ``[0, 1]``;
+  LLFF: NDC, ``[0, 1]``; with ``scene_box = "auto"`` (the ``grid`` preset) and alpha in the
+  images, the box of the visual hull of the training silhouettes inside the file's box
+  (:func:`scene_box_from_silhouettes`; lego: 1.5 x 2.5 x 1.8 instead of 3^3, ``derived["scene_box"]``),
+  and the occupancy grid never marks a cell outside the hull (it starts from the hull, not the box);
 * background: white when the images have an alpha channel (composited into the targets),
   else none;
 * PE bands: the highest band whose period spans two pixel footprints at the nearest object
@@ -51,10 +54,10 @@ from anerf.io import atomic_save_image
 from anerf.models.nerf_model import NeRFModel, compile_fields
 from anerf.models.packed import distortion_loss_packed
 from anerf.progress import progress_bar
-from anerf.train.fitted import render_views
+from anerf.train.fitted import render_views, scene_of_run
 from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
 
-__all__ = ["fit", "derive_settings", "ndc_parallax_step"]
+__all__ = ["fit", "derive_settings", "ndc_parallax_step", "scene_box_from_silhouettes"]
 
 
 def _view_dependence_from_data(data: SceneData) -> bool:
@@ -92,10 +95,28 @@ def ndc_parallax_step(data: SceneData, pixels: float, ndc_near: float = 1.0) -> 
     return pixels * 2.0 * ndc_near / (f * b) / 2.0
 
 
+def scene_box_from_silhouettes(config: FitConfig, data: SceneData) -> torch.Tensor | None:
+    """The scene box ``(2, 3)`` of ``config.scene_box = "auto"`` on data with alpha: the box of the
+    visual hull of the training silhouettes (:func:`anerf.geometry.visual_hull`, ``hull_resolution``
+    cells per axis over the file's box), one hull cell wider on every side and inside the file's box;
+    ``None`` (keep the file's box) for ``"file"``, data without alpha, LLFF, or an empty hull."""
+    masks = data.train_masks
+    if config.scene_box != "auto" or data.aabb is None or masks is None:
+        return None
+    from anerf.geometry.visual_hull import box_of_cells, visual_hull
+
+    hull = visual_hull(data.train, masks, data.aabb, config.hull_resolution)
+    box = box_of_cells(hull, data.aabb[0].double(), data.aabb[1].double(), pad_cells=1.0)
+    return None if box is None else torch.stack(box).float()
+
+
 def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
     """Resolve the "auto" values from the data."""
     from anerf.models.encoding import auto_num_bands, pixel_footprint
 
+    hull_box = scene_box_from_silhouettes(config, data)
+    if hull_box is not None:
+        data = data.with_box(hull_box)
     if data.kind == "llff":
         footprint = 2.0 / max(data.train.width, data.train.height)  # NDC spans [-1, 1]
         coord_scale = 1.0
@@ -164,6 +185,7 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
             "num_importance": num_importance, "occupancy_resolution": int(occupancy_resolution),
             "distortion_weight": float(distortion),
             **({"grid_resolution": grid_resolution} if grid_resolution else {}),
+            **({"scene_box": hull_box.tolist()} if hull_box is not None else {}),
             **({"ndc_aabb": ndc_aabb} if ndc_aabb is not None else {})}
 
 
@@ -230,9 +252,18 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     fingerprint = data.fingerprint()
     folder.check_data(fingerprint)
     derived = derive_settings(config, data)
+    data = scene_of_run(data, derived)
     folder.start({"config": config.to_dict(), "derived": derived, "data": str(Path(data_path).resolve()),
                   "background": background}, fingerprint)
-    model = NeRFModel.from_derived(config, derived, data).to(device)
+    model = NeRFModel.from_derived(config, derived, data)
+    if model.occupancy is not None and "scene_box" in derived:
+        # empty space that no silhouette explains stays empty from the first step on
+        from anerf.geometry.visual_hull import visual_hull
+
+        occ = model.occupancy
+        model.occupancy.restrict(visual_hull(data.train, data.train_masks, torch.stack([occ.aabb_min, occ.aabb_max]),
+                                             occ.resolution))
+    model = model.to(device)
     dd.broadcast_module(model, info)
     if config.compile:
         compile_fields(model)

@@ -16,7 +16,7 @@ from anerf.data.scene_data import SceneData, background_color, eval_background, 
 from anerf.geometry import Cameras
 from anerf.models.nerf_model import NeRFModel
 
-__all__ = ["FittedRun", "load_fitted_run", "render_views"]
+__all__ = ["FittedRun", "load_fitted_run", "render_views", "scene_of_run"]
 
 
 @dataclass
@@ -30,6 +30,12 @@ class FittedRun:
     derived: dict[str, Any]
     step: int
     checkpoint: Path
+
+
+def scene_of_run(data: SceneData, derived: dict[str, Any]) -> SceneData:
+    """``data`` in the scene box the run derived (``derived["scene_box"]``, when there is one)."""
+    box = derived.get("scene_box")
+    return data if box is None else data.with_box(torch.tensor(box, dtype=torch.float32))
 
 
 def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: int | None = None) -> FittedRun:
@@ -53,6 +59,7 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
     config, derived = config_from_dict(meta["config"]), meta["derived"]
     data, background = load_scene_data(meta["data"], config.downscale, config.background,
                                        max_test_views=max_test_views, train_views=config.train_views)
+    data = scene_of_run(data, derived)
     model = NeRFModel.from_derived(config, derived, data)
     state = load_checkpoint(ckpt)
     model.load_state_dict(state["model"])

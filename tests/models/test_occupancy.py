@@ -42,7 +42,7 @@ def grid() -> OccupancyGrid:
 def test_buffers_and_shapes():
     g = OccupancyGrid(resolution=8)
     sd = g.state_dict()
-    assert set(sd) == {"aabb_min", "aabb_max", "density_ema", "occupied"}
+    assert set(sd) == {"aabb_min", "aabb_max", "density_ema", "occupied", "prior"}
     assert sd["density_ema"].dtype == torch.float32 and sd["density_ema"].shape == (8, 8, 8)
     assert sd["occupied"].dtype == torch.bool and sd["occupied"].shape == (8, 8, 8)
     assert g.binaries.data_ptr() == sd["occupied"].data_ptr()
@@ -225,3 +225,47 @@ def test_determinism_with_seeded_generator():
     t2, m2 = a.march(origins, dirs, near, far, 0.05, stratified=True, generator=torch.Generator().manual_seed(0))
     t3, _ = a.march(origins, dirs, near, far, 0.05, stratified=True, generator=torch.Generator().manual_seed(1))
     assert torch.equal(t1, t2) and torch.equal(m1, m2) and not torch.equal(t1, t3)
+
+
+def test_prior_limits_the_cells_evaluated_and_occupied():
+    g = OccupancyGrid(resolution=8, warmup_steps=2)
+    prior = torch.zeros(8, 8, 8, dtype=torch.bool)
+    prior[2:6, 1:7, 3:5] = True  # 48 cells
+    g.restrict(prior)
+    seen = []
+
+    def dense_everywhere(x):
+        seen.append(x.clone())
+        return torch.full(x.shape[:1], 5.0)
+
+    g.update(dense_everywhere, 0, update_every=1)  # warm-up: exactly the prior's cells, one point each
+    pts = torch.cat(seen)
+    assert pts.shape[0] == 48
+    flat, inside = g._flat_index(pts)
+    assert inside.all() and prior.reshape(-1)[flat].all()
+    assert torch.equal(g.binaries, prior)  # dense everywhere: occupied = the prior, nothing outside it
+    seen.clear()
+    g.dilation = 1
+    g.update(dense_everywhere, 4, generator=torch.Generator().manual_seed(0), update_every=1)  # after warm-up
+    flat, _ = g._flat_index(torch.cat(seen))
+    assert prior.reshape(-1)[flat].all() and flat.unique().numel() == 48  # occupied cells + a random quarter
+    assert torch.equal(g.binaries, prior)  # dilation does not leave the prior
+    # the threshold is the mean over the prior's cells: one dense cell among them stays occupied
+    g2 = OccupancyGrid(resolution=8, warmup_steps=10)
+    g2.restrict(prior)
+    g2.update(lambda x: (x[:, 0] > 0.2).float() * (x[:, 1] > 0.4).float() * 1e-3, 0, update_every=1)
+    assert g2.binaries.any() and not g2.binaries[~prior].any()
+    with pytest.raises(ValueError, match="cells must be"):
+        g.restrict(torch.ones(4, 4, 4, dtype=torch.bool))
+
+
+def test_checkpoint_without_prior_loads_as_all_cells():
+    g = OccupancyGrid(resolution=4)
+    g.restrict(torch.zeros(4, 4, 4, dtype=torch.bool))
+    old = {k: v for k, v in OccupancyGrid(resolution=4).state_dict().items() if k != "prior"}
+    g.load_state_dict(old)
+    assert g.prior.all()
+    saved = OccupancyGrid(resolution=4)
+    saved.restrict(torch.arange(64).reshape(4, 4, 4) % 3 == 0)
+    g.load_state_dict(saved.state_dict())
+    assert torch.equal(g.prior, saved.prior)

@@ -15,6 +15,7 @@ from anerf.models.grid_field import GridField
 from anerf.data.scene_data import load_scene_data
 from anerf.models.nerf_model import NeRFModel
 from anerf.train.fit import derive_settings, fit
+from anerf.train.fitted import scene_of_run
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +44,7 @@ def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
     cfg = _tiny_config()
     data, _ = load_scene_data(tiny_dataset, max_test_views=1)
     derived = derive_settings(cfg, data)
+    data = scene_of_run(data, derived)  # the box of the silhouettes' hull (scene_box "auto")
     extent = float((data.aabb[1] - data.aabb[0]).max())
     footprint = derived["pixel_footprint"] / derived["coord_scale"]
     res = derived["grid_resolution"]
@@ -69,6 +71,7 @@ def test_auto_occupancy_resolution_spans_cell_px_footprints(tiny_dataset):
     assert fit_preset("grid").occupancy.resolution == "auto"
     cfg.occupancy.cell_px, cfg.occupancy.auto_min_resolution = 1.0, 1  # no clamping at 16 px
     derived = derive_settings(cfg, data)
+    data = scene_of_run(data, derived)
     extent = float((data.aabb[1] - data.aabb[0]).max())
     footprint = derived["pixel_footprint"] / derived["coord_scale"]
     res = derived["occupancy_resolution"]
@@ -135,3 +138,37 @@ def test_cli_grid_preset(tiny_dataset, tmp_path, capsys):
                  "--eval-every", "5", "--quiet"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["step"] == 5 and "grid_resolution" in out["derived"]
+
+
+def test_auto_scene_box_is_the_silhouettes_hull_box(tiny_dataset, tmp_path):
+    """scene_box "auto" (the grid preset): a box inside the file's, smaller, that every silhouette pixel's
+    ray hits (the object lies inside it); the rays, the grids and the occupancy grid live in it, and
+    the occupancy grid starts inside the hull (restored with the run)."""
+    from anerf.geometry import intersect_aabb
+    from anerf.train.fitted import load_fitted_run
+
+    data, _ = load_scene_data(tiny_dataset, max_test_views=1)
+    cfg = _tiny_config()
+    assert fit_preset("grid").scene_box == "auto" and fit_preset("fast").scene_box == "file"
+    derived = derive_settings(cfg, data)
+    box = torch.tensor(derived["scene_box"])
+    assert (box[0] >= data.aabb[0]).all() and (box[1] <= data.aabb[1]).all()
+    assert (box[1] - box[0]).prod() < (data.aabb[1] - data.aabb[0]).prod()  # 16 px: pixels carve coarsely
+    o, d, _, _ = data.rays(data.train)
+    _, _, hit = intersect_aabb(o, d, box[0], box[1])
+    assert hit[data.train_masks.reshape(-1)].all()
+    scene = scene_of_run(data, derived)
+    assert torch.equal(scene.aabb, box) and torch.allclose(scene.scene_center, box.mean(0))
+    cfg.scene_box = "file"
+    assert "scene_box" not in derive_settings(cfg, data)
+    cfg.scene_box = "tight"
+    with pytest.raises(ValueError, match="scene_box"):
+        cfg.validate()
+
+    run = tmp_path / "hull"
+    fit(tiny_dataset, run, _tiny_config(10), progress=False)
+    fitted = load_fitted_run(run)
+    occ = fitted.model.occupancy
+    assert torch.equal(occ.aabb_min, box[0]) and torch.equal(occ.aabb_max, box[1])
+    assert not occ.prior.all() and not occ.binaries[~occ.prior].any()
+    assert torch.equal(fitted.data.aabb, box)

@@ -1,0 +1,97 @@
+"""Scene bounds from silhouettes: a conservative visual hull on a voxel grid, and the box of its cells.
+
+A cell of a box belongs to the hull unless some view sees the whole cell outside its silhouette.
+The test is conservative (a cell that holds any silhouette-consistent point is kept): the cell is
+bounded by the sphere around its centre ``c`` (camera frame) of radius ``r`` = half its diagonal; in
+a view where ``c_z > r`` a point ``c + e`` (``|e| <= r``) projects at most
+``f |c_z e_xy - c_xy e_z| / (c_z (c_z + e_z)) <= f r |c| / (c_z (c_z - r))`` pixels from the centre's
+projection (``f`` the larger focal length; Cauchy-Schwarz), so the cell is carved only when that disc lies
+inside the image and holds no silhouette pixel. Pixels are tested by the distance from the
+centre's pixel to the nearest silhouette pixel (a Euclidean distance transform), plus the half
+diagonal of a pixel and ``slack_px`` for soft mask edges. Views that do not see the whole disc
+(it crosses the image border, or the cell reaches behind the camera) do not carve it.
+
+Layout: ``(R, R, R)`` indexed ``[i, j, k]`` along ``x, y, z`` (the occupancy grid's), cell
+``(i, j, k)`` spans ``aabb_min + ((i, j, k) + [0, 1]) * (aabb_max - aabb_min) / R``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from scipy.ndimage import distance_transform_edt
+
+from anerf.geometry.cameras import Cameras
+
+__all__ = ["box_of_cells", "visual_hull"]
+
+
+def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resolution: int,
+                slack_px: float = 1.0) -> torch.Tensor:
+    """Cells of ``aabb`` that every view's silhouette can explain (see the module docstring).
+
+    Args:
+        cameras: ``B`` views (the OpenCV convention :class:`Cameras` holds).
+        masks: ``(B, H, W)`` bool silhouettes, ``True`` where the object covers the pixel.
+        aabb: ``(2, 3)`` box ``[min, max]``.
+        resolution: cells per axis ``R``.
+        slack_px: pixels of tolerance beyond the cell's projected disc (soft or eroded mask edges).
+
+    Returns:
+        ``(R, R, R)`` bool, ``True``: the cell may hold the object.
+    """
+    if masks.dim() != 3 or masks.shape[0] != len(cameras):
+        raise ValueError(f"masks must be (B, H, W) with B = {len(cameras)} views, got {tuple(masks.shape)}")
+    if tuple(masks.shape[1:]) != (cameras.height, cameras.width):
+        raise ValueError(f"masks are {tuple(masks.shape[1:])} (H, W) but the cameras are "
+                         f"{cameras.height} x {cameras.width}")
+    if int(resolution) < 1:
+        raise ValueError(f"resolution must be >= 1, got {resolution}")
+    res = int(resolution)
+    box = torch.as_tensor(aabb, dtype=torch.float64).reshape(2, 3)
+    cell = (box[1] - box[0]) / res
+    radius = float(cell.norm()) / 2  # half the cell's diagonal
+    idx = torch.arange(res, dtype=torch.float64) + 0.5
+    centers = box[0] + torch.stack(torch.meshgrid(idx, idx, idx, indexing="ij"), -1).reshape(-1, 3) * cell
+    keep = torch.ones(centers.shape[0], dtype=torch.bool)
+    h, w = cameras.height, cameras.width
+    cams = cameras.to(torch.float64)
+    focal = torch.maximum(cams.intrinsics.fx, cams.intrinsics.fy)
+    for b in range(len(cams)):
+        m = masks[b].cpu().numpy().astype(bool)
+        if m.all():
+            continue
+        # distance (pixels) from every pixel centre to the nearest silhouette pixel centre; inf without one
+        dist = torch.from_numpy(distance_transform_edt(~m)) if m.any() else torch.full((h, w), math.inf,
+                                                                                         dtype=torch.float64)
+        pix, z = cams[b:b + 1].project(centers[None])
+        pix, z = pix[0], z[0]
+        dist_cam = (centers - cams.centers[b]).norm(dim=-1)
+        front = z > radius
+        disc = focal[b] * radius * dist_cam / (z * (z - radius)).clamp_min(1e-12)
+        inside = front & (pix[:, 0] - disc >= 0) & (pix[:, 0] + disc <= w) & (pix[:, 1] - disc >= 0) \
+            & (pix[:, 1] + disc <= h)
+        u = pix[:, 0].floor().clamp(0, w - 1).long()
+        v = pix[:, 1].floor().clamp(0, h - 1).long()
+        near_mask = dist[v, u] <= disc + math.sqrt(0.5) + slack_px
+        keep &= ~inside | near_mask
+    return keep.reshape(res, res, res)
+
+
+def box_of_cells(cells: torch.Tensor, aabb_min: torch.Tensor, aabb_max: torch.Tensor,
+                 pad_cells: float = 0.0) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The box of the ``True`` cells of ``cells (R, R, R)`` over ``[aabb_min, aabb_max]``, grown by
+    ``pad_cells`` cells on every side and kept inside the grid's box: ``(lo (3,), hi (3,))``, or
+    ``None`` when no cell is ``True``."""
+    axes = [cells.any(dim=(1, 2)), cells.any(dim=(0, 2)), cells.any(dim=(0, 1))]  # along x, y, z
+    if not bool(axes[0].any()):
+        return None
+    res = torch.tensor(cells.shape, device=aabb_min.device)
+    first = torch.stack([a.float().argmax() for a in axes]).to(aabb_min.device)
+    last = res - 1 - torch.stack([a.flip(0).float().argmax() for a in axes]).to(aabb_min.device)
+    cell = (aabb_max - aabb_min) / res.to(aabb_min.dtype)
+    lo = torch.maximum(aabb_min + (first.to(cell.dtype) - pad_cells) * cell, aabb_min)
+    hi = torch.minimum(aabb_min + (last.to(cell.dtype) + 1 + pad_cells) * cell, aabb_max)
+    return lo, hi
+

@@ -1,0 +1,91 @@
+"""Visual hull of silhouettes: conservative for a sphere seen from all sides (exact silhouettes by ray
+casting), tight around it, no carving by views that do not see a cell, and the box of the hull's cells."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from anerf.geometry import Cameras, Intrinsics, intersect_sphere, rays_from_cameras, sample_sphere
+from anerf.geometry.poses import poses_looking_at
+from anerf.geometry.visual_hull import box_of_cells, visual_hull
+
+CENTER = torch.tensor([0.2, -0.1, 0.15], dtype=torch.float64)
+RADIUS = 0.5
+BOX = torch.tensor([[-1.0] * 3, [1.0] * 3], dtype=torch.float64)
+
+
+def _sphere_views(n: int, size: int = 48, fov: float = 0.7, distance: float = 3.0):
+    pos = sample_sphere(n, distance, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    cams = Cameras(Intrinsics.from_fov(fov, size, size, batch=n, dtype=torch.float64), poses_looking_at(pos))
+    rays = rays_from_cameras(cams)
+    _, _, hit = intersect_sphere(rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3), CENTER, RADIUS)
+    return cams, hit.reshape(n, size, size)
+
+
+def _cell_distances(res: int):
+    """Per cell: distance from CENTER to the nearest point and to the centre of the cell."""
+    cell = (BOX[1] - BOX[0]) / res
+    idx = torch.arange(res, dtype=torch.float64)
+    ijk = torch.stack(torch.meshgrid(idx, idx, idx, indexing="ij"), -1)
+    lo = BOX[0] + ijk * cell
+    nearest = torch.maximum(torch.minimum(CENTER, lo + cell), lo)
+    return (nearest - CENTER).norm(dim=-1), (lo + cell / 2 - CENTER).norm(dim=-1)
+
+
+def test_sphere_hull_keeps_every_cell_the_sphere_touches_and_little_else():
+    cams, masks = _sphere_views(40)
+    res = 32
+    hull = visual_hull(cams, masks, BOX, res)
+    assert hull.shape == (res, res, res) and hull.dtype == torch.bool
+    nearest, centre = _cell_distances(res)
+    assert hull[nearest < RADIUS].all()  # conservative: no cell that holds part of the sphere is carved
+    cell = 2.0 / res
+    # tight: from 40 views the hull of a sphere hugs it; nothing survives two cells beyond it
+    assert not hull[centre > RADIUS + 2 * cell * math.sqrt(3)].any()
+    sphere_cells = (4 / 3 * math.pi * RADIUS**3) / cell**3
+    assert sphere_cells < hull.sum().item() < 2.0 * sphere_cells
+
+
+def test_views_that_do_not_see_a_cell_do_not_carve_it():
+    # one camera looking along -x: it sees the slab x in [-1, 1] only in a narrow cone; cells outside
+    # its frustum (or on the border of it) are unconstrained
+    pos = torch.tensor([[3.0, 0.0, 0.0]], dtype=torch.float64)
+    cams = Cameras(Intrinsics.from_fov(0.3, 16, 16, dtype=torch.float64), poses_looking_at(pos))
+    masks = torch.zeros(1, 16, 16, dtype=torch.bool)  # the view sees nothing at all
+    hull = visual_hull(cams, masks, BOX, 16)
+    # every cell inside the frustum is carved, the cells seen at wide angles are kept
+    idx = (torch.arange(16, dtype=torch.float64) + 0.5) / 16 * 2 - 1
+    c = torch.stack(torch.meshgrid(idx, idx, idx, indexing="ij"), -1)
+    angle = torch.atan2((c[..., 1:] ** 2).sum(-1).sqrt(), 3.0 - c[..., 0])
+    assert not hull[angle < 0.05].any()
+    assert hull[angle > 0.3].all()
+    # a camera behind which cells lie (inside the box) does not carve them either
+    inside = Cameras(Intrinsics.from_fov(1.0, 16, 16, dtype=torch.float64),
+                     poses_looking_at(torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64), target=(1.0, 0.0, 0.0)))
+    hull = visual_hull(inside, masks, BOX, 16)
+    assert hull[:8].all()  # x < 0: behind the camera
+
+
+def test_full_masks_carve_nothing_and_bad_shapes_are_refused():
+    cams, masks = _sphere_views(3, size=8)
+    assert visual_hull(cams, torch.ones_like(masks), BOX, 8).all()
+    with pytest.raises(ValueError, match=r"\(B, H, W\)"):
+        visual_hull(cams, masks[:2], BOX, 8)
+    with pytest.raises(ValueError, match="cameras are 8 x 8"):
+        visual_hull(cams, masks[:, :4], BOX, 8)
+    with pytest.raises(ValueError, match="resolution"):
+        visual_hull(cams, masks, BOX, 0)
+
+
+def test_box_of_cells():
+    cells = torch.zeros(4, 4, 4, dtype=torch.bool)
+    assert box_of_cells(cells, BOX[0], BOX[1]) is None
+    cells[1, 2, 3] = True
+    cells[2, 2, 0] = True
+    lo, hi = box_of_cells(cells, BOX[0], BOX[1])  # cells of 0.5: x cells 1..2, y cell 2, z cells 0..3
+    assert lo.tolist() == [-0.5, 0.0, -1.0] and hi.tolist() == [0.5, 0.5, 1.0]
+    lo, hi = box_of_cells(cells, BOX[0], BOX[1], pad_cells=1.0)  # grown by a cell, kept inside the box
+    assert lo.tolist() == [-1.0, -0.5, -1.0] and hi.tolist() == [1.0, 1.0, 1.0]

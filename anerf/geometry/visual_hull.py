@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 
 import torch
-from scipy.ndimage import distance_transform_edt
 
 from anerf.geometry.cameras import Cameras
 
@@ -36,7 +35,8 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
         masks: ``(B, H, W)`` bool silhouettes, ``True`` where the object covers the pixel.
         aabb: ``(2, 3)`` box ``[min, max]``.
         resolution: cells per axis ``R``.
-        slack_px: pixels of tolerance beyond the cell's projected disc (soft or eroded mask edges).
+        slack_px: pixels of tolerance beyond the cell's projected disc: 0 suffices for coverage masks
+            (alpha > 0 wherever the object covers part of a pixel); masks sampled at pixel centres need ~1.
 
     Returns:
         ``(R, R, R)`` bool, ``True``: the cell may hold the object.
@@ -48,6 +48,8 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
                          f"{cameras.height} x {cameras.width}")
     if int(resolution) < 1:
         raise ValueError(f"resolution must be >= 1, got {resolution}")
+    from scipy.ndimage import distance_transform_edt  # here: importing the geometry stays light
+
     res = int(resolution)
     box = torch.as_tensor(aabb, dtype=torch.float64).reshape(2, 3)
     cell = (box[1] - box[0]) / res
@@ -70,10 +72,11 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
         dist_cam = (centers - cams.centers[b]).norm(dim=-1)
         front = z > radius
         disc = focal[b] * radius * dist_cam / (z * (z - radius)).clamp_min(1e-12)
-        inside = front & (pix[:, 0] - disc >= 0) & (pix[:, 0] + disc <= w) & (pix[:, 1] - disc >= 0) \
-            & (pix[:, 1] + disc <= h)
-        u = pix[:, 0].floor().clamp(0, w - 1).long()
-        v = pix[:, 1].floor().clamp(0, h - 1).long()
+        # pixel (i, j) is centred at (u, v) = (i, j): the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]
+        inside = front & (pix[:, 0] - disc >= -0.5) & (pix[:, 0] + disc <= w - 0.5) \
+            & (pix[:, 1] - disc >= -0.5) & (pix[:, 1] + disc <= h - 0.5)
+        u = (pix[:, 0] + 0.5).floor().clamp(0, w - 1).long()
+        v = (pix[:, 1] + 0.5).floor().clamp(0, h - 1).long()
         near_mask = dist[v, u] <= disc + math.sqrt(0.5) + slack_px
         keep &= ~inside | near_mask
     return keep.reshape(res, res, res)

@@ -17,12 +17,20 @@ RADIUS = 0.5
 BOX = torch.tensor([[-1.0] * 3, [1.0] * 3], dtype=torch.float64)
 
 
-def _sphere_views(n: int, size: int = 48, fov: float = 0.7, distance: float = 3.0):
+def _sphere_views(n: int, size: int = 48, fov: float = 0.7, distance: float = 3.0, coverage: bool = False):
+    """``n`` views of the sphere and its silhouettes: pixels whose centre ray hits it, or (``coverage``)
+    pixels any of whose 8 x 8 sub-pixel rays hits it (alpha > 0 of an anti-aliased render)."""
     pos = sample_sphere(n, distance, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     cams = Cameras(Intrinsics.from_fov(fov, size, size, batch=n, dtype=torch.float64), poses_looking_at(pos))
-    rays = rays_from_cameras(cams)
+    sub = 8 if coverage else 1
+    offsets = (torch.arange(sub, dtype=torch.float64) + 0.5) / sub - 0.5  # pixel (i, j) spans i -+ 0.5
+    grid = torch.arange(size, dtype=torch.float64)[:, None] + offsets  # (size, sub)
+    u = grid[None, :, None, :].expand(size, size, sub, sub)
+    v = grid[:, None, :, None].expand(size, size, sub, sub)
+    pixels = torch.stack([u, v], -1).reshape(1, -1, 2).expand(n, -1, -1)
+    rays = rays_from_cameras(cams, pixels)
     _, _, hit = intersect_sphere(rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3), CENTER, RADIUS)
-    return cams, hit.reshape(n, size, size)
+    return cams, hit.reshape(n, size, size, sub * sub).any(-1)
 
 
 def _cell_distances(res: int):
@@ -47,6 +55,15 @@ def test_sphere_hull_keeps_every_cell_the_sphere_touches_and_little_else():
     assert not hull[centre > RADIUS + 2 * cell * math.sqrt(3)].any()
     sphere_cells = (4 / 3 * math.pi * RADIUS**3) / cell**3
     assert sphere_cells < hull.sum().item() < 2.0 * sphere_cells
+
+
+def test_coverage_silhouettes_need_no_slack():
+    # with alpha > 0 wherever the object covers part of a pixel, the disc test alone is conservative;
+    # a half-pixel error in the pixel-centre convention would carve cells the sphere touches
+    cams, masks = _sphere_views(24, size=32, coverage=True)
+    hull = visual_hull(cams, masks, BOX, 32, slack_px=0.0)
+    nearest, _ = _cell_distances(32)
+    assert hull[nearest < RADIUS].all()
 
 
 def test_views_that_do_not_see_a_cell_do_not_carve_it():

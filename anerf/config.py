@@ -50,6 +50,9 @@ class OccupancyConfig:
     threshold: float = 0.01  # on sigma * step (opacity of one step), as nerfacc
     ema_decay: float = 0.95
     step_ratio: float = 0.5  # marching step = step_ratio * pixel footprint
+    # "hull": on data with alpha, cells outside the visual hull of the training silhouettes are never
+    # evaluated nor occupied (the grid starts from the hull, not from the whole box); "box": every cell
+    prior: str = "box"
 
 
 @dataclass
@@ -115,8 +118,9 @@ class FitConfig:
     final_renders: bool = True  # test-view renders and an orbit GIF when training ends
     progress_renders: bool = True  # the first test view as rendered at each evaluation: progress/step_NNNNNNN.png
     perturb: bool = True  # jittered samples along rays while training (False: deterministic, e.g. tests)
-    # "auto": the box of the visual hull of the training silhouettes when the images have alpha (and the
-    # occupancy grid starts inside the hull); "file": the dataset's box (its aabb, or +-1.5 for Blender)
+    # "auto": the box of the visual hull of the training silhouettes when the images have alpha (the grids,
+    # rays and occupancy grid live in it; bench/results/real_scenes/README.md: faster on lego 200 px, 0.5 dB
+    # lower on the 64 px chair after 1-3 minutes); "file": the dataset's box (its aabb, or +-1.5 for Blender)
     scene_box: str = "file"
     hull_resolution: int = 64  # cells per axis of the hull that decides the "auto" box
     adversarial_weight: float = 0.0  # > 0: GAN loss of rendered vs real patches (the paper's Figure 6)
@@ -134,6 +138,7 @@ class FitConfig:
         _check_choice("FitConfig.field.density_activation", self.field.density_activation, _DENSITY_ACTIVATIONS)
         _check_choice("FitConfig.precision", self.precision, ("fp32", "bf16"))
         _check_choice("FitConfig.scene_box", self.scene_box, ("file", "auto"))
+        _check_choice("FitConfig.occupancy.prior", self.occupancy.prior, ("box", "hull"))
         _check_int("FitConfig.hull_resolution", self.hull_resolution, minimum=1)
         _check_choice("FitConfig.background", self.background, ("auto", "white", "black", "random", "none"))
         _check_band("FitConfig.field.pos_bands", self.field.pos_bands)
@@ -180,7 +185,7 @@ def _vanilla() -> FitConfig:
 def _grid() -> FitConfig:
     # Multi-resolution grids (dense up to 100^3 vertices, hashed above) + a tiny decoder, packed
     # occupancy marching at one finest cell (2 pixel footprints) per step through an occupancy grid of
-    # 8-footprint cells (32^3 for a 64 px chair, 73^3 for lego 200 px, 32^3 in NDC); 2048 rays per step
+    # 8-footprint cells (32^3 for a 64 px chair, 41^3 for lego 200 px in its hull box, 32^3 in NDC); 2048 rays per step
     # amortise the per-step cost of the tables; levels switch on over the first 300 steps.
     # Grids overfit small images: without the sparsity term and the faster lr decay, test PSNR on
     # the 64 px chair peaked at ~2.4k steps and fell 1.6 dB by 5k while empty space filled up
@@ -189,8 +194,8 @@ def _grid() -> FitConfig:
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
         grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, distortion_weight="auto"),
-        separate_fine_field=False, num_samples=48, num_importance=0, scene_box="auto",
-        occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128),
+        separate_fine_field=False, num_samples=48, num_importance=0,
+        occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128, prior="hull"),
         rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay_steps=5_000, iters=20_000, eval_every=500, eval_views=8,
         log_every=50, checkpoint_every=500, render_chunk=8192,
     )

@@ -11,8 +11,10 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   nerfstudio); per-ray near / far from the box; rays that miss it get background only;
   LLFF: NDC, ``[0, 1]``; with ``scene_box = "auto"`` (the ``grid`` preset) and alpha in the
   images, the box of the visual hull of the training silhouettes inside the file's box
-  (:func:`scene_box_from_silhouettes`; lego: 1.5 x 2.5 x 1.8 instead of 3^3, ``derived["scene_box"]``),
-  and the occupancy grid never marks a cell outside the hull (it starts from the hull, not the box);
+  (:func:`scene_box_from_silhouettes`; lego: 1.5 x 2.5 x 1.8 instead of 3^3, ``derived["scene_box"]``);
+* occupancy prior (``occupancy.prior = "hull"``, the ``grid`` preset): on data with alpha the occupancy
+  grid never evaluates nor marks a cell outside the visual hull of the training silhouettes, so it starts
+  from the hull instead of the whole box (lego 200 px: 26.5 instead of 21.2 dB after one minute);
 * background: white when the images have an alpha channel (composited into the targets),
   else none;
 * PE bands: the highest band whose period spans two pixel footprints at the nearest object
@@ -22,7 +24,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 * marching step (occupancy mode): ``step_ratio`` x the pixel footprint;
 * occupancy grid (``occupancy.resolution = "auto"``, the ``grid`` preset): one cell spans
   ``occupancy.cell_px`` pixel footprints, within ``[auto_min_resolution, auto_max_resolution]``
-  cells per axis (lego 200 px: 73; the 64 px chair: 32); in NDC the minimum (the scene fills its box);
+  cells per axis (lego 200 px in its hull box: 41, 73 in the file's 3^3 box; the 64 px chair: 32); in NDC the minimum (the scene fills its box);
 * distortion loss (``grid.distortion_weight = "auto"``, the ``grid`` preset): 0.01 in NDC, 0 in a box;
 * sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to
   hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);
@@ -256,7 +258,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     folder.start({"config": config.to_dict(), "derived": derived, "data": str(Path(data_path).resolve()),
                   "background": background}, fingerprint)
     model = NeRFModel.from_derived(config, derived, data)
-    if model.occupancy is not None and "scene_box" in derived:
+    if model.occupancy is not None and config.occupancy.prior == "hull" and data.train_masks is not None:
         # empty space that no silhouette explains stays empty from the first step on
         from anerf.geometry.visual_hull import visual_hull
 

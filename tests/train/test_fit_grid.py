@@ -140,16 +140,16 @@ def test_cli_grid_preset(tiny_dataset, tmp_path, capsys):
     assert out["step"] == 5 and "grid_resolution" in out["derived"]
 
 
-def test_auto_scene_box_is_the_silhouettes_hull_box(tiny_dataset, tmp_path):
-    """scene_box "auto" (the grid preset): a box inside the file's, smaller, that every silhouette pixel's
-    ray hits (the object lies inside it); the rays, the grids and the occupancy grid live in it, and
-    the occupancy grid starts inside the hull (restored with the run)."""
+def test_auto_scene_box_is_the_silhouettes_hull_box(tiny_dataset):
+    """scene_box "auto": a box inside the file's, smaller, that every silhouette pixel's ray hits (the
+    object lies inside it); the run's rays and grids live in it."""
     from anerf.geometry import intersect_aabb
-    from anerf.train.fitted import load_fitted_run
 
     data, _ = load_scene_data(tiny_dataset, max_test_views=1)
     cfg = _tiny_config()
-    assert fit_preset("grid").scene_box == "auto" and fit_preset("fast").scene_box == "file"
+    assert fit_preset("grid").scene_box == "file"
+    assert "scene_box" not in derive_settings(cfg, data)
+    cfg.scene_box = "auto"
     derived = derive_settings(cfg, data)
     box = torch.tensor(derived["scene_box"])
     assert (box[0] >= data.aabb[0]).all() and (box[1] <= data.aabb[1]).all()
@@ -159,16 +159,31 @@ def test_auto_scene_box_is_the_silhouettes_hull_box(tiny_dataset, tmp_path):
     assert hit[data.train_masks.reshape(-1)].all()
     scene = scene_of_run(data, derived)
     assert torch.equal(scene.aabb, box) and torch.allclose(scene.scene_center, box.mean(0))
-    cfg.scene_box = "file"
-    assert "scene_box" not in derive_settings(cfg, data)
+    model = NeRFModel.from_derived(cfg, derived, scene)
+    assert torch.equal(model.occupancy.aabb_min, box[0]) and torch.equal(model.field.encoding.aabb_max, box[1])
     cfg.scene_box = "tight"
     with pytest.raises(ValueError, match="scene_box"):
         cfg.validate()
 
+
+def test_hull_prior_keeps_the_occupancy_grid_inside_the_silhouettes_hull(tiny_dataset, tmp_path):
+    """occupancy.prior "hull" (the grid preset): the occupancy grid of a run never marks a cell outside
+    the visual hull of the training silhouettes, and the run's checkpoint restores the prior."""
+    from anerf.geometry.visual_hull import visual_hull
+    from anerf.train.fitted import load_fitted_run
+
+    assert fit_preset("grid").occupancy.prior == "hull" and fit_preset("fast").occupancy.prior == "box"
     run = tmp_path / "hull"
     fit(tiny_dataset, run, _tiny_config(10), progress=False)
     fitted = load_fitted_run(run)
     occ = fitted.model.occupancy
-    assert torch.equal(occ.aabb_min, box[0]) and torch.equal(occ.aabb_max, box[1])
-    assert not occ.prior.all() and not occ.binaries[~occ.prior].any()
-    assert torch.equal(fitted.data.aabb, box)
+    box = torch.stack([occ.aabb_min, occ.aabb_max])
+    assert torch.equal(occ.prior, visual_hull(fitted.data.train, fitted.data.train_masks, box, occ.resolution))
+    assert not occ.prior.all() and occ.binaries.any() and not occ.binaries[~occ.prior].any()
+    cfg = _tiny_config(10)
+    cfg.occupancy.prior = "box"
+    fit(tiny_dataset, tmp_path / "box", cfg, progress=False)
+    assert load_fitted_run(tmp_path / "box").model.occupancy.prior.all()
+    cfg.occupancy.prior = "mask"
+    with pytest.raises(ValueError, match="occupancy.prior"):
+        cfg.validate()

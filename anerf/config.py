@@ -119,8 +119,9 @@ class FitConfig:
     progress_renders: bool = True  # the first test view as rendered at each evaluation: progress/step_NNNNNNN.png
     perturb: bool = True  # jittered samples along rays while training (False: deterministic, e.g. tests)
     # "auto": the box of the visual hull of the training silhouettes when the images have alpha (the grids,
-    # rays and occupancy grid live in it; bench/results/real_scenes/README.md: faster on lego 200 px, 0.5 dB
-    # lower on the 64 px chair after 1-3 minutes); "file": the dataset's box (its aabb, or +-1.5 for Blender)
+    # rays and occupancy grid live in it; coarser grids, as the footprint is measured nearer the object:
+    # lego 200 px faster to 10 minutes but 0.6 dB lower at 30, the 64 px chair 0.45 dB lower after 3 minutes,
+    # bench/results/real_scenes/README.md); "file": the dataset's box (its aabb, or +-1.5 for Blender)
     scene_box: str = "file"
     hull_resolution: int = 64  # cells per axis of the hull that decides the "auto" box
     adversarial_weight: float = 0.0  # > 0: GAN loss of rendered vs real patches (the paper's Figure 6)
@@ -185,7 +186,7 @@ def _vanilla() -> FitConfig:
 def _grid() -> FitConfig:
     # Multi-resolution grids (dense up to 100^3 vertices, hashed above) + a tiny decoder, packed
     # occupancy marching at one finest cell (2 pixel footprints) per step through an occupancy grid of
-    # 8-footprint cells (32^3 for a 64 px chair, 41^3 for lego 200 px in its hull box, 32^3 in NDC); 2048 rays per step
+    # 8-footprint cells (32^3 for a 64 px chair, 73^3 for lego 200 px, 32^3 in NDC); 2048 rays per step
     # amortise the per-step cost of the tables; levels switch on over the first 300 steps.
     # Grids overfit small images: without the sparsity term and the faster lr decay, test PSNR on
     # the 64 px chair peaked at ~2.4k steps and fell 1.6 dB by 5k while empty space filled up

@@ -1,6 +1,6 @@
 """Camera geometry: pinhole cameras, conventions, look-at, pose samplers, rays, bounds.
 
-Depends on torch and kornia (and scipy's distance transform, for the visual hull) only; never imports :mod:`anerf.data` or :mod:`anerf.models`.
+Depends on torch and kornia only; never imports :mod:`anerf.data` or :mod:`anerf.models`.
 
 Conventions (each tested in ``tests/geometry``):
 

@@ -7,7 +7,7 @@ a view where ``c_z > r`` a point ``c + e`` (``|e| <= r``) projects at most
 ``f |c_z e_xy - c_xy e_z| / (c_z (c_z + e_z)) <= f r |c| / (c_z (c_z - r))`` pixels from the centre's
 projection (``f`` the larger focal length; Cauchy-Schwarz), so the cell is carved only when that disc lies
 inside the image and holds no silhouette pixel. Pixels are tested by the distance from the
-centre's pixel to the nearest silhouette pixel (a Euclidean distance transform), plus the half
+centre's pixel to the nearest silhouette pixel (:func:`distance_to_mask`), plus the half
 diagonal of a pixel and ``slack_px`` for soft mask edges. Views that do not see the whole disc
 (it crosses the image border, or the cell reaches behind the camera) do not carve it.
 
@@ -23,7 +23,7 @@ import torch
 
 from anerf.geometry.cameras import Cameras
 
-__all__ = ["box_of_cells", "visual_hull"]
+__all__ = ["box_of_cells", "distance_to_mask", "visual_hull"]
 
 
 def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resolution: int,
@@ -48,8 +48,6 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
                          f"{cameras.height} x {cameras.width}")
     if int(resolution) < 1:
         raise ValueError(f"resolution must be >= 1, got {resolution}")
-    from scipy.ndimage import distance_transform_edt  # here: importing the geometry stays light
-
     res = int(resolution)
     box = torch.as_tensor(aabb, dtype=torch.float64).reshape(2, 3)
     cell = (box[1] - box[0]) / res
@@ -61,12 +59,10 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
     cams = cameras.to(torch.float64)
     focal = torch.maximum(cams.intrinsics.fx, cams.intrinsics.fy)
     for b in range(len(cams)):
-        m = masks[b].cpu().numpy().astype(bool)
-        if m.all():
+        m = masks[b].to(torch.bool)
+        if bool(m.all()):
             continue
-        # distance (pixels) from every pixel centre to the nearest silhouette pixel centre; inf without one
-        dist = torch.from_numpy(distance_transform_edt(~m)) if m.any() else torch.full((h, w), math.inf,
-                                                                                         dtype=torch.float64)
+        dist = distance_to_mask(m).to(torch.float64).cpu()
         pix, z = cams[b:b + 1].project(centers[None])
         pix, z = pix[0], z[0]
         dist_cam = (centers - cams.centers[b]).norm(dim=-1)
@@ -80,6 +76,27 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
         near_mask = dist[v, u] <= disc + math.sqrt(0.5) + slack_px
         keep &= ~inside | near_mask
     return keep.reshape(res, res, res)
+
+
+def distance_to_mask(mask: torch.Tensor) -> torch.Tensor:
+    """Exact Euclidean distance transform: ``mask (H, W)`` bool -> ``(H, W)`` float32 distance (pixels) from
+    every pixel centre to the nearest ``True`` pixel centre (0 on the mask, inf everywhere without one).
+
+    Separable (as Felzenszwalb and Huttenlocher): the distance to the nearest mask pixel of the same row,
+    from running maxima / minima of the mask's column indices, then per column the minimum over rows of
+    ``(y - y')^2 + row_distance(y', x)^2`` (an ``(H, H, W)`` reduction).
+    """
+    if mask.dim() != 2:
+        raise ValueError(f"mask must be (H, W), got {tuple(mask.shape)}")
+    h, w = mask.shape
+    x = torch.arange(w, device=mask.device, dtype=torch.float32).expand(h, w)
+    inf = torch.tensor(math.inf, device=mask.device)
+    left = torch.where(mask, x, -inf).cummax(dim=1).values  # nearest mask column at or left of x
+    right = torch.where(mask, x, inf).flip(1).cummin(dim=1).values.flip(1)  # ... at or right of x
+    row = torch.minimum(x - left, right - x)  # (H, W), inf in rows without mask pixels
+    y = torch.arange(h, device=mask.device, dtype=torch.float32)
+    d2 = ((y[:, None, None] - y[None, :, None]) ** 2 + row[None] ** 2).amin(dim=1)  # over y' (dim 1)
+    return d2.sqrt()
 
 
 def box_of_cells(cells: torch.Tensor, aabb_min: torch.Tensor, aabb_max: torch.Tensor,

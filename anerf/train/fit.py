@@ -9,12 +9,12 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 
 * bounds: the scene box of the transforms file (``aabb``) or +-1.5 (NeRF-Synthetic, as
   nerfstudio); per-ray near / far from the box; rays that miss it get background only;
-  LLFF: NDC, ``[0, 1]``; with ``scene_box = "auto"`` (the ``grid`` preset) and alpha in the
+  LLFF: NDC, ``[0, 1]``; with ``scene_box = "auto"`` (an option; it coarsens the grids) and alpha in the
   images, the box of the visual hull of the training silhouettes inside the file's box
   (:func:`scene_box_from_silhouettes`; lego: 1.5 x 2.5 x 1.8 instead of 3^3, ``derived["scene_box"]``);
 * occupancy prior (``occupancy.prior = "hull"``, the ``grid`` preset): on data with alpha the occupancy
   grid never evaluates nor marks a cell outside the visual hull of the training silhouettes, so it starts
-  from the hull instead of the whole box (lego 200 px: 26.5 instead of 21.2 dB after one minute);
+  from the hull instead of the whole box (64 px chair: 35.3 instead of 28.4 dB after 10 s, the same 38.2 after 3 min);
 * background: white when the images have an alpha channel (composited into the targets),
   else none;
 * PE bands: the highest band whose period spans two pixel footprints at the nearest object
@@ -24,7 +24,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 * marching step (occupancy mode): ``step_ratio`` x the pixel footprint;
 * occupancy grid (``occupancy.resolution = "auto"``, the ``grid`` preset): one cell spans
   ``occupancy.cell_px`` pixel footprints, within ``[auto_min_resolution, auto_max_resolution]``
-  cells per axis (lego 200 px in its hull box: 41, 73 in the file's 3^3 box; the 64 px chair: 32); in NDC the minimum (the scene fills its box);
+  cells per axis (lego 200 px: 73, 41 in its hull box; the 64 px chair: 32); in NDC the minimum (the scene fills its box);
 * distortion loss (``grid.distortion_weight = "auto"``, the ``grid`` preset): 0.01 in NDC, 0 in a box;
 * sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to
   hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);

@@ -10,7 +10,7 @@ import torch
 
 from anerf.geometry import Cameras, Intrinsics, intersect_sphere, rays_from_cameras, sample_sphere
 from anerf.geometry.poses import poses_looking_at
-from anerf.geometry.visual_hull import box_of_cells, visual_hull
+from anerf.geometry.visual_hull import box_of_cells, distance_to_mask, visual_hull
 
 CENTER = torch.tensor([0.2, -0.1, 0.15], dtype=torch.float64)
 RADIUS = 0.5
@@ -106,3 +106,19 @@ def test_box_of_cells():
     assert lo.tolist() == [-0.5, 0.0, -1.0] and hi.tolist() == [0.5, 0.5, 1.0]
     lo, hi = box_of_cells(cells, BOX[0], BOX[1], pad_cells=1.0)  # grown by a cell, kept inside the box
     assert lo.tolist() == [-1.0, -0.5, -1.0] and hi.tolist() == [1.0, 1.0, 1.0]
+
+
+def test_distance_to_mask_is_scipys_exact_transform():
+    from scipy.ndimage import distance_transform_edt
+
+    gen = torch.Generator().manual_seed(0)
+    for shape, p in (((37, 23), 0.02), ((16, 40), 0.3), ((9, 9), 0.0), ((5, 7), 1.0)):
+        mask = torch.rand(shape, generator=gen) < p
+        got = distance_to_mask(mask)
+        if not mask.any():
+            assert torch.isinf(got).all()
+            continue
+        want = torch.from_numpy(distance_transform_edt(~mask.numpy())).float()
+        assert torch.allclose(got, want, atol=1e-5)
+    with pytest.raises(ValueError, match=r"\(H, W\)"):
+        distance_to_mask(torch.ones(2, 2, 2, dtype=torch.bool))

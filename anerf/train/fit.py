@@ -257,15 +257,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     data = scene_of_run(data, derived)
     folder.start({"config": config.to_dict(), "derived": derived, "data": str(Path(data_path).resolve()),
                   "background": background}, fingerprint)
-    model = NeRFModel.from_derived(config, derived, data)
-    if model.occupancy is not None and config.occupancy.prior == "hull" and data.train_masks is not None:
-        # empty space that no silhouette explains stays empty from the first step on
-        from anerf.geometry.visual_hull import visual_hull
-
-        occ = model.occupancy
-        model.occupancy.restrict(visual_hull(data.train, data.train_masks, torch.stack([occ.aabb_min, occ.aabb_max]),
-                                             occ.resolution))
-    model = model.to(device)
+    model = NeRFModel.from_derived(config, derived, data).to(device)
     dd.broadcast_module(model, info)
     if config.compile:
         compile_fields(model)
@@ -297,6 +289,13 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         step, elapsed, best = state["step"], state["elapsed"], state["best_psnr"]
+    elif model.occupancy is not None and config.occupancy.prior == "hull" and (masks := data.train_masks) is not None:
+        # empty space that no silhouette explains stays empty from the first step on (a resumed run's
+        # checkpoint holds the prior; every rank carves the same hull, so nothing is broadcast)
+        from anerf.geometry.visual_hull import visual_hull
+
+        occ = model.occupancy
+        occ.restrict(visual_hull(data.train, masks, torch.stack([occ.aabb_min, occ.aabb_max]).cpu(), occ.resolution))
 
     def lr_at(s: int, base: float | None = None) -> float:
         return (config.lr if base is None else base) * 0.1 ** (s / config.lr_decay_steps)

@@ -11,9 +11,10 @@ Encoding (instant-NGP, Mueller et al. 2022, in plain PyTorch)::
 Storage per level (``GridEncoding.tables[l]``, an ``nn.Parameter``):
 
 * **dense** while the level has no more vertices than the table, ``(N_l + 1)**3 <= T``:
-  ``(F, N_l + 1, N_l + 1, N_l + 1)`` indexed ``[f, k, j, i]`` (z, y, x: the layout
-  :func:`torch.nn.functional.grid_sample` reads), interpolated by ``grid_sample``
-  (``align_corners=True``: vertex ``i`` sits exactly at ``u = i / N_l``);
+  ``(N_l + 1, N_l + 1, N_l + 1, F)`` indexed ``[k, j, i, f]`` (z, y, x, features last: a vertex's
+  F features share a cache line), interpolated by :func:`torch.nn.functional.grid_sample` on the
+  channel-first view (``align_corners=True``: vertex ``i`` sits exactly at ``u = i / N_l``).
+  Checkpoints of the earlier ``(F, N+1, N+1, N+1)`` layout are transposed on load;
 * **hashed** above: ``(T, F)``; vertex ``(i, j, k)`` lives at row
   ``h = (i * 1  XOR  j * 2654435761  XOR  k * 805459861) mod T`` (instant-NGP's spatial hash; ``T``
   a power of two, so ``mod T`` is ``& (T - 1)`` of the wrapped int64 product). Colliding vertices
@@ -27,6 +28,10 @@ vertices and continuous across cells (C0, piecewise trilinear). Gradients reach 
 Initialisation: features ``U(-init_scale, init_scale)`` (1e-4, as instant-NGP), so the field
 starts as its decoder on ~0 features: density ``act(density_bias + decoder(~0))``, about the
 same everywhere.
+
+On the CPU the lookup runs as fused numba kernels (:mod:`anerf.models.grid_cpu`, ~4x faster
+forward + backward) unless the positions need gradients; ``ANERF_GRID_BACKEND=torch`` or
+``GridEncoding.backend = "torch"`` selects the PyTorch path everywhere.
 
 Coarse-to-fine (:meth:`GridEncoding.set_progress`): at progress ``p`` the first
 ``start_levels + p * (L - start_levels)`` levels are on (the next one ramping in linearly);
@@ -56,6 +61,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from anerf.geometry.random import randint
+from anerf.models import grid_cpu
 from anerf.models.encoding import PositionalEncoding
 from anerf.models.field import check_broadcast, SplitLinear, trunc_exp
 
@@ -163,10 +169,21 @@ class GridEncoding(nn.Module):
         tables = []
         f = self.features_per_level
         for r, dense in zip(self.resolutions, self.dense):
-            shape = (f, r + 1, r + 1, r + 1) if dense else (self.table_size, f)
+            shape = (r + 1, r + 1, r + 1, f) if dense else (self.table_size, f)
             init = torch.rand(shape, generator=generator) if generator is not None else torch.rand(shape)
             tables.append(nn.Parameter((init * 2 - 1) * init_scale))
         self.tables = nn.ParameterList(tables)
+        self.backend: Literal["auto", "torch"] = "auto"  # auto: the numba kernels where they apply
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # dense levels were (F, S, S, S) before 2026-12-17: transpose such checkpoints to (S, S, S, F)
+        f = self.features_per_level
+        for lvl, (r, dense) in enumerate(zip(self.resolutions, self.dense)):
+            key = f"{prefix}tables.{lvl}"
+            value = state_dict.get(key)
+            if dense and value is not None and tuple(value.shape) == (f, r + 1, r + 1, r + 1) and f != r + 1:
+                state_dict[key] = value.permute(1, 2, 3, 0).contiguous()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def extra_repr(self) -> str:
         kinds = ", ".join(f"{r}{'' if d else 'h'}" for r, d in zip(self.resolutions, self.dense))
@@ -199,10 +216,12 @@ class GridEncoding(nn.Module):
         return ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
 
     def _dense_level(self, table: Tensor, u: Tensor) -> Tensor:
-        # grid_sample wants (1, F, D, H, W) and a grid (1, N, 1, 1, 3) of (x, y, z) in [-1, 1].
+        # grid_sample wants (1, F, D, H, W) (a strided view of the (D, H, W, F) table) and a grid
+        # (1, N, 1, 1, 3) of (x, y, z) in [-1, 1].
         g = (u * 2 - 1).reshape(1, -1, 1, 1, 3).to(table.dtype)
-        out = F.grid_sample(table[None], g, mode="bilinear", padding_mode="border", align_corners=True)
-        return out.reshape(table.shape[0], -1).t()  # (N, F)
+        out = F.grid_sample(table.permute(3, 0, 1, 2)[None], g, mode="bilinear", padding_mode="border",
+                            align_corners=True)
+        return out.reshape(table.shape[-1], -1).t()  # (N, F)
 
     def _hashed_level(self, table: Tensor, u: Tensor, res: int) -> Tensor:
         p = u * res
@@ -218,6 +237,13 @@ class GridEncoding(nn.Module):
         vals = table.index_select(0, rows.reshape(-1)).reshape(-1, 8, table.shape[1])
         return (vals * w[..., None].to(table.dtype)).sum(1)  # (N, F)
 
+    def _use_kernels(self, x: Tensor) -> bool:
+        # the numba kernels give gradients to the tables only, on float32 CPU tensors
+        return (self.backend == "auto" and x.device.type == "cpu" and x.shape[:-1].numel() > 0
+                and not (x.requires_grad and torch.is_grad_enabled())
+                and all(t.dtype == torch.float32 and t.device.type == "cpu" for t in self.tables)
+                and grid_cpu.available())
+
     def forward(self, x: Tensor) -> Tensor:
         """Encode world points ``x (..., 3)`` -> ``(..., L * F)`` (float32, level-major)."""
         if x.shape[-1:] != (3,):
@@ -225,6 +251,10 @@ class GridEncoding(nn.Module):
         lead = x.shape[:-1]
         u = self.normalize(x.reshape(-1, 3).float())
         n = u.shape[0]
+        if self._use_kernels(x):
+            out = grid_cpu.grid_lookup(u, list(self.tables), self.resolutions, self.dense, self.level_weights(),
+                                       self.table_size)
+            return out.reshape(*lead, self.out_dim)
         feats = []
         for table, res, dense, w in zip(self.tables, self.resolutions, self.dense, self.level_weights()):
             if w <= 0.0 or n == 0:
@@ -252,11 +282,11 @@ class GridEncoding(nn.Module):
                 continue
             device = table.device
             ijk = randint(0, res, (num_vertices, 3), generator, device)
-            flat = table.reshape(table.shape[0], -1)  # (F, V), V index = (k * (N+1) + j) * (N+1) + i
+            flat = table.reshape(-1, table.shape[-1])  # (V, F), V index = (k * (N+1) + j) * (N+1) + i
             side = res + 1
             idx = (ijk[:, 2] * side + ijk[:, 1]) * side + ijk[:, 0]
-            v = flat[:, idx]
-            tv = sum(((flat[:, idx + step] - v) ** 2).mean() for step in (1, side, side * side))
+            v = flat[idx]
+            tv = sum(((flat[idx + step] - v) ** 2).mean() for step in (1, side, side * side))
             terms.append(tv)
         if not terms:
             return self.aabb_min.new_zeros(())

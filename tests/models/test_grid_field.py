@@ -34,7 +34,7 @@ def _vertex_value(enc: GridEncoding, level: int, ijk: torch.Tensor) -> torch.Ten
     """Stored features of integer vertices ``(..., 3)`` -> ``(..., F)``, read straight from the table."""
     table = enc.tables[level].detach()
     if enc.dense[level]:
-        return table[:, ijk[..., 2], ijk[..., 1], ijk[..., 0]].movedim(0, -1)
+        return table[ijk[..., 2], ijk[..., 1], ijk[..., 0]]
     return table[spatial_hash(ijk, enc.table_size)]
 
 
@@ -133,7 +133,7 @@ def test_gradients_reach_only_the_vertices_of_touched_cells():
         if enc.dense[level]:
             expected = torch.zeros(res + 1, res + 1, res + 1, dtype=torch.bool)
             expected[touched[:, 2], touched[:, 1], touched[:, 0]] = True
-            nonzero = (grad != 0).any(0)
+            nonzero = (grad != 0).any(-1)
         else:
             expected = torch.zeros(enc.table_size, dtype=torch.bool)
             expected[spatial_hash(touched, enc.table_size)] = True
@@ -220,7 +220,7 @@ def test_total_variation_closed_form():
     res = enc.resolutions[0]
     i = torch.arange(res + 1, dtype=torch.float32)
     with torch.no_grad():
-        enc.tables[0].copy_((0.3 * i)[None, None, None, :].expand(2, res + 1, res + 1, res + 1))  # v = 0.3 i
+        enc.tables[0].copy_((0.3 * i)[None, None, :, None].expand(res + 1, res + 1, res + 1, 2))  # v = 0.3 i
     # neighbours differ by 0.3 along x only: TV = 0.3^2 for every sampled vertex
     tv = enc.total_variation(500, generator=_gen(12))
     torch.testing.assert_close(tv, torch.tensor(0.09))

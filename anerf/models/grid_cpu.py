@@ -1,0 +1,120 @@
+"""Fused CPU kernels (numba) for the multi-resolution grid lookup of :class:`~anerf.models.grid_field.GridEncoding`.
+
+The PyTorch path builds the encoding out of tensor ops: per level a ``(N, 8)`` index tensor, a
+``(N, 8)`` weight tensor, a gather and a weighted sum, and autograd's backward adds one scatter
+per level. On a CPU those intermediates cost more than the arithmetic: for 88k samples (one lego
+batch) the 8-level encoding took ~330 ms forward + backward on 2 cores. These kernels compute
+each sample's cell, weights and rows in registers and touch only the tables (~75 ms;
+``bench/results/grid_backend.md``). Same layout, hash and trilinear weights as the module
+docstring of :mod:`anerf.models.grid_field`; the tests compare both paths.
+
+* forward: parallel over chunks of samples (samples of one ray are neighbours in memory, so
+  their cells share cache lines); every level of a chunk in turn;
+* backward: parallel over levels (levels own disjoint tables, so no two threads add into the
+  same row), hashed levels first, one level at a time per thread (``chunksize`` 1): a hashed
+  level costs ~3x a dense one (cache misses), and static halves of 8 levels would idle a core.
+
+Only what training needs: gradients reach the tables, not the positions (``x.requires_grad``
+takes the PyTorch path). numba is optional: without it, on CUDA, or with
+``ANERF_GRID_BACKEND=torch``, the PyTorch path runs.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.autograd.function import once_differentiable
+
+__all__ = ["available", "grid_lookup"]
+
+_LOCK = threading.Lock()  # numba's default (workqueue) thread pool is not re-entrant across threads
+_kernels = None
+
+
+def _load():
+    global _kernels
+    if _kernels is None:
+        try:
+            import numba
+
+            from anerf.models import _grid_numba
+            _kernels = numba, _grid_numba
+        except ImportError:
+            _kernels = False
+    return _kernels
+
+
+def available() -> bool:
+    """True when the numba kernels can run (numba imports and ``ANERF_GRID_BACKEND`` is not ``torch``)."""
+    if os.environ.get("ANERF_GRID_BACKEND", "auto").lower() == "torch":
+        return False
+    return bool(_load())
+
+
+def _rows(tables: tuple[Tensor, ...]) -> tuple[np.ndarray, ...]:
+    # every level as a (rows, F) array: dense (S, S, S, F) -> (S^3, F), hashed (T, F) as is
+    return tuple(t.detach().reshape(-1, t.shape[-1]).numpy() for t in tables)
+
+
+def _session():
+    # numba's threads follow torch's (torch.set_num_threads, torchrun's OMP_NUM_THREADS)
+    numba, kernels = _kernels
+    threads = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+    if threads > 1:
+        numba.set_num_threads(threads)
+    return numba, kernels, threads
+
+
+class _GridLookup(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, u, spec, *tables):
+        res, dense, level_w, mask = spec
+        out = torch.empty(u.shape[0], len(tables), tables[0].shape[-1], dtype=torch.float32)
+        with _LOCK:
+            numba, kernels, threads = _session()
+            fwd = kernels.forward_parallel if threads > 1 else kernels.forward_serial
+            fwd(u.numpy(), _rows(tables), res, dense, level_w, mask, out.numpy())
+        ctx.save_for_backward(u)
+        ctx.spec = spec
+        ctx.shapes = [t.shape for t in tables]
+        return out.reshape(u.shape[0], -1)
+
+    @staticmethod
+    @once_differentiable  # no double backward through the kernels (an error, not a silent zero)
+    def backward(ctx, grad_out):
+        (u,) = ctx.saved_tensors
+        res, dense, level_w, mask = ctx.spec
+        grads = [torch.zeros(s, dtype=torch.float32) for s in ctx.shapes]
+        g = grad_out.reshape(u.shape[0], len(grads), -1).float().contiguous()
+        order = np.concatenate([np.flatnonzero(~dense), np.flatnonzero(dense)]).astype(np.int64)
+        order = order[level_w[order] > 0]  # switched-off levels get no gradient (zeros)
+        with _LOCK:
+            numba, kernels, threads = _session()
+            if threads > 1:
+                numba.set_parallel_chunksize(1)  # hand out one level at a time
+                try:
+                    kernels.backward_parallel(u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(),
+                                              order)
+                finally:
+                    numba.set_parallel_chunksize(0)
+            else:
+                kernels.backward_serial(u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(), order)
+        return (None, None, *grads)
+
+
+def grid_lookup(
+    u: Tensor, tables: list[Tensor], resolutions: list[int], dense: list[bool], level_weights: list[float],
+    table_size: int,
+) -> Tensor:
+    """Encoding of box coordinates ``u (N, 3)`` in ``[0, 1]`` -> ``(N, L * F)``, float32.
+
+    ``tables[l]``: dense ``(N_l + 1, N_l + 1, N_l + 1, F)`` indexed ``[k, j, i, f]`` or hashed
+    ``(T, F)``; all float32, contiguous, on the CPU; gradients flow to the tables only.
+    """
+    spec = (np.asarray(resolutions, dtype=np.int64), np.asarray(dense, dtype=np.bool_),
+            np.asarray(level_weights, dtype=np.float32), int(table_size) - 1)
+    return _GridLookup.apply(u.float().contiguous(), spec, *tables)

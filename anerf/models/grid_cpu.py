@@ -1,18 +1,21 @@
 """Fused CPU kernels (numba) for the multi-resolution grid lookup of :class:`~anerf.models.grid_field.GridEncoding`.
 
-The PyTorch path builds the encoding out of tensor ops: per level a ``(N, 8)`` index tensor, a
+The PyTorch path builds the encoding out of tensor ops: per level an ``(N, 8)`` index tensor, an
 ``(N, 8)`` weight tensor, a gather and a weighted sum, and autograd's backward adds one scatter
-per level. On a CPU those intermediates cost more than the arithmetic: for 88k samples (one lego
-batch) the 8-level encoding took ~330 ms forward + backward on 2 cores. These kernels compute
-each sample's cell, weights and rows in registers and touch only the tables (~75 ms;
-``bench/results/grid_backend.md``). Same layout, hash and trilinear weights as the module
-docstring of :mod:`anerf.models.grid_field`; the tests compare both paths.
+per level. On a CPU those intermediates cost more than the arithmetic. These kernels compute each
+sample's cell, weights and rows in registers and touch only the tables: on one lego training batch
+(~36k samples, 8 levels) forward + backward is 1.9x faster on one thread and 2.0x on two, a
+whole training step 1.3-1.4x (``bench/results/grid_backend.md``). Same layout, hash and
+trilinear weights as the module docstring of :mod:`anerf.models.grid_field`; the tests compare
+both paths.
 
 * forward: parallel over chunks of samples (samples of one ray are neighbours in memory, so
   their cells share cache lines); every level of a chunk in turn;
 * backward: parallel over levels (levels own disjoint tables, so no two threads add into the
   same row), hashed levels first, one level at a time per thread (``chunksize`` 1): a hashed
-  level costs ~3x a dense one (cache misses), and static halves of 8 levels would idle a core.
+  level costs ~3x a dense one (cache misses), and static halves of 8 levels would idle a core;
+* with one thread, serial kernels on the calling thread (numba's pool would run the work on a
+  worker while the caller spins, taking a second core from a neighbouring job).
 
 Only what training needs: gradients reach the tables, not the positions (``x.requires_grad``
 takes the PyTorch path). numba is optional: without it, on CUDA, or with
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import os
 import threading
+import warnings
 
 import numpy as np
 import torch
@@ -43,7 +47,11 @@ def _load():
 
             from anerf.models import _grid_numba
             _kernels = numba, _grid_numba
-        except ImportError:
+        except ImportError:  # numba is optional
+            _kernels = False
+        except Exception as err:  # e.g. no writable cache directory: fall back, but say so
+            warnings.warn(f"anerf.models.grid_cpu: numba kernels unavailable ({err}); using the PyTorch path",
+                          RuntimeWarning, stacklevel=2)
             _kernels = False
     return _kernels
 

@@ -29,7 +29,7 @@ Initialisation: features ``U(-init_scale, init_scale)`` (1e-4, as instant-NGP), 
 starts as its decoder on ~0 features: density ``act(density_bias + decoder(~0))``, about the
 same everywhere.
 
-On the CPU the lookup runs as fused numba kernels (:mod:`anerf.models.grid_cpu`, ~4x faster
+On the CPU the lookup runs as fused numba kernels (:mod:`anerf.models.grid_cpu`, ~2x faster
 forward + backward) unless the positions need gradients; ``ANERF_GRID_BACKEND=torch`` or
 ``GridEncoding.backend = "torch"`` selects the PyTorch path everywhere.
 

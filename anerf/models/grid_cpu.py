@@ -45,8 +45,8 @@ def _load():
         try:
             import numba
 
-            from anerf.models import _grid_numba
-            _kernels = numba, _grid_numba
+            from anerf.models import grid_numba_kernels
+            _kernels = numba, grid_numba_kernels
         except ImportError:  # numba is optional
             _kernels = False
         except Exception as err:  # e.g. no writable cache directory: fall back, but say so

@@ -1,4 +1,4 @@
-"""numba kernels of :mod:`anerf.models.grid_cpu` (imported lazily: numba is optional).
+"""numba kernels of :mod:`anerf.models.grid_cpu` (which imports this module lazily: numba is optional).
 
 Tables arrive as ``(rows, F)`` float32 arrays (a dense level's rows are ``(k * S + j) * S + i``, S =
 N + 1; a hashed level's rows are the spatial hash of :func:`anerf.models.grid_field.spatial_hash`).

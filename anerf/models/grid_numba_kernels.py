@@ -24,15 +24,23 @@ def _cell(u, r):
 
 
 @njit(inline="always")
-def _row(vx, vy, vz, side, dense, mask):
+def _corner(c, ix, iy, iz, fx, fy, fz, side, dense, mask):
+    # corner c = (c & 1, c >> 1 & 1, c >> 2 & 1) of the cell at (ix, iy, iz): trilinear weight and table row
+    one = np.float32(1.0)
+    bx = c & 1
+    by = (c >> 1) & 1
+    bz = (c >> 2) & 1
+    w = (fx if bx else one - fx) * (fy if by else one - fy) * (fz if bz else one - fz)
+    vx = ix + bx
+    vy = iy + by
+    vz = iz + bz
     if dense:
-        return (vz * side + vy) * side + vx
-    return (vx ^ (vy * _P1) ^ (vz * _P2)) & mask
+        return w, (vz * side + vy) * side + vx
+    return w, (vx ^ (vy * _P1) ^ (vz * _P2)) & mask
 
 
 @njit(inline="always")
 def _forward_range(u, tables, res, dense, level_w, mask, out, start, stop):
-    one = np.float32(1.0)
     nf = out.shape[2]
     for lvl in range(out.shape[1]):
         t = tables[lvl]
@@ -47,29 +55,22 @@ def _forward_range(u, tables, res, dense, level_w, mask, out, start, stop):
             for f in range(nf):
                 out[i, lvl, f] = 0.0
             for c in range(8):
-                bx = c & 1
-                by = (c >> 1) & 1
-                bz = (c >> 2) & 1
-                w = (fx if bx else one - fx) * (fy if by else one - fy) * (fz if bz else one - fz) * wl
-                row = _row(ix + bx, iy + by, iz + bz, side, d, mask)
+                w, row = _corner(c, ix, iy, iz, fx, fy, fz, side, d, mask)
+                w *= wl
                 for f in range(nf):
                     out[i, lvl, f] += w * t[row, f]
 
 
 @njit(inline="always")
 def _backward_level(u, t, r, d, wl, mask, g, lvl):
-    one = np.float32(1.0)
     side = r + 1
     for i in range(u.shape[0]):
         ix, fx = _cell(u[i, 0], r)
         iy, fy = _cell(u[i, 1], r)
         iz, fz = _cell(u[i, 2], r)
         for c in range(8):
-            bx = c & 1
-            by = (c >> 1) & 1
-            bz = (c >> 2) & 1
-            w = (fx if bx else one - fx) * (fy if by else one - fy) * (fz if bz else one - fz) * wl
-            row = _row(ix + bx, iy + by, iz + bz, side, d, mask)
+            w, row = _corner(c, ix, iy, iz, fx, fy, fz, side, d, mask)
+            w *= wl
             for f in range(g.shape[2]):
                 t[row, f] += w * g[i, lvl, f]
 

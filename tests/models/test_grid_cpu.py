@@ -113,3 +113,11 @@ def test_old_channel_first_checkpoints_load_transposed():
     x = _points(500)
     with torch.no_grad():
         torch.testing.assert_close(other(x), enc(x))
+
+
+def test_double_backward_through_the_kernels_is_an_error():
+    enc = _encoding()
+    out = enc(_points(50))
+    (g,) = torch.autograd.grad(out.square().sum(), enc.tables[0], create_graph=True)
+    with pytest.raises(RuntimeError, match="once_differentiable|double backward|differentiable"):
+        g.sum().backward()

@@ -100,17 +100,17 @@ class _GridLookup(torch.autograd.Function):
         g = grad_out.reshape(u.shape[0], len(grads), -1).float().contiguous()
         order = np.concatenate([np.flatnonzero(~dense), np.flatnonzero(dense)]).astype(np.int64)
         order = order[level_w[order] > 0]  # switched-off levels get no gradient (zeros)
+        args = (u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(), order)
         with _LOCK:
             numba, kernels, threads = _session()
-            if threads > 1:
+            if threads == 1:
+                kernels.backward_serial(*args)
+            else:
                 numba.set_parallel_chunksize(1)  # hand out one level at a time
                 try:
-                    kernels.backward_parallel(u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(),
-                                              order)
+                    kernels.backward_parallel(*args)
                 finally:
                     numba.set_parallel_chunksize(0)
-            else:
-                kernels.backward_serial(u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(), order)
         return (None, None, *grads)
 
 

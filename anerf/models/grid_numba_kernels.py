@@ -48,6 +48,11 @@ def _forward_range(u, tables, res, dense, level_w, mask, out, start, stop):
         side = r + 1
         d = dense[lvl]
         wl = level_w[lvl]
+        if wl == 0.0:  # a level coarse-to-fine has not switched on yet: 0, not looked up
+            for i in range(start, stop):
+                for f in range(nf):
+                    out[i, lvl, f] = 0.0
+            continue
         for i in range(start, stop):
             ix, fx = _cell(u[i, 0], r)
             iy, fy = _cell(u[i, 1], r)

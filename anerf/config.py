@@ -81,7 +81,10 @@ class GridConfig:
     # mip-NeRF 360's distortion loss of the training rays (in t), added to the loss; "auto": 0.01 in NDC
     # (forward-facing: the occupancy grid cannot empty the frustum), 0 in a box (occupancy + sparsity do)
     distortion_weight: float | str = 0.0
-    sparsity_points: int = 4096
+    sparsity_points: int = 4096  # per step, over the whole box (the "prior" region draws its share of them)
+    # where the sparsity points are drawn: "box" (the whole box) or "prior" (the cells the occupancy prior
+    # allows, e.g. the visual hull; the term is weighted by their share of the box)
+    sparsity_region: str = "box"
     c2f_steps: int = 0  # coarse-to-fine: levels switch on over this many steps (0: all from the start)
     c2f_start_levels: int = 4
 
@@ -140,6 +143,7 @@ class FitConfig:
         _check_choice("FitConfig.precision", self.precision, ("fp32", "bf16"))
         _check_choice("FitConfig.scene_box", self.scene_box, ("file", "auto"))
         _check_choice("FitConfig.occupancy.prior", self.occupancy.prior, ("box", "hull"))
+        _check_choice("FitConfig.grid.sparsity_region", self.grid.sparsity_region, ("box", "prior"))
         _check_int("FitConfig.hull_resolution", self.hull_resolution, minimum=1)
         _check_choice("FitConfig.background", self.background, ("auto", "white", "black", "random", "none"))
         _check_band("FitConfig.field.pos_bands", self.field.pos_bands)
@@ -190,11 +194,14 @@ def _grid() -> FitConfig:
     # amortise the per-step cost of the tables; levels switch on over the first 300 steps.
     # Grids overfit small images: without the sparsity term and the faster lr decay, test PSNR on
     # the 64 px chair peaked at ~2.4k steps and fell 1.6 dB by 5k while empty space filled up
-    # (occupied cells 4 % -> 22 %, samples per ray 3 -> 16); with them it stays flat to 6k+.
+    # (occupied cells 4 % -> 22 %, samples per ray 3 -> 16); with them it stays flat to 6k+. The sparsity
+    # points are drawn where the occupancy prior lets the field be seen (lego's hull: 8 % of its box), at
+    # the same density: 1.12x (lego) and 1.33x (chair) the steps in the same time, the same curves.
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
-        grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, distortion_weight="auto"),
+        grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, sparsity_region="prior",
+                        distortion_weight="auto"),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128, prior="hull"),
         rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay_steps=5_000, iters=20_000, eval_every=500, eval_views=8,

@@ -24,6 +24,7 @@ takes the PyTorch path). numba is optional: without it, on CUDA, or with
 
 from __future__ import annotations
 
+import importlib
 import os
 import threading
 import warnings
@@ -33,26 +34,40 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-__all__ = ["available", "grid_lookup"]
+__all__ = ["available", "grid_lookup", "kernel_module"]
 
 _LOCK = threading.Lock()  # numba's default (workqueue) thread pool is not re-entrant across threads
 _kernels = None
+_modules: dict[str, object] = {}
+
+
+def kernel_module(name: str):
+    """The numba kernel module ``anerf.models.<name>``, imported once, or ``None`` when the kernels cannot
+    run: numba is missing, it cannot build them (e.g. no writable cache; a RuntimeWarning says so), or
+    ``ANERF_GRID_BACKEND=torch``. Shared by the grid lookups and the packed march."""
+    if os.environ.get("ANERF_GRID_BACKEND", "auto").lower() == "torch":
+        return None
+    if name not in _modules:
+        try:
+            _modules[name] = importlib.import_module(f"anerf.models.{name}")
+        except ImportError:  # numba is optional
+            _modules[name] = None
+        except Exception as err:  # e.g. no writable cache directory: fall back, but say so
+            warnings.warn(f"anerf.models.{name}: numba kernels unavailable ({err}); using the PyTorch path",
+                          RuntimeWarning, stacklevel=2)
+            _modules[name] = None
+    return _modules[name]
 
 
 def _load():
     global _kernels
     if _kernels is None:
-        try:
-            import numba
+        module = kernel_module("grid_numba_kernels")
+        if module is None:
+            return False  # decided again next time (the environment variable may change)
+        import numba
 
-            from anerf.models import grid_numba_kernels
-            _kernels = numba, grid_numba_kernels
-        except ImportError:  # numba is optional
-            _kernels = False
-        except Exception as err:  # e.g. no writable cache directory: fall back, but say so
-            warnings.warn(f"anerf.models.grid_cpu: numba kernels unavailable ({err}); using the PyTorch path",
-                          RuntimeWarning, stacklevel=2)
-            _kernels = False
+        _kernels = numba, module
     return _kernels
 
 

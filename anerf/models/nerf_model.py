@@ -114,10 +114,19 @@ class NeRFModel(torch.nn.Module):
         if g.tv_weight > 0:
             terms.append(g.tv_weight * self.field.encoding.total_variation(g.tv_vertices, generator=generator))
         if g.sparsity_weight > 0:
-            lo, hi = self.field.encoding.aabb_min, self.field.encoding.aabb_max
-            pts = lo + (hi - lo) * torch.rand(g.sparsity_points, 3, generator=generator).to(lo.device)
+            occ = self.occupancy
+            frac = occ.prior_fraction() if (g.sparsity_region == "prior" and occ is not None) else 1.0
+            if frac < 1.0:
+                # only where the field is ever evaluated, at the same density of points per volume and
+                # weighted by that volume's share of the box: the same expected gradient there as points
+                # drawn in the whole box, for a fraction of the evaluations (lego's hull: 8 % of its box)
+                pts = occ.random_points_in_prior(max(1, round(g.sparsity_points * frac)), generator)
+            else:
+                lo, hi = self.field.encoding.aabb_min, self.field.encoding.aabb_max
+                pts = lo + (hi - lo) * torch.rand(g.sparsity_points, 3, generator=generator).to(lo.device)
             # opacity of one marching step: pushes empty space to exactly empty, saturates on surfaces
-            terms.append(g.sparsity_weight * (-torch.expm1(-self.field.density(pts) * self.settings.step_size)).mean())
+            opacity = -torch.expm1(-self.field.density(pts) * self.settings.step_size)
+            terms.append(g.sparsity_weight * frac * opacity.mean())
         return sum(terms) if terms else None
 
     def render(self, origins, directions, near, far, background, generator=None, training=True, chunk=None):

@@ -182,11 +182,37 @@ class OccupancyGrid(nn.Module):
 
         Every point that :meth:`occupied` calls occupied lies inside it; the padding covers the rounding
         of a point computed elsewhere (``o + t d``) that sits on the border of an occupied cell."""
-        return box_of_cells(self.binaries, self.aabb_min, self.aabb_max, pad_cells)
+        # cached until the cells or the box change (every march asks, the grid changes every few steps;
+        # any in-place write bumps a tensor's version)
+        key = (pad_cells,) + tuple((id(t), t._version) for t in (self.binaries, self.aabb_min, self.aabb_max))
+        if getattr(self, "_occupied_box_key", None) != key:
+            self._occupied_box = box_of_cells(self.binaries, self.aabb_min, self.aabb_max, pad_cells)
+            self._occupied_box_key = key
+        return self._occupied_box
 
     def fraction_occupied(self) -> float:
         """Fraction of cells currently occupied, in ``[0, 1]``."""
         return float(self.binaries.float().mean().item())
+
+    def prior_fraction(self) -> float:
+        """Fraction of the box's cells that :attr:`prior` allows, in ``[0, 1]``."""
+        return float(self.prior.float().mean().item())
+
+    @torch.no_grad()
+    def random_points_in_prior(self, count: int, generator: torch.Generator | None = None) -> Tensor:
+        """``count`` points ``(count, 3)`` uniform over the cells that :attr:`prior` allows (cells drawn with
+        replacement, a uniform point in each): the volume where the field is ever evaluated."""
+        version = (id(self.prior), self.prior._version)  # restrict / load_state_dict (assign=True: a new tensor)
+        if getattr(self, "_prior_cells_version", None) != version:
+            self._prior_cells = self.prior.reshape(-1).nonzero().squeeze(-1)
+            self._prior_cells_version = version
+        cells = self._prior_cells
+        if cells.numel() == 0:
+            raise ValueError("the occupancy prior allows no cell: there is nowhere to draw points")
+        device = self.aabb_min.device
+        pick = torch.randint(0, cells.numel(), (count,), generator=generator).to(device)
+        jitter = rand((count, 3), generator, device)
+        return self.aabb_min + (self._cell_coords(cells[pick]).float() + jitter) * self.cell_size
 
     # ------------------------------------------------------------------ update
     @torch.no_grad()

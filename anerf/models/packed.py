@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -117,6 +118,17 @@ def march_packed(
         k_hi = torch.where(crosses, torch.minimum(k_hi, torch.ceil((t_out - t0) / step_size - u).long() + 2), k_lo)
     cand = (k_hi - k_lo).clamp_min(0)
     total = int(cand.sum().item())
+    kernel = _march_kernel(o, d, t0, u)
+    if kernel is not None:  # the same samples, one pass over the candidates (march_numba_kernels)
+        lo, hi = occupancy.aabb_min, occupancy.aabb_max
+        ray_idx, t, k = (torch.empty(total, dtype=dt) for dt in (torch.int64, o.dtype, torch.int64))
+        kept = kernel.march_kept(o.contiguous().numpy(), d.contiguous().numpy(), t0.contiguous().numpy(),
+                                 t1.contiguous().numpy(), u.contiguous().numpy(), k_lo.contiguous().numpy(),
+                                 k_hi.contiguous().numpy(), np.float32(step_size), lo.numpy(), hi.numpy(),
+                                 occupancy.resolution, occupancy.binaries.reshape(-1).numpy(),
+                                 ray_idx.numpy(), t.numpy(), k.numpy())
+        ray_idx, t, k = ray_idx[:kept], t[:kept], k[:kept]
+        return PackedSamples(ray_idx, t, torch.full_like(t, step_size), k, r)
     ray_idx = torch.repeat_interleave(torch.arange(r, device=o.device), cand, output_size=total)
     starts = torch.cumsum(cand, 0) - cand
     k = torch.arange(total, device=o.device) - starts[ray_idx] + k_lo[ray_idx]
@@ -126,6 +138,15 @@ def march_packed(
     keep &= occupancy.occupied(points)
     ray_idx, t, k = ray_idx[keep], t[keep], k[keep]
     return PackedSamples(ray_idx, t, torch.full_like(t, step_size), k, r)
+
+
+def _march_kernel(o: Tensor, d: Tensor, t0: Tensor, u: Tensor):
+    # the numba march for float32 CPU rays (anerf.models.grid_cpu.kernel_module decides whether it can run)
+    if o.device.type != "cpu" or any(x.dtype != torch.float32 for x in (o, d, t0, u)):
+        return None
+    from anerf.models.grid_cpu import kernel_module
+
+    return kernel_module("march_numba_kernels")
 
 
 def _positions(ray_indices: Tensor, num_rays: int) -> tuple[Tensor, Tensor, Tensor]:

@@ -269,3 +269,33 @@ def test_checkpoint_without_prior_loads_as_all_cells():
     saved.restrict(torch.arange(64).reshape(4, 4, 4) % 3 == 0)
     g.load_state_dict(saved.state_dict())
     assert torch.equal(g.prior, saved.prior)
+
+
+def test_random_points_in_prior_cover_its_cells_only():
+    g = OccupancyGrid((-1.0, 0.0, 2.0), (1.0, 4.0, 3.0), resolution=8)
+    prior = torch.zeros(8, 8, 8, dtype=torch.bool)
+    prior[2:6, 1:7, 3:5] = True  # 48 cells
+    g.restrict(prior)
+    assert g.prior_fraction() == pytest.approx(48 / 512)
+    pts = g.random_points_in_prior(20000, torch.Generator().manual_seed(0))
+    flat, inside = g._flat_index(pts)
+    assert pts.shape == (20000, 3) and inside.all() and prior.reshape(-1)[flat].all()
+    counts = torch.bincount(flat, minlength=512)[prior.reshape(-1)]
+    assert counts.min() > 300 and counts.max() < 550  # every cell, about 20000 / 48 = 417 each
+    # uniform inside a cell: the mean position in the cell is its centre
+    frac = (pts - g.aabb_min) / g.cell_size - g._cell_coords(flat).float()
+    torch.testing.assert_close(frac.mean(0), torch.full((3,), 0.5), atol=0.01, rtol=0)
+    # a narrower prior (restrict) and a loaded one (a new tensor) are followed, not the cached cells
+    narrow = torch.zeros(8, 8, 8, dtype=torch.bool)
+    narrow[3, 2, 4] = True
+    g.restrict(narrow)
+    flat, _ = g._flat_index(g.random_points_in_prior(100))
+    assert bool((flat == (3 * 8 + 2) * 8 + 4).all())
+    other = OccupancyGrid((-1.0, 0.0, 2.0), (1.0, 4.0, 3.0), resolution=8)
+    other.restrict(prior)
+    g.load_state_dict(other.state_dict(), assign=True)
+    flat, _ = g._flat_index(g.random_points_in_prior(1000))
+    assert prior.reshape(-1)[flat].all() and flat.unique().numel() > 40
+    g.restrict(torch.zeros(8, 8, 8, dtype=torch.bool))
+    with pytest.raises(ValueError, match="prior allows no cell"):
+        g.random_points_in_prior(10)

@@ -8,6 +8,8 @@ inference, chunked, per-ray backgrounds and latent codes -- and through the comp
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -207,3 +209,25 @@ def test_nerf_model_and_generator_render_as_before():
         old = (legacy_render_rays(field, origins, directions, near, far, settings, **kw) if chunk is None else
                legacy_render_rays_chunked(field, origins, directions, near, far, settings, chunk=chunk, **kw))
         _same(new, G.images(old, rays, size), ("rgb", "depth", "opacity", "samples_evaluated"))
+
+
+@pytest.mark.parametrize("region", ["box", "prior"])
+def test_sparsity_term_inside_the_prior_estimates_the_box_term(region):
+    """The sparsity term drawn in the prior's cells only has the expectation of the term drawn in the whole
+    box when the field is empty outside the prior: weight * opacity * (sphere volume / box volume)."""
+    from anerf.config import fit_preset
+    from anerf.models.nerf_model import NeRFModel
+
+    cfg = fit_preset("grid")
+    cfg.grid.sparsity_weight, cfg.grid.sparsity_points, cfg.grid.sparsity_region = 0.5, 200_000, region
+    model = NeRFModel(cfg, pos_bands=3, view_dependent=False, coord_scale=1.0, aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]),
+                      step_size=0.01, unbounded=False, grid_resolution=16, occupancy_resolution=16)
+    prior = torch.zeros(16, 16, 16, dtype=torch.bool)
+    prior[4:12, 4:12, 4:12] = True  # the cube [-0.5, 0.5]^3, 1/8 of the box
+    model.occupancy.restrict(prior)
+    radius, sigma = 0.4, 300.0
+    model.field.density = lambda x: torch.where(x.norm(dim=-1) < radius, sigma, 0.0)
+    expected = 0.5 * (1 - math.exp(-sigma * 0.01)) * (4 / 3 * math.pi * radius**3) / 8.0
+    term = float(model.regularization(cfg, _gen(0)))
+    # 200k box points (or their 1/8 share in the prior): a binomial estimate, ~1 % (box) and ~1.5 % (prior)
+    assert term == pytest.approx(expected, rel=0.05)

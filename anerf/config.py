@@ -85,6 +85,9 @@ class GridConfig:
     # where the sparsity points are drawn: "box" (the whole box) or "prior" (the cells the occupancy prior
     # allows, e.g. the visual hull; the term is weighted by their share of the box)
     sparsity_region: str = "box"
+    # training: drop the samples behind a transmittance below this (0: keep all), found by a no-grad density
+    # prepass whose grid lookups the gradient pass reuses (nerfacc's training-time ray termination)
+    train_stop_eps: float = 0.0
     c2f_steps: int = 0  # coarse-to-fine: levels switch on over this many steps (0: all from the start)
     c2f_start_levels: int = 4
 
@@ -103,6 +106,9 @@ class FitConfig:
     rays_per_batch: int = 1024
     lr: float = 5e-4
     lr_decay_steps: int = 250_000  # lr * 0.1 ** (step / lr_decay_steps), as nerf-pytorch
+    # "steps": the rule above; "budget": lr * 0.1 ** (fraction of the run done), the fraction being the larger
+    # of step / iters and training time / minutes: 10x lower at the end of any run, however long it is
+    lr_decay: str = "steps"
     adam_eps: float = 1e-8  # Adam's epsilon (instant-NGP's 1e-15 for small fields and grids)
     adam_betas: tuple[float, float] = (0.9, 0.999)  # instant-NGP: (0.9, 0.99) for the grids' sparse gradients
     iters: int | None = 200_000  # None: no iteration bound (the time budget `minutes` ends the run)
@@ -142,8 +148,11 @@ class FitConfig:
         _check_choice("FitConfig.field.density_activation", self.field.density_activation, _DENSITY_ACTIVATIONS)
         _check_choice("FitConfig.precision", self.precision, ("fp32", "bf16"))
         _check_choice("FitConfig.scene_box", self.scene_box, ("file", "auto"))
+        _check_choice("FitConfig.lr_decay", self.lr_decay, ("steps", "budget"))
         _check_choice("FitConfig.occupancy.prior", self.occupancy.prior, ("box", "hull"))
         _check_choice("FitConfig.grid.sparsity_region", self.grid.sparsity_region, ("box", "prior"))
+        if not 0.0 <= self.grid.train_stop_eps < 1.0:
+            raise ValueError(f"FitConfig.grid.train_stop_eps must be in [0, 1), got {self.grid.train_stop_eps}")
         _check_int("FitConfig.hull_resolution", self.hull_resolution, minimum=1)
         _check_choice("FitConfig.background", self.background, ("auto", "white", "black", "random", "none"))
         _check_band("FitConfig.field.pos_bands", self.field.pos_bands)
@@ -197,6 +206,8 @@ def _grid() -> FitConfig:
     # (occupied cells 4 % -> 22 %, samples per ray 3 -> 16); with them it stays flat to 6k+. The sparsity
     # points are drawn where the occupancy prior lets the field be seen (lego's hull: 8 % of its box), at
     # the same density: 1.12x (lego) and 1.33x (chair) the steps in the same time, the same curves.
+    # The lr falls 10x over the run, whatever its length (lr_decay "budget"): lego 30 min 33.89 against 32.89 dB
+    # with the 5k-step decay (12.4k steps, side by side); the chair's 3 minutes are ~5k steps either way.
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
@@ -204,8 +215,8 @@ def _grid() -> FitConfig:
                         distortion_weight="auto"),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128, prior="hull"),
-        rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay_steps=5_000, iters=20_000, eval_every=500, eval_views=8,
-        log_every=50, checkpoint_every=500, render_chunk=8192,
+        rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay="budget", lr_decay_steps=5_000, iters=20_000,
+        eval_every=500, eval_views=8, log_every=50, checkpoint_every=500, render_chunk=8192,
     )
 
 

@@ -34,7 +34,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-__all__ = ["available", "grid_lookup", "kernel_module"]
+__all__ = ["attach_tables", "available", "grid_lookup", "kernel_module"]
 
 _LOCK = threading.Lock()  # numba's default (workqueue) thread pool is not re-entrant across threads
 _kernels = None
@@ -92,6 +92,27 @@ def _session():
     return numba, kernels, threads
 
 
+def _table_grads(u: Tensor, spec, shapes, grad_out: Tensor) -> list[Tensor]:
+    # d loss / d tables of the lookups at u (N, 3), given d loss / d features (N, L * F)
+    res, dense, level_w, mask = spec
+    grads = [torch.zeros(s, dtype=torch.float32) for s in shapes]
+    g = grad_out.reshape(u.shape[0], len(grads), -1).float().contiguous()
+    order = np.concatenate([np.flatnonzero(~dense), np.flatnonzero(dense)]).astype(np.int64)
+    order = order[level_w[order] > 0]  # switched-off levels get no gradient (zeros)
+    args = (u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(), order)
+    with _LOCK:
+        numba, kernels, threads = _session()
+        if threads == 1:
+            kernels.backward_serial(*args)
+        else:
+            numba.set_parallel_chunksize(1)  # hand out one level at a time
+            try:
+                kernels.backward_parallel(*args)
+            finally:
+                numba.set_parallel_chunksize(0)
+    return grads
+
+
 class _GridLookup(torch.autograd.Function):
     @staticmethod
     def forward(ctx, u, spec, *tables):
@@ -110,23 +131,28 @@ class _GridLookup(torch.autograd.Function):
     @once_differentiable  # no double backward through the kernels (an error, not a silent zero)
     def backward(ctx, grad_out):
         (u,) = ctx.saved_tensors
-        res, dense, level_w, mask = ctx.spec
-        grads = [torch.zeros(s, dtype=torch.float32) for s in ctx.shapes]
-        g = grad_out.reshape(u.shape[0], len(grads), -1).float().contiguous()
-        order = np.concatenate([np.flatnonzero(~dense), np.flatnonzero(dense)]).astype(np.int64)
-        order = order[level_w[order] > 0]  # switched-off levels get no gradient (zeros)
-        args = (u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(), order)
-        with _LOCK:
-            numba, kernels, threads = _session()
-            if threads == 1:
-                kernels.backward_serial(*args)
-            else:
-                numba.set_parallel_chunksize(1)  # hand out one level at a time
-                try:
-                    kernels.backward_parallel(*args)
-                finally:
-                    numba.set_parallel_chunksize(0)
-        return (None, None, *grads)
+        return (None, None, *_table_grads(u, ctx.spec, ctx.shapes, grad_out))
+
+
+class _AttachTables(torch.autograd.Function):
+    # features looked up earlier (no grad), given back with the tables' gradient of their lookups
+    @staticmethod
+    def forward(ctx, u, features, spec, *tables):
+        ctx.save_for_backward(u)
+        ctx.spec = spec
+        ctx.shapes = [t.shape for t in tables]
+        return features.clone()
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out):
+        (u,) = ctx.saved_tensors
+        return (None, None, None, *_table_grads(u, ctx.spec, ctx.shapes, grad_out))
+
+
+def _spec(resolutions, dense, level_weights, table_size):
+    return (np.asarray(resolutions, dtype=np.int64), np.asarray(dense, dtype=np.bool_),
+            np.asarray(level_weights, dtype=np.float32), int(table_size) - 1)
 
 
 def grid_lookup(
@@ -138,6 +164,14 @@ def grid_lookup(
     ``tables[l]``: dense ``(N_l + 1, N_l + 1, N_l + 1, F)`` indexed ``[k, j, i, f]`` or hashed
     ``(T, F)``; all float32, contiguous, on the CPU; gradients flow to the tables only.
     """
-    spec = (np.asarray(resolutions, dtype=np.int64), np.asarray(dense, dtype=np.bool_),
-            np.asarray(level_weights, dtype=np.float32), int(table_size) - 1)
-    return _GridLookup.apply(u.float().contiguous(), spec, *tables)
+    return _GridLookup.apply(u.float().contiguous(), _spec(resolutions, dense, level_weights, table_size), *tables)
+
+
+def attach_tables(
+    u: Tensor, features: Tensor, tables: list[Tensor], resolutions: list[int], dense: list[bool],
+    level_weights: list[float], table_size: int,
+) -> Tensor:
+    """``features (N, L * F)``, looked up at ``u (N, 3)`` by :func:`grid_lookup` without gradients, as a
+    tensor whose backward reaches the tables as the lookup's would (the lookup is not repeated)."""
+    return _AttachTables.apply(u.float().contiguous(), features.detach(),
+                               _spec(resolutions, dense, level_weights, table_size), *tables)

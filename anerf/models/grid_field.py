@@ -264,6 +264,21 @@ class GridEncoding(nn.Module):
             feats.append(level if w >= 1.0 else level * w)
         return torch.cat(feats, dim=-1).reshape(*lead, self.out_dim)
 
+    def lookup_detached(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """The encoding of world points ``x (N, 3)`` without gradients and their box coordinates ``u (N, 3)``:
+        ``(u, features (N, L * F))``, for :meth:`attach` to give (a subset of) back with gradients."""
+        with torch.no_grad():
+            return self.normalize(x.reshape(-1, 3).float()), self.forward(x.reshape(-1, 3))
+
+    def attach(self, x: Tensor, u: Tensor, features: Tensor) -> Tensor:
+        """``features`` of :meth:`lookup_detached` at ``x (N, 3)`` (box coordinates ``u``), differentiable in
+        the tables as :meth:`forward` is. The CPU kernels reuse the features (only the backward runs);
+        elsewhere the lookup is repeated with gradients."""
+        if self._use_kernels(x):
+            return grid_cpu.attach_tables(u, features, list(self.tables), self.resolutions, self.dense,
+                                          self.level_weights(), self.table_size)
+        return self.forward(x)
+
     # ------------------------------------------------------------------ regularisers
     def total_variation(self, num_vertices: int, generator: torch.Generator | None = None) -> Tensor:
         """Mean squared difference between neighbouring vertices of the dense levels (a random subset).
@@ -416,13 +431,14 @@ class GridField(nn.Module):
         return torch.autocast(device_type=x.device.type, dtype=torch.bfloat16,
                               enabled=self.decoder_precision == "bf16")
 
-    def _density_raw(self, x: Tensor, z_shape: Tensor | None) -> tuple[Tensor, Tensor]:
-        """``sigma (...)`` float32 and the raw decoder output ``(..., 1 + geo_feat_dim)``."""
+    def _density_raw(self, x: Tensor, z_shape: Tensor | None, enc: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``sigma (...)`` float32 and the raw decoder output ``(..., 1 + geo_feat_dim)`` (``enc``: the
+        encoding of ``x`` when already looked up)."""
         if x.shape[-1:] != (3,):
             raise ValueError(f"x must have shape (..., 3), got {tuple(x.shape)}")
         lead = x.shape[:-1]
         zs = self._latent("z_shape", z_shape, self.shape_dim, lead)
-        enc = self.encoding(x)
+        enc = self.encoding(x) if enc is None else enc
         with self._autocast(x):
             raw = self.density_out(F.relu(self.density_hidden([enc, *zs])))
         logit = raw[..., 0].float() + self.density_bias  # exp / softplus of a bf16 logit overflows early
@@ -453,7 +469,27 @@ class GridField(nn.Module):
         Returns:
             ``sigma (...)`` float32 ``>= 0`` and ``rgb (..., 3)`` float32 in ``[0, 1]``.
         """
-        sigma, raw = self._density_raw(x, z_shape)
+        return self._decode(x, d, z_shape, z_app, None)
+
+    def prepass(self, x: Tensor, z_shape: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """Densities of ``x (N, 3)`` without gradients, and the lookups :meth:`forward_from_prepass` reuses:
+        ``(sigma (N,), cache)``. Lets a renderer find where rays turn opaque before it pays for gradients."""
+        u, features = self.encoding.lookup_detached(x)
+        with torch.no_grad():
+            sigma = self._density_raw(x, z_shape, features)[0]
+        return sigma, {"x": x, "u": u, "features": features}
+
+    def forward_from_prepass(self, cache: dict[str, Tensor], keep: Tensor, d: Tensor | None = None,
+                             z_shape: Tensor | None = None, z_app: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """:meth:`forward` of the prepass points ``cache["x"][keep]`` (``keep (N,)`` bool), with gradients,
+        without looking the grids up again; ``d``, ``z_shape``, ``z_app`` are those of the kept points."""
+        x = cache["x"][keep]
+        enc = self.encoding.attach(x, cache["u"][keep], cache["features"][keep])
+        return self._decode(x, d, z_shape, z_app, enc)
+
+    def _decode(self, x: Tensor, d: Tensor | None, z_shape: Tensor | None, z_app: Tensor | None,
+                enc: Tensor | None) -> tuple[Tensor, Tensor]:
+        sigma, raw = self._density_raw(x, z_shape, enc)
         lead = x.shape[:-1]
         parts = [raw[..., 1:]]
         if self.view_dependent:

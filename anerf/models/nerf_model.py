@@ -73,7 +73,8 @@ class NeRFModel(torch.nn.Module):
                                            ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
         self.settings = RenderSettings(num_samples=num_samples, num_importance=num_importance,
                                        perturb=config.perturb, occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
-                                       packed=f.kind == "grid")
+                                       packed=f.kind == "grid",
+                                       train_stop_eps=config.grid.train_stop_eps if f.kind == "grid" else 0.0)
         # the grid field casts its decoder itself (grid lookups and compositing stay fp32)
         self.precision = config.precision if f.kind == "mlp" else "fp32"
 
@@ -151,7 +152,7 @@ class NeRFModel(torch.nn.Module):
         samples jittered only while training (``perturb``)."""
         s = self.settings
         perturb = s.perturb and training
-        stop = dict(early_stop_eps=s.early_stop_eps, segment=s.segment)
+        stop = dict(early_stop_eps=s.early_stop_eps, segment=s.segment, train_stop_eps=s.train_stop_eps)
         if self.occupancy is not None:
             marcher = PackedOccupancySampler if s.packed else OccupancySampler
             return VolumeRenderer(marcher(self.occupancy, s.step_size, perturb), **stop)

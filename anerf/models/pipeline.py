@@ -26,6 +26,7 @@ compositor turns them into pixels (nerfstudio's sampler / field / renderer split
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -33,7 +34,7 @@ import torch
 from torch import Tensor
 
 from anerf.models.occupancy import OccupancyGrid
-from anerf.models.packed import PackedSamples, composite_packed
+from anerf.models.packed import PackedSamples, composite_packed, segment_cumsum
 from anerf.models.renderer import composite
 from anerf.models.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples, Sampler,
                                    StratifiedSampler)
@@ -57,6 +58,9 @@ class RenderSettings:
         step_size: marching step in world units (occupancy mode).
         early_stop_eps: at inference, stop a ray once its transmittance is below this.
         segment: samples per segment between early-termination checks.
+        train_stop_eps: while training packed samples, drop those behind a transmittance below this (0: keep
+            all), found by a no-grad density prepass whose lookups the gradient pass reuses (fields with
+            ``prepass``, as :class:`~anerf.models.grid_field.GridField`).
         last_delta: length of the last interval for unbounded rays (NDC); bounded rays end at far.
         unbounded: treat ``far`` as infinity (NDC, LLFF): the last interval is ``last_delta``.
         packed: occupancy mode only: packed samples (flat + ray indices) instead of padded ``(R, S)``.
@@ -69,6 +73,7 @@ class RenderSettings:
     step_size: float = 0.01
     early_stop_eps: float = 1e-4
     segment: int = 32
+    train_stop_eps: float = 0.0
     last_delta: float = 1e10
     unbounded: bool = False
     packed: bool = False
@@ -76,14 +81,39 @@ class RenderSettings:
 
 def conditional_field(field, z_shape: Tensor | None = None, z_app: Tensor | None = None) -> RGBSigmaFn:
     """The ``rgb_sigma_fn`` of a field ``(x, d, z_shape=, z_app=) -> (sigma, rgb)`` with per-ray codes
-    ``(R, D)`` (or ``None``): each sample gets the codes of its ray. Outputs in float32 at least."""
+    ``(R, D)`` (or ``None``): each sample gets the codes of its ray. Outputs in float32 at least.
 
-    def rgb_sigma_fn(points: Tensor, dirs: Tensor, ray_indices: Tensor) -> tuple[Tensor, Tensor]:
-        sigma, rgb = field(points, dirs, z_shape=None if z_shape is None else z_shape[ray_indices],
-                           z_app=None if z_app is None else z_app[ray_indices])
+    For a field with ``prepass`` / ``forward_from_prepass`` (:class:`~anerf.models.grid_field.GridField`)
+    the callback has them too (``fn.prepass(points, ray_indices)``, ``fn.finish(cache, keep, dirs,
+    ray_indices)``), so a renderer can drop occluded samples before it evaluates with gradients."""
+    return _FieldFn(field, z_shape, z_app)
+
+
+class _FieldFn:
+    def __init__(self, field, z_shape: Tensor | None, z_app: Tensor | None) -> None:
+        self.field, self.z_shape, self.z_app = field, z_shape, z_app
+        if not hasattr(field, "prepass"):
+            self.prepass = None
+
+    def _codes(self, z: Tensor | None, ray_indices: Tensor) -> Tensor | None:
+        return None if z is None else z[ray_indices]
+
+    def __call__(self, points: Tensor, dirs: Tensor, ray_indices: Tensor) -> tuple[Tensor, Tensor]:
+        sigma, rgb = self.field(points, dirs, z_shape=self._codes(self.z_shape, ray_indices),
+                                z_app=self._codes(self.z_app, ray_indices))
         return sigma.float(), rgb.float()
 
-    return rgb_sigma_fn
+    def prepass(self, points: Tensor, ray_indices: Tensor) -> tuple[Tensor, object]:
+        """No-grad densities ``(N,)`` of packed ``points (N, 3)`` and the field's cache for :meth:`finish`."""
+        sigma, cache = self.field.prepass(points, z_shape=self._codes(self.z_shape, ray_indices))
+        return sigma.float(), cache
+
+    def finish(self, cache, keep: Tensor, dirs: Tensor, ray_indices: Tensor) -> tuple[Tensor, Tensor]:
+        """``(sigma, rgb)`` with gradients of the prepass points where ``keep (N,)``; ``dirs``, ``ray_indices``
+        of the kept points."""
+        sigma, rgb = self.field.forward_from_prepass(cache, keep, dirs, z_shape=self._codes(self.z_shape, ray_indices),
+                                                     z_app=self._codes(self.z_app, ray_indices))
+        return sigma.float(), rgb.float()
 
 
 def _shifted(fn: RGBSigmaFn, offset: int) -> RGBSigmaFn:
@@ -99,19 +129,24 @@ class VolumeRenderer:
         importance: a :class:`~anerf.models.samplers.PDFSampler` for a fine pass on the weights of
             the first (padded samples without ``skip`` only), or ``None``.
         early_stop_eps, segment: early ray termination of marched samples at inference.
+        train_stop_eps: early ray termination of packed samples while training (:class:`RenderSettings`).
     """
 
     def __init__(self, sampler: Sampler, importance: PDFSampler | None = None, *, early_stop_eps: float = 1e-4,
-                 segment: int = 32) -> None:
+                 segment: int = 32, train_stop_eps: float = 0.0) -> None:
         if importance is not None and not isinstance(sampler, StratifiedSampler):
             raise ValueError("VolumeRenderer: the importance pass refines stratified samples only")
         self.sampler, self.importance = sampler, importance
         self.early_stop_eps, self.segment = float(early_stop_eps), int(segment)
+        if not 0.0 <= train_stop_eps < 1.0:
+            raise ValueError(f"train_stop_eps must be in [0, 1), got {train_stop_eps}")
+        self.train_stop_eps = float(train_stop_eps)
 
     @classmethod
     def from_settings(cls, settings: RenderSettings, occupancy: OccupancyGrid | None = None) -> "VolumeRenderer":
         """The renderer ``settings`` describe (``occupancy``: the grid of ``settings.occupancy``)."""
-        stop = dict(early_stop_eps=settings.early_stop_eps, segment=settings.segment)
+        stop = dict(early_stop_eps=settings.early_stop_eps, segment=settings.segment,
+                    train_stop_eps=settings.train_stop_eps)
         if settings.occupancy:
             if occupancy is None:
                 raise ValueError("settings.occupancy needs an OccupancyGrid")
@@ -231,7 +266,19 @@ class VolumeRenderer:
             sg, cl = fn(o[ray] + s.t[:, None].to(o.dtype) * d[ray], d[ray], ray)
             return sg.reshape(-1), cl.reshape(-1, 3)
 
-        if not self._early_stop(training):
+        evaluated = None  # field evaluations: the samples composited, unless a prepass saw more
+        if training and self.train_stop_eps > 0 and getattr(fn, "prepass", None) is not None and len(samples):
+            # densities without gradients first; only the samples a ray still sees get the gradient pass
+            # (nerfacc's training-time termination; the prepass's grid lookups are reused, not repeated)
+            ray = samples.ray_indices
+            sigma0, cache = fn.prepass(o[ray] + samples.t[:, None].to(o.dtype) * d[ray], ray)
+            optical = segment_cumsum((sigma0 * samples.deltas).float(), ray, r, exclusive=True)
+            keep = optical < -math.log(self.train_stop_eps)  # T before the sample > eps (NaN: dropped)
+            used = samples.select(keep)
+            sigma, rgb = fn.finish(cache, keep, d[used.ray_indices], used.ray_indices)
+            sigma, rgb = sigma.reshape(-1), rgb.reshape(-1, 3)
+            evaluated = len(samples)  # every sample passed the prepass's lookups
+        elif not self._early_stop(training):
             sigma, rgb = evaluate(samples)
             used = samples
         else:
@@ -264,7 +311,7 @@ class VolumeRenderer:
         out["ray_indices"] = used.ray_indices
         out["t"] = used.t
         out["deltas"] = used.deltas
-        out["samples_evaluated"] = torch.tensor(float(len(used)), dtype=torch.float64)
+        out["samples_evaluated"] = torch.tensor(float(len(used) if evaluated is None else evaluated), dtype=torch.float64)
         return out
 
 

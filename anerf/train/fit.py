@@ -280,6 +280,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                                    data.train, data.rays,
                                    patch_size=config.adversarial_patch, batch=config.adversarial_batch, device=device)
     step, elapsed, best = 0, 0.0, -math.inf
+    clock = 0.0  # rank 0's training time, for lr_decay "budget"
     state = folder.resume()  # metrics.jsonl cut back to the checkpoint's step
     if state is not None:
         model.load_state_dict(state["model"])
@@ -298,7 +299,13 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         occ.restrict(visual_hull(data.train, masks, torch.stack([occ.aabb_min, occ.aabb_max]).cpu(), occ.resolution))
 
     def lr_at(s: int, base: float | None = None) -> float:
-        return (config.lr if base is None else base) * 0.1 ** (s / config.lr_decay_steps)
+        if config.lr_decay == "budget":  # the fraction of the run done (rank 0's clock: the same lr on every rank)
+            done = [s / config.iters] if config.iters is not None else []
+            done += [clock / (config.minutes * 60.0)] if config.minutes is not None else []
+            exponent = min(1.0, max(done))
+        else:
+            exponent = s / config.lr_decay_steps
+        return (config.lr if base is None else base) * 0.1 ** exponent
 
     def checkpoint(is_best: bool) -> None:
         folder.save({"model": model.state_dict(), "optim": optim.state_dict(),
@@ -341,6 +348,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 fld = model.field
                 model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
                                        update_every=config.occupancy.update_every)
+            if config.lr_decay == "budget":
+                clock = folder.from_rank0(elapsed)
             for g in optim.param_groups:
                 g["lr"] = lr_at(step, g.get("base_lr"))
             if model.kind == "grid" and config.grid.c2f_steps > 0:

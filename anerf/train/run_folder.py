@@ -366,6 +366,17 @@ class RunFolder:
         save_checkpoint(self.checkpoints, state, best=best)
 
     # ------------------------------------------------------------------ every rank
+    def from_rank0(self, value: float) -> float:
+        """Rank 0's ``value`` on every rank (e.g. its clock, where a setting follows the training time)."""
+        info = self.info
+        if info is None or not info.enabled:
+            return value
+        import torch
+
+        t = torch.tensor([float(value)], dtype=torch.float64, device=info.device)
+        torch.distributed.broadcast(t, src=0)
+        return float(t.item())
+
     def keep_going(self, flag: bool) -> bool:
         """Rank 0's ``flag`` on every rank (its clock and its signals decide), so all stop at the same step."""
         info = self.info

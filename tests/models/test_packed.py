@@ -297,3 +297,39 @@ def test_distortion_loss_packed_equals_the_double_sum():
     peak = distortion_loss_packed(torch.eye(10, dtype=torch.float64)[4], tt, dd, one, 1)
     assert float(peak) == pytest.approx(0.1 / 3) and float(spread) > 10 * float(peak)
     assert float(distortion_loss_packed(w[:0], t[:0], deltas[:0], ray[:0], 3)) == 0.0
+
+
+@pytest.mark.parametrize("backend", ["auto", "torch"])
+def test_training_termination_drops_only_what_rays_no_longer_see(backend):
+    """train_stop_eps: the samples behind T < eps are not evaluated with gradients; the pixels, opacities and
+    gradients stay those of the full render within what the dropped samples could add (< eps per ray)."""
+    o, d, n, f = _rays(200)
+    torch.manual_seed(0)
+    field = GridField(num_levels=3, base_resolution=4, finest_resolution=16, log2_table_size=12, hidden_width=16,
+                      color_width=16, view_dependent=True, dir_bands=1, generator=_gen(1))
+    field.encoding.backend = backend
+    with torch.no_grad():
+        for tb in field.grid_parameters():
+            tb.normal_(0, 0.5, generator=_gen(2))
+        field.density_out.bias[0] += 5.0  # dense: most rays turn opaque halfway
+    grid = OccupancyGrid(resolution=16)
+    grid.binaries.fill_(True)
+    eps = 1e-4
+    outs, grads = {}, {}
+    for stop in (0.0, eps):
+        field.zero_grad()
+        settings = RenderSettings(occupancy=True, step_size=0.02, perturb=False, packed=True, train_stop_eps=stop)
+        out = render_rays(field, o, d, n, f, settings, occupancy=grid, background=torch.ones(3), training=True)
+        (out["rgb"].sum() + out["opacity"].sum()).backward()
+        outs[stop], grads[stop] = out, [p.grad.clone() for p in field.parameters()]
+    full, cut = outs[0.0], outs[eps]
+    assert len(cut["weights"]) < 0.7 * len(full["weights"])  # a third or more of the samples were occluded
+    assert float(cut["samples_evaluated"]) == float(full["samples_evaluated"])  # all passed the prepass
+    torch.testing.assert_close(cut["rgb"], full["rgb"], atol=2 * eps, rtol=0)
+    torch.testing.assert_close(cut["opacity"], full["opacity"], atol=2 * eps, rtol=0)
+    # the dropped samples' share of each gradient: per ray ~ T sigma delta summed behind the cut, i.e. a few eps
+    # per ray in the logits (trunc_exp multiplies by sigma), measured 0.5 % of the decoder's bias gradient here
+    for a, b in zip(grads[0.0], grads[eps]):
+        assert float((b - a).norm()) <= 2e-2 * float(a.norm()) + 1e-9
+    with pytest.raises(ValueError, match="train_stop_eps"):
+        VolumeRenderer(PackedOccupancySampler(grid, 0.02), train_stop_eps=1.0)

@@ -187,3 +187,26 @@ def test_hull_prior_keeps_the_occupancy_grid_inside_the_silhouettes_hull(tiny_da
     cfg.occupancy.prior = "mask"
     with pytest.raises(ValueError, match="occupancy.prior"):
         cfg.validate()
+
+
+def test_budget_lr_decay_ends_every_run_ten_times_lower(tiny_dataset, tmp_path):
+    """lr_decay "budget": lr * 0.1 ** (fraction of the run done), by iterations or by training time."""
+    cfg = _tiny_config(iters=20)
+    cfg.lr_decay, cfg.eval_every, cfg.checkpoint_every = "budget", 10**6, 10**6
+    cfg.minutes = 600.0  # far away: the iterations decide
+    fit(tiny_dataset, tmp_path / "iters", cfg, progress=False)
+    logged = [json.loads(x) for x in (tmp_path / "iters" / "metrics.jsonl").read_text().splitlines()]
+    logged = [r for r in logged if "lr" in r]
+    assert [r["step"] for r in logged] == [5, 10, 15, 20]
+    for r in logged:
+        assert r["lr"] == pytest.approx(cfg.lr * 0.1 ** (r["step"] / 20), rel=1e-6)
+    cfg = _tiny_config(iters=20)
+    cfg.lr_decay, cfg.iters, cfg.minutes, cfg.log_every = "budget", None, 3.0 / 60.0, 1  # 3 s of training
+    cfg.eval_every = cfg.checkpoint_every = 10**6
+    fit(tiny_dataset, tmp_path / "time", cfg, progress=False)
+    logged = [json.loads(x) for x in (tmp_path / "time" / "metrics.jsonl").read_text().splitlines()]
+    lrs = [r["lr"] for r in logged if "lr" in r]
+    assert len(lrs) > 5 and all(b < a for a, b in zip(lrs, lrs[1:]))  # falls with the clock
+    # the last step started before the 3 s were up: its lr lies between 10x lower and one step's share above
+    before = logged[-2]
+    assert cfg.lr * 0.1 <= lrs[-1] <= cfg.lr * 0.1 ** ((before["seconds"] - 0.001) / 3.0)  # seconds: rounded to ms

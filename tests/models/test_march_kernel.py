@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from anerf.geometry import intersect_aabb
-from anerf.models import grid_cpu, packed
+from anerf.models import grid_cpu
 from anerf.models.occupancy import OccupancyGrid
 from anerf.models.packed import march_packed
 
@@ -43,7 +43,7 @@ def _march(backend: str, monkeypatch, *args, **kwargs):
 @pytest.mark.parametrize("stratified", [False, True])
 def test_kernel_keeps_the_samples_of_the_pytorch_path(stratified, monkeypatch):
     grid, o, d, n, f = _scene()
-    assert packed._march_kernel(o, d, n, n) is not None
+    assert grid_cpu.kernel_module("march_numba_kernels") is not None
     step = 0.011
     fast = _march("auto", monkeypatch, grid, o, d, n, f, step, stratified=stratified, generator=_gen(5))
     ref = _march("torch", monkeypatch, grid, o, d, n, f, step, stratified=stratified, generator=_gen(5))

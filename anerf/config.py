@@ -106,8 +106,9 @@ class FitConfig:
     rays_per_batch: int = 1024
     lr: float = 5e-4
     lr_decay_steps: int = 250_000  # lr * 0.1 ** (step / lr_decay_steps), as nerf-pytorch
-    # "steps": the rule above; "budget": lr * 0.1 ** (fraction of the run done), the fraction being the larger
-    # of step / iters and training time / minutes: 10x lower at the end of any run, however long it is
+    # "steps": the rule above; "budget": the 10x decay spans lr_decay_steps or the whole run, whichever is longer:
+    # lr * 0.1 ** min(step / lr_decay_steps, f), f the fraction of the run done (the larger of step / iters and
+    # training time / minutes), so a long run ends 10x lower instead of far below
     lr_decay: str = "steps"
     adam_eps: float = 1e-8  # Adam's epsilon (instant-NGP's 1e-15 for small fields and grids)
     adam_betas: tuple[float, float] = (0.9, 0.999)  # instant-NGP: (0.9, 0.99) for the grids' sparse gradients
@@ -206,8 +207,9 @@ def _grid() -> FitConfig:
     # (occupied cells 4 % -> 22 %, samples per ray 3 -> 16); with them it stays flat to 6k+. The sparsity
     # points are drawn where the occupancy prior lets the field be seen (lego's hull: 8 % of its box), at
     # the same density: 1.12x (lego) and 1.33x (chair) the steps in the same time, the same curves.
-    # The lr falls 10x over the run, whatever its length (lr_decay "budget"): lego 30 min 33.89 against 32.89 dB
-    # with the 5k-step decay (12.4k steps, side by side); the chair's 3 minutes are ~5k steps either way.
+    # The lr decay spans 5k steps or the whole run, whichever is longer (lr_decay "budget"): lego 30 min (12.4k
+    # steps) 33.89 against 32.89 dB with the 5k-step decay, side by side; fern's loaded 30 min (2.9k steps) kept
+    # the 5k-step decay's 23.73 dB, which the 10x-over-the-run decay cut to 23.09; the chair's 3 minutes are ~5k steps.
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),

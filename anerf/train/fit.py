@@ -299,12 +299,11 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         occ.restrict(visual_hull(data.train, masks, torch.stack([occ.aabb_min, occ.aabb_max]).cpu(), occ.resolution))
 
     def lr_at(s: int, base: float | None = None) -> float:
-        if config.lr_decay == "budget":  # the fraction of the run done (rank 0's clock: the same lr on every rank)
-            done = [s / config.iters] if config.iters is not None else []
+        exponent = s / config.lr_decay_steps
+        if config.lr_decay == "budget":  # a longer run stretches the decay over its length (rank 0's clock:
+            done = [s / config.iters] if config.iters is not None else []  # the same lr on every rank)
             done += [clock / (config.minutes * 60.0)] if config.minutes is not None else []
-            exponent = min(1.0, max(done))
-        else:
-            exponent = s / config.lr_decay_steps
+            exponent = min(exponent, 1.0, max(done))
         return (config.lr if base is None else base) * 0.1 ** exponent
 
     def checkpoint(is_best: bool) -> None:

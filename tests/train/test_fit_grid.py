@@ -190,9 +190,11 @@ def test_hull_prior_keeps_the_occupancy_grid_inside_the_silhouettes_hull(tiny_da
 
 
 def test_budget_lr_decay_ends_every_run_ten_times_lower(tiny_dataset, tmp_path):
-    """lr_decay "budget": lr * 0.1 ** (fraction of the run done), by iterations or by training time."""
+    """lr_decay "budget": lr * 0.1 ** min(step / lr_decay_steps, fraction of the run done), the fraction by
+    iterations or by training time: a run longer than lr_decay_steps stretches the decay over its length."""
     cfg = _tiny_config(iters=20)
     cfg.lr_decay, cfg.eval_every, cfg.checkpoint_every = "budget", 10**6, 10**6
+    cfg.lr_decay_steps = 10  # shorter than the run: the run's 20 steps decide
     cfg.minutes = 600.0  # far away: the iterations decide
     fit(tiny_dataset, tmp_path / "iters", cfg, progress=False)
     logged = [json.loads(x) for x in (tmp_path / "iters" / "metrics.jsonl").read_text().splitlines()]
@@ -202,6 +204,7 @@ def test_budget_lr_decay_ends_every_run_ten_times_lower(tiny_dataset, tmp_path):
         assert r["lr"] == pytest.approx(cfg.lr * 0.1 ** (r["step"] / 20), rel=1e-6)
     cfg = _tiny_config(iters=20)
     cfg.lr_decay, cfg.iters, cfg.minutes, cfg.log_every = "budget", None, 3.0 / 60.0, 1  # 3 s of training
+    cfg.lr_decay_steps = 1
     cfg.eval_every = cfg.checkpoint_every = 10**6
     fit(tiny_dataset, tmp_path / "time", cfg, progress=False)
     logged = [json.loads(x) for x in (tmp_path / "time" / "metrics.jsonl").read_text().splitlines()]
@@ -210,3 +213,9 @@ def test_budget_lr_decay_ends_every_run_ten_times_lower(tiny_dataset, tmp_path):
     # the last step started before the 3 s were up: its lr lies between 10x lower and one step's share above
     before = logged[-2]
     assert cfg.lr * 0.1 <= lrs[-1] <= cfg.lr * 0.1 ** ((before["seconds"] - 0.001) / 3.0)  # seconds: rounded to ms
+    # a run shorter than lr_decay_steps keeps the step rule
+    cfg = _tiny_config(iters=20)
+    cfg.lr_decay, cfg.lr_decay_steps, cfg.eval_every, cfg.checkpoint_every = "budget", 40, 10**6, 10**6
+    fit(tiny_dataset, tmp_path / "short", cfg, progress=False)
+    logged = [json.loads(x) for x in (tmp_path / "short" / "metrics.jsonl").read_text().splitlines()]
+    assert logged[-1]["step"] == 20 and logged[-1]["lr"] == pytest.approx(cfg.lr * 0.1 ** 0.5, rel=1e-6)

@@ -182,13 +182,18 @@ class OccupancyGrid(nn.Module):
 
         Every point that :meth:`occupied` calls occupied lies inside it; the padding covers the rounding
         of a point computed elsewhere (``o + t d``) that sits on the border of an occupied cell."""
-        # cached until the cells or the box change (every march asks, the grid changes every few steps;
-        # any in-place write bumps a tensor's version)
-        key = (pad_cells,) + tuple((id(t), t._version) for t in (self.binaries, self.aabb_min, self.aabb_max))
-        if getattr(self, "_occupied_box_key", None) != key:
-            self._occupied_box = box_of_cells(self.binaries, self.aabb_min, self.aabb_max, pad_cells)
-            self._occupied_box_key = key
-        return self._occupied_box
+        # every march asks; the grid changes every few steps
+        return self._cached("occupied_box", (pad_cells,), (self.binaries, self.aabb_min, self.aabb_max),
+                            lambda: box_of_cells(self.binaries, self.aabb_min, self.aabb_max, pad_cells))
+
+    def _cached(self, name: str, args: tuple, tensors: tuple[Tensor, ...], compute: Callable[[], object]):
+        # compute() again only when args or one of the tensors changed: an in-place write bumps a tensor's
+        # version, a load with assign=True gives a new tensor
+        key = args + tuple((id(t), t._version) for t in tensors)
+        cache = self.__dict__.setdefault("_derived_cache", {})
+        if name not in cache or cache[name][0] != key:
+            cache[name] = (key, compute())
+        return cache[name][1]
 
     def fraction_occupied(self) -> float:
         """Fraction of cells currently occupied, in ``[0, 1]``."""
@@ -202,11 +207,7 @@ class OccupancyGrid(nn.Module):
     def random_points_in_prior(self, count: int, generator: torch.Generator | None = None) -> Tensor:
         """``count`` points ``(count, 3)`` uniform over the cells that :attr:`prior` allows (cells drawn with
         replacement, a uniform point in each): the volume where the field is ever evaluated."""
-        version = (id(self.prior), self.prior._version)  # restrict / load_state_dict (assign=True: a new tensor)
-        if getattr(self, "_prior_cells_version", None) != version:
-            self._prior_cells = self.prior.reshape(-1).nonzero().squeeze(-1)
-            self._prior_cells_version = version
-        cells = self._prior_cells
+        cells = self._cached("prior_cells", (), (self.prior,), lambda: self.prior.reshape(-1).nonzero().squeeze(-1))
         if cells.numel() == 0:
             raise ValueError("the occupancy prior allows no cell: there is nowhere to draw points")
         device = self.aabb_min.device

@@ -60,7 +60,9 @@ class GridConfig:
     """Multi-resolution feature-grid field (``field.kind = "grid"``, :class:`anerf.models.grid_field.GridField`)."""
 
     num_levels: int = 8
-    features_per_level: int = 2
+    # or "auto": 4 in NDC (forward-facing scenes fill half their box and stay underfit), 2 in a box, where a
+    # wider table row costs more (Adam, zeroing) than it gives
+    features_per_level: int | str = 2
     log2_table_size: int = 20  # levels with (N + 1)^3 <= 2^this vertices are dense, finer ones hashed
     base_resolution: int = 16
     finest_resolution: int | str = "auto"  # or cells per axis; auto: finest cell = finest_cell_px pixel footprints
@@ -116,7 +118,10 @@ class FitConfig:
     minutes: float | None = None  # wall-clock training budget (ends the run when reached before iters)
     precision: str = "fp32"  # or "bf16" (autocast of the field; compositing stays fp32)
     compile: bool = False  # torch.compile of the field (bench/results/precision.md: slower on this CPU)
-    background: str = "auto"  # auto: white when images have alpha, else none; white/black/random
+    background: str = "auto"  # auto: alpha_background when images have alpha, else none; white/black/random
+    # what "auto" trains images with alpha over: "white", "black", or "random" (a random colour per ray, white
+    # at evaluation: a field cannot pass a fixed background colour off as density, instant-NGP's choice)
+    alpha_background: str = "white"
     downscale: float = 1.0
     train_views: int | None = None  # fit on this many training views, spread evenly (sparse-view runs)
     eval_every: int = 2500
@@ -156,10 +161,13 @@ class FitConfig:
             raise ValueError(f"FitConfig.grid.train_stop_eps must be in [0, 1), got {self.grid.train_stop_eps}")
         _check_int("FitConfig.hull_resolution", self.hull_resolution, minimum=1)
         _check_choice("FitConfig.background", self.background, ("auto", "white", "black", "random", "none"))
+        _check_choice("FitConfig.alpha_background", self.alpha_background, ("white", "black", "random"))
         _check_band("FitConfig.field.pos_bands", self.field.pos_bands)
         _check_auto_bool("FitConfig.field.view_dependent", self.field.view_dependent)
         if self.grid.distortion_weight != "auto":
             _check_nonnegative("FitConfig.grid.distortion_weight", self.grid.distortion_weight)
+        if self.grid.features_per_level != "auto":
+            _check_int("FitConfig.grid.features_per_level", self.grid.features_per_level, minimum=1)
         if self.occupancy.resolution != "auto":
             _check_int("FitConfig.occupancy.resolution", self.occupancy.resolution, minimum=1)
         _check_positive("FitConfig.occupancy.cell_px", self.occupancy.cell_px)
@@ -210,11 +218,13 @@ def _grid() -> FitConfig:
     # The lr decay spans 5k steps or the whole run, whichever is longer (lr_decay "budget"): lego 30 min (12.4k
     # steps) 33.89 against 32.89 dB with the 5k-step decay, side by side; fern's loaded 30 min (2.9k steps) kept
     # the 5k-step decay's 23.73 dB, which the 10x-over-the-run decay cut to 23.09; the chair's 3 minutes are ~5k steps.
+    # 4 features per level in NDC, 2 in a box: fern 30 min 24.37 against 24.04 dB side by side; lego 8 min 32.06
+    # against 32.20 (the wider rows double the tables' Adam and zeroing time).
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
         grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, sparsity_region="prior",
-                        distortion_weight="auto"),
+                        distortion_weight="auto", features_per_level="auto"),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128, prior="hull"),
         rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay="budget", lr_decay_steps=5_000, iters=20_000,

@@ -159,3 +159,15 @@ def test_overrides_of_auto_settings_parse_numbers():
     cfg.adam_betas = (0.9, 1.0)
     with pytest.raises(ValueError, match="adam_betas"):
         cfg.validate()
+
+
+def test_grid_features_per_level_is_a_count_or_auto():
+    cfg = fit_preset("grid")
+    apply_overrides(cfg, ["grid.features_per_level=4", "alpha_background=random"])
+    assert (cfg.grid.features_per_level, cfg.alpha_background) == (4, "random")
+    cfg.validate()
+    for bad, field in (("grid.features_per_level=0", "features_per_level"), ("alpha_background=none", "alpha_background")):
+        cfg = fit_preset("grid")
+        apply_overrides(cfg, [bad])
+        with pytest.raises(ValueError, match=field):
+            cfg.validate()

@@ -97,8 +97,9 @@ def spread_subset(count: int, keep: int | None) -> list[int]:
 
 def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = "auto",
                     max_test_views: int | None = None,
-                    train_views: int | None = None) -> tuple[SceneData, str]:
-    """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background.
+                    train_views: int | None = None, alpha_background: str = "white") -> tuple[SceneData, str]:
+    """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background
+    (``"auto"``: ``alpha_background`` for images with alpha, else ``"none"``).
     ``train_views``: fit on that many of the training views, spread evenly (:func:`spread_subset`);
     the test views do not change.
 
@@ -153,7 +154,7 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
     img_te = test.load_images()
     has_alpha = img_tr.shape[-1] == 4
     if background == "auto":
-        background = "white" if has_alpha else "none"
+        background = alpha_background if has_alpha else "none"
     meta = json.loads(train_file.read_text())
     box = torch.tensor(meta["aabb"], dtype=torch.float32) if "aabb" in meta else torch.tensor(
         [[-1.5] * 3, [1.5] * 3])

@@ -18,7 +18,19 @@ from anerf.models.samplers import OccupancySampler, PackedOccupancySampler, PDFS
 if TYPE_CHECKING:
     from anerf.config import FitConfig
 
-__all__ = ["NeRFModel", "compile_fields"]
+__all__ = ["NeRFModel", "compile_fields", "grid_features_per_level"]
+
+
+def grid_features_per_level(config: FitConfig, ndc: bool) -> int:
+    """``config.grid.features_per_level``, with ``"auto"`` resolved: 4 for NDC (forward-facing) grids, 2 in a box.
+
+    Fern fills about half of its NDC box and is still underfit after 30 minutes (train 24.8 against test
+    23.7 dB), so it takes the wider rows; lego fills 5 % of its box, where the doubled tables cost Adam
+    and gradient-zeroing time that the rows do not give back (8 minutes: 32.06 against 32.20 dB)."""
+    f = config.grid.features_per_level
+    if f == "auto":
+        return 4 if ndc else 2
+    return int(f)
 
 
 class NeRFModel(torch.nn.Module):
@@ -27,7 +39,8 @@ class NeRFModel(torch.nn.Module):
     def __init__(self, config: FitConfig, pos_bands: int, view_dependent: bool, coord_scale: float,
                  aabb: torch.Tensor | None, step_size: float, unbounded: bool,
                  num_samples: int | None = None, num_importance: int | None = None,
-                 grid_resolution: int | None = None, occupancy_resolution: int | None = None):
+                 grid_resolution: int | None = None, occupancy_resolution: int | None = None,
+                 grid_features: int | None = None):
         super().__init__()
         from anerf.models.field import RadianceField
 
@@ -45,7 +58,8 @@ class NeRFModel(torch.nn.Module):
 
                 g = config.grid
                 return GridField(aabb[0].tolist(), aabb[1].tolist(), num_levels=g.num_levels,
-                                 features_per_level=g.features_per_level, log2_table_size=g.log2_table_size,
+                                 features_per_level=grid_features or grid_features_per_level(config, unbounded),
+                                 log2_table_size=g.log2_table_size,
                                  base_resolution=min(g.base_resolution, grid_resolution),
                                  finest_resolution=grid_resolution, hidden_width=g.hidden_width,
                                  geo_feat_dim=g.geo_feat_dim, color_width=g.color_width, dir_bands=f.dir_bands,
@@ -92,7 +106,7 @@ class NeRFModel(torch.nn.Module):
         return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], aabb,
                    derived["step_size"], unbounded=scene.unbounded, num_samples=derived.get("num_samples"),
                    num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"),
-                   occupancy_resolution=derived.get("occupancy_resolution"))
+                   occupancy_resolution=derived.get("occupancy_resolution"), grid_features=derived.get("grid_features"))
 
     def param_groups(self, config: FitConfig) -> list[dict[str, Any]]:
         """Adam parameter groups: one group for an MLP run (at ``config.lr``); for a grid run the

@@ -26,6 +26,8 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   ``occupancy.cell_px`` pixel footprints, within ``[auto_min_resolution, auto_max_resolution]``
   cells per axis (lego 200 px: 73, 41 in its hull box; the 64 px chair: 32); in NDC the minimum (the scene fills its box);
 * distortion loss (``grid.distortion_weight = "auto"``, the ``grid`` preset): 0.01 in NDC, 0 in a box;
+* features per grid level (``grid.features_per_level = "auto"``, the ``grid`` preset): 4 in NDC, 2 in a box
+  (:func:`anerf.models.nerf_model.grid_features_per_level`, ``derived["grid_features"]``);
 * sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to
   hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);
 * grid field (``field.kind = "grid"``, the ``grid`` preset): the finest grid resolution makes
@@ -53,7 +55,7 @@ from anerf.config import FitConfig, config_from_dict
 from anerf.data.scene_data import SceneData, composite_targets, eval_background, load_scene_data
 from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
-from anerf.models.nerf_model import NeRFModel, compile_fields
+from anerf.models.nerf_model import NeRFModel, compile_fields, grid_features_per_level
 from anerf.models.packed import distortion_loss_packed
 from anerf.progress import progress_bar
 from anerf.train.fitted import render_views, scene_of_run
@@ -186,7 +188,8 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
             "pixel_footprint": footprint, "step_size": step, "num_samples": num_samples,
             "num_importance": num_importance, "occupancy_resolution": int(occupancy_resolution),
             "distortion_weight": float(distortion),
-            **({"grid_resolution": grid_resolution} if grid_resolution else {}),
+            **({"grid_resolution": grid_resolution,
+                "grid_features": grid_features_per_level(config, ndc_aabb is not None)} if grid_resolution else {}),
             **({"scene_box": hull_box.tolist()} if hull_box is not None else {}),
             **({"ndc_aabb": ndc_aabb} if ndc_aabb is not None else {})}
 
@@ -250,7 +253,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     data, background = load_scene_data(data_path, config.downscale, config.background,
-                                       max_test_views=config.eval_views, train_views=config.train_views)
+                                       max_test_views=config.eval_views, train_views=config.train_views,
+                                       alpha_background=config.alpha_background)
     fingerprint = data.fingerprint()
     folder.check_data(fingerprint)
     derived = derive_settings(config, data)

@@ -58,7 +58,8 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
     meta = json.loads(cfg_path.read_text())
     config, derived = config_from_dict(meta["config"]), meta["derived"]
     data, background = load_scene_data(meta["data"], config.downscale, config.background,
-                                       max_test_views=max_test_views, train_views=config.train_views)
+                                       max_test_views=max_test_views, train_views=config.train_views,
+                                       alpha_background=config.alpha_background)
     data = scene_of_run(data, derived)
     model = NeRFModel.from_derived(config, derived, data)
     state = load_checkpoint(ckpt)

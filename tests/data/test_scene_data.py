@@ -119,3 +119,10 @@ def test_anerf_fit_train_views_and_progress_renders(tiny_scene, tmp_path):
     pictures = sorted((run / "progress").glob("step_*.png"))
     assert [p.name for p in pictures] == ["step_0000002.png", "step_0000004.png"]
     assert iio.imread(pictures[0]).shape == (10, 10, 3)
+
+
+def test_auto_background_of_images_with_alpha_follows_alpha_background(tiny_scene):
+    data, background = load_scene_data(tiny_scene)
+    assert data.has_alpha and background == "white"
+    assert load_scene_data(tiny_scene, alpha_background="random")[1] == "random"
+    assert load_scene_data(tiny_scene, background="black", alpha_background="random")[1] == "black"  # named wins

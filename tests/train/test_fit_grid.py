@@ -15,7 +15,7 @@ from anerf.models.grid_field import GridField
 from anerf.data.scene_data import load_scene_data
 from anerf.models.nerf_model import NeRFModel
 from anerf.train.fit import derive_settings, fit
-from anerf.train.fitted import scene_of_run
+from anerf.train.fitted import load_fitted_run, scene_of_run
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +54,10 @@ def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
     model = NeRFModel.from_derived(cfg, derived, data)
     assert isinstance(model.field, GridField) and model.settings.packed and model.occupancy is not None
     assert model.field.encoding.resolutions[-1] == res
+    assert derived["grid_features"] == 2 == model.field.encoding.features_per_level  # "auto" in a box
+    old = {k: v for k, v in derived.items() if k != "grid_features"}  # a run from before "auto": its config's 2
+    assert NeRFModel.from_derived(config_from_dict({**cfg.to_dict(), "grid": {**cfg.to_dict()["grid"],
+                                  "features_per_level": 2}}), old, data).field.encoding.features_per_level == 2
     groups = model.param_groups(cfg)
     assert groups[0]["lr"] == cfg.grid.grid_lr and groups[0]["weight_decay"] == 0.0
     n_grid = sum(p.numel() for p in groups[0]["params"])
@@ -219,3 +223,25 @@ def test_budget_lr_decay_ends_every_run_ten_times_lower(tiny_dataset, tmp_path):
     fit(tiny_dataset, tmp_path / "short", cfg, progress=False)
     logged = [json.loads(x) for x in (tmp_path / "short" / "metrics.jsonl").read_text().splitlines()]
     assert logged[-1]["step"] == 20 and logged[-1]["lr"] == pytest.approx(cfg.lr * 0.1 ** 0.5, rel=1e-6)
+
+
+def test_alpha_background_random_trains_over_random_colours_and_evaluates_over_white(tiny_dataset, tmp_path):
+    """``alpha_background = "random"`` with the "auto" background: a random colour per training ray for images
+    with alpha (the run records "random"), white for evaluation. Every preset keeps white (the 64 px chair
+    loses 1.9 dB with random colours)."""
+    assert all(fit_preset(p).alpha_background == "white" for p in ("grid", "fast", "vanilla"))
+    run = tmp_path / "run"
+    cfg = _tiny_config(10)
+    cfg.alpha_background = "random"
+    summary = fit(tiny_dataset, run, cfg, progress=False)
+    assert json.loads((run / "config.json").read_text())["background"] == "random"
+    fitted = load_fitted_run(run)
+    assert fitted.background == "random"
+    # evaluation composites over white: the PSNR the run reports is the one against white targets
+    from anerf.data.scene_data import composite_targets
+    from anerf.eval.metrics import psnr
+    from anerf.train.fitted import render_views
+
+    rgb, _, _ = render_views(fitted.model, fitted.data.test, fitted.data, fitted.background, 4096)
+    white = composite_targets(fitted.data.test_rgb, "white")[..., :3]
+    assert float(psnr(rgb, white).mean()) == pytest.approx(summary["test_psnr"], abs=1e-3)

@@ -304,8 +304,9 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
 
     def lr_at(s: int, base: float | None = None) -> float:
         exponent = s / config.lr_decay_steps
-        if config.lr_decay == "budget":  # a longer run stretches the decay over its length (rank 0's clock:
-            done = [s / config.iters] if config.iters is not None else []  # the same lr on every rank)
+        if config.lr_decay == "budget":
+            # a longer run stretches the decay over its length (rank 0's clock: the same lr on every rank)
+            done = [s / config.iters] if config.iters is not None else []
             done += [clock / (config.minutes * 60.0)] if config.minutes is not None else []
             exponent = min(exponent, 1.0, max(done))
         return (config.lr if base is None else base) * 0.1 ** exponent

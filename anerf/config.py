@@ -220,11 +220,15 @@ def _grid() -> FitConfig:
     # the 5k-step decay's 23.73 dB, which the 10x-over-the-run decay cut to 23.09; the chair's 3 minutes are ~5k steps.
     # 4 features per level in NDC, 2 in a box: fern 30 min 24.37 against 24.04 dB side by side; lego 8 min 32.06
     # against 32.20 (the wider rows double the tables' Adam and zeroing time).
+    # A 32-wide decoder (density and colour heads; instant-NGP's are 64): on this CPU its small matrix products
+    # cost a fifth of a step; half as wide gives 1.2-1.5x the steps, lego / fern 0.3-3.3 dB higher up to 10 minutes
+    # and level at 30, the 64 px chair level from 30 s on (0.4-0.6 dB lower at 10 s)
+    # (bench/results/real_scenes/README.md, "A 32-wide decoder").
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
         grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, sparsity_region="prior",
-                        distortion_weight="auto", features_per_level="auto"),
+                        distortion_weight="auto", features_per_level="auto", hidden_width=32, color_width=32),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128, prior="hull"),
         rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay="budget", lr_decay_steps=5_000, iters=20_000,

@@ -167,8 +167,8 @@ def fit_step(kind: str, reps: int) -> dict:
 
 
 def grid_step(resolution: int, reps: int) -> dict:
-    """One grid-preset training step at the field level: ``GridField`` (the preset's 8 levels x 2
-    features, finest ``resolution`` cells, 64-wide decoder) on the packed samples of one batch
+    """One grid training step at the field level: ``GridField`` (``GridConfig``'s 8 levels x 2
+    features, finest ``resolution`` cells, 64-wide decoder; the grid preset's is 32) on the packed samples of one batch
     (2048 rays x ~8 samples = 16384 points), forward + backward + fused Adam. ``bf16`` is the
     field's own ``decoder_precision`` (grid lookups and interpolation stay fp32)."""
     from anerf.config import GridConfig

@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 from fit_tradeoff import _apply, make_dataset, time_budget  # the trade-off benchmark's data, overrides, budget
 
 DESCRIPTIONS = {
-    "grid": "8 dense/hashed grid levels x 2 features + 64-wide decoder, packed occupancy marching, 1 finest cell steps",
+    "grid": "8 dense/hashed grid levels x 2 features + 32-wide decoder, packed occupancy marching, 1 finest cell steps",
     "fast": "3 x 64 MLP, auto PE bands, padded occupancy marching at 0.5 px steps",
     "vanilla": "8 x 256 MLP, L 10/4, 64 + 128 samples, 2 fields (NeRF paper)",
 }

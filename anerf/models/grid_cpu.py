@@ -113,9 +113,34 @@ def _table_grads(u: Tensor, spec, shapes, grad_out: Tensor) -> list[Tensor]:
     return grads
 
 
+def _table_grads_sparse(u: Tensor, spec, shapes, grad_out: Tensor) -> list[Tensor | None]:
+    # the same gradients as sparse COO tensors (8 N rows per level, duplicates summed when added): for a
+    # lookup of a few points beside a large one, whose dense zeros and addition would cost more than its kernel
+    res, dense, level_w, mask = spec
+    n = u.shape[0]
+    g = grad_out.reshape(n, len(shapes), -1).float().contiguous()
+    _, kernels, _ = _session()
+    grads: list[Tensor | None] = []
+    for lvl, shape in enumerate(shapes):
+        if level_w[lvl] <= 0:  # switched off: no gradient
+            grads.append(None)
+            continue
+        rows = np.empty(8 * n, dtype=np.int64)
+        vals = np.empty((8 * n, g.shape[2]), dtype=np.float32)
+        kernels.corner_gradients(u.numpy(), res[lvl], dense[lvl], level_w[lvl], mask, g.numpy(), lvl, rows, vals)
+        r = torch.from_numpy(rows)
+        if dense[lvl]:  # row (k * S + j) * S + i of a table indexed [k, j, i, f]
+            side = shape[0]
+            index = torch.stack((r // (side * side), r // side % side, r % side))
+        else:
+            index = r[None]
+        grads.append(torch.sparse_coo_tensor(index, torch.from_numpy(vals), shape, check_invariants=False))
+    return grads
+
+
 class _GridLookup(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, u, spec, *tables):
+    def forward(ctx, u, spec, sparse_grad, *tables):
         res, dense, level_w, mask = spec
         out = torch.empty(u.shape[0], len(tables), tables[0].shape[-1], dtype=torch.float32)
         with _LOCK:
@@ -123,7 +148,7 @@ class _GridLookup(torch.autograd.Function):
             fwd = kernels.forward_parallel if threads > 1 else kernels.forward_serial
             fwd(u.numpy(), _rows(tables), res, dense, level_w, mask, out.numpy())
         ctx.save_for_backward(u)
-        ctx.spec = spec
+        ctx.spec, ctx.sparse_grad = spec, sparse_grad
         ctx.shapes = [t.shape for t in tables]
         return out.reshape(u.shape[0], -1)
 
@@ -131,7 +156,8 @@ class _GridLookup(torch.autograd.Function):
     @once_differentiable  # no double backward through the kernels (an error, not a silent zero)
     def backward(ctx, grad_out):
         (u,) = ctx.saved_tensors
-        return (None, None, *_table_grads(u, ctx.spec, ctx.shapes, grad_out))
+        grads = _table_grads_sparse if ctx.sparse_grad else _table_grads
+        return (None, None, None, *grads(u, ctx.spec, ctx.shapes, grad_out))
 
 
 class _AttachTables(torch.autograd.Function):
@@ -157,14 +183,16 @@ def _spec(resolutions, dense, level_weights, table_size):
 
 def grid_lookup(
     u: Tensor, tables: list[Tensor], resolutions: list[int], dense: list[bool], level_weights: list[float],
-    table_size: int,
+    table_size: int, sparse_grad: bool = False,
 ) -> Tensor:
     """Encoding of box coordinates ``u (N, 3)`` in ``[0, 1]`` -> ``(N, L * F)``, float32.
 
     ``tables[l]``: dense ``(N_l + 1, N_l + 1, N_l + 1, F)`` indexed ``[k, j, i, f]`` or hashed
-    ``(T, F)``; all float32, contiguous, on the CPU; gradients flow to the tables only.
+    ``(T, F)``; all float32, contiguous, on the CPU; gradients flow to the tables only, as dense tensors
+    or, with ``sparse_grad``, as sparse COO ones (``8 N`` rows a level).
     """
-    return _GridLookup.apply(u.float().contiguous(), _spec(resolutions, dense, level_weights, table_size), *tables)
+    return _GridLookup.apply(u.float().contiguous(), _spec(resolutions, dense, level_weights, table_size),
+                             bool(sparse_grad), *tables)
 
 
 def attach_tables(

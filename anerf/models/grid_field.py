@@ -244,8 +244,12 @@ class GridEncoding(nn.Module):
                 and all(t.dtype == torch.float32 and t.device.type == "cpu" for t in self.tables)
                 and grid_cpu.available())
 
-    def forward(self, x: Tensor) -> Tensor:
-        """Encode world points ``x (..., 3)`` -> ``(..., L * F)`` (float32, level-major)."""
+    def forward(self, x: Tensor, sparse_grad: bool = False) -> Tensor:
+        """Encode world points ``x (..., 3)`` -> ``(..., L * F)`` (float32, level-major).
+
+        ``sparse_grad``: the CPU kernels give the tables sparse COO gradients (the PyTorch path dense ones), for
+        a lookup of a few points beside a large one in the same loss: the sparsity term's 300 points would
+        otherwise cost a zeroed and an added copy of every table (lego: 15 ms of a 130 ms step)."""
         if x.shape[-1:] != (3,):
             raise ValueError(f"x must have shape (..., 3), got {tuple(x.shape)}")
         lead = x.shape[:-1]
@@ -253,7 +257,7 @@ class GridEncoding(nn.Module):
         n = u.shape[0]
         if self._use_kernels(x):
             out = grid_cpu.grid_lookup(u, list(self.tables), self.resolutions, self.dense, self.level_weights(),
-                                       self.table_size)
+                                       self.table_size, sparse_grad=sparse_grad)
             return out.reshape(*lead, self.out_dim)
         feats = []
         for table, res, dense, w in zip(self.tables, self.resolutions, self.dense, self.level_weights()):
@@ -446,9 +450,10 @@ class GridField(nn.Module):
         return sigma, raw
 
     # ------------------------------------------------------------------ public
-    def density(self, x: Tensor, z_shape: Tensor | None = None) -> Tensor:
-        """Density only: ``x (..., 3)``, ``z_shape (..., shape_dim)`` broadcastable -> ``sigma (...) >= 0``."""
-        return self._density_raw(x, z_shape)[0]
+    def density(self, x: Tensor, z_shape: Tensor | None = None, sparse_grad: bool = False) -> Tensor:
+        """Density only: ``x (..., 3)``, ``z_shape (..., shape_dim)`` broadcastable -> ``sigma (...) >= 0``
+        (``sparse_grad``: see :meth:`GridEncoding.forward`; the caller densifies what no dense gradient joined)."""
+        return self._density_raw(x, z_shape, self.encoding(x, sparse_grad=True) if sparse_grad else None)[0]
 
     def forward(
         self,

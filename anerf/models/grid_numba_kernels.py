@@ -108,3 +108,21 @@ def backward_serial(u, grads, res, dense, level_w, mask, g, order):
     for k in range(order.shape[0]):
         lvl = order[k]
         _backward_level(u, grads[lvl], res[lvl], dense[lvl], level_w[lvl], mask, g, lvl)
+
+
+@njit(cache=True, boundscheck=False)
+def corner_gradients(u, r, d, wl, mask, g, lvl, rows, vals):
+    """One level's gradient as a list of rows: ``rows (8 N,)`` the table rows of every sample's 8 corners,
+    ``vals (8 N, F)`` what each adds there (a sparse gradient, duplicates to be summed)."""
+    side = r + 1
+    for i in range(u.shape[0]):
+        ix, fx = _cell(u[i, 0], r)
+        iy, fy = _cell(u[i, 1], r)
+        iz, fz = _cell(u[i, 2], r)
+        for c in range(8):
+            w, row = _corner(c, ix, iy, iz, fx, fy, fz, side, d, mask)
+            w *= wl
+            k = i * 8 + c
+            rows[k] = row
+            for f in range(g.shape[2]):
+                vals[k, f] = w * g[i, lvl, f]

@@ -139,10 +139,18 @@ class NeRFModel(torch.nn.Module):
             else:
                 lo, hi = self.field.encoding.aabb_min, self.field.encoding.aabb_max
                 pts = lo + (hi - lo) * torch.rand(g.sparsity_points, 3, generator=generator).to(lo.device)
-            # opacity of one marching step: pushes empty space to exactly empty, saturates on surfaces
-            opacity = -torch.expm1(-self.field.density(pts) * self.settings.step_size)
+            # opacity of one marching step: pushes empty space to exactly empty, saturates on surfaces; sparse
+            # table gradients (the render's dense ones absorb them; densify_sparse_gradients covers the rest)
+            opacity = -torch.expm1(-self.field.density(pts, sparse_grad=True) * self.settings.step_size)
             terms.append(g.sparsity_weight * frac * opacity.mean())
         return sum(terms) if terms else None
+
+    def densify_sparse_gradients(self) -> None:
+        """Make every sparse ``.grad`` dense (a sparse lookup's gradient that no dense one was added to), before
+        an optimizer or an all-reduce that takes dense gradients only."""
+        for p in self.parameters():
+            if p.grad is not None and p.grad.is_sparse:
+                p.grad = p.grad.to_dense()
 
     def render(self, origins, directions, near, far, background, generator=None, training=True, chunk=None):
         """Render rays ``(R, 3)`` / ``(R,)`` bounds, moved to the model's device (no-op when there)."""

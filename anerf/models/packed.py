@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 from anerf.geometry.bounds import intersect_aabb
 from anerf.models.occupancy import OccupancyGrid
@@ -232,38 +233,103 @@ def composite_packed(
     device = t.device
     with torch.autocast(device_type=device.type, enabled=False):
         sigma, rgb, t, deltas = sigma.to(dtype), rgb.to(dtype), t.to(dtype), deltas.to(dtype)
-        optical_depth = sigma * deltas
-        alpha = -torch.expm1(-optical_depth)
-        transmittance = torch.exp(-segment_cumsum(optical_depth, ray_indices, num_rays, exclusive=True))
-        weights = transmittance * alpha
-
-        zeros = torch.zeros(num_rays, dtype=dtype, device=device)
-        opacity = zeros.index_add(0, ray_indices, weights)
-        color = torch.zeros(num_rays, 3, dtype=dtype, device=device).index_add(0, ray_indices, weights[:, None] * rgb)
+        fused = _composite_kernel(sigma, rgb, t, deltas) if n else None
+        if fused is not None:
+            weights, transmittance, color, opacity, depth_sum, first = _FusedComposite.apply(
+                sigma.contiguous(), rgb.contiguous(), t.contiguous(), deltas.contiguous(),
+                ray_indices.contiguous(), num_rays)
+            median = torch.where(first < n, t[first.clamp_max(n - 1)], torch.zeros((), dtype=dtype))
+        else:
+            weights, transmittance, color, opacity, depth_sum, median = _composite_ops(
+                sigma, rgb, t, deltas, ray_indices, num_rays)
         if background is not None:
             background = torch.as_tensor(background, device=device).to(dtype)
             color = color + (1.0 - opacity)[:, None] * background
-        depth_sum = zeros.index_add(0, ray_indices, weights * t)
         hit = opacity > OPACITY_EPS
         depth = torch.where(hit, depth_sum / opacity.clamp_min(OPACITY_EPS), torch.zeros_like(depth_sum))
-
-        # median: first sample whose cumulative weight reaches half of the ray's last cumulative
-        # weight (the same scan's last value, so rounding cannot put it out of reach)
-        median = torch.zeros(num_rays, dtype=dtype, device=device)
-        if n:
-            cum = segment_cumsum(weights.detach(), ray_indices, num_rays)
-            _, starts, counts = _positions(ray_indices, num_rays)
-            last = (starts + counts - 1).clamp_min(0)
-            half = 0.5 * cum[last]
-            reached = cum >= half[ray_indices]
-            flat = torch.arange(n, device=device)
-            first = torch.full((num_rays,), n, dtype=torch.long, device=device)
-            first = first.scatter_reduce(0, ray_indices[reached], flat[reached], reduce="amin")
-            has = first < n
-            median = torch.where(has, t[first.clamp_max(n - 1)], median)
         depth_median = torch.where(hit, median, torch.zeros_like(median))
     return {"rgb": color, "depth": depth, "depth_sum": depth_sum, "depth_median": depth_median,
             "opacity": opacity, "weights": weights, "transmittance": transmittance}
+
+
+def _composite_ops(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor, ray_indices: Tensor, num_rays: int):
+    # the compositing of composite_packed out of tensor ops (any device and dtype): weights, transmittance,
+    # premultiplied colour, opacity, depth sum and median t per ray
+    n, dtype, device = t.shape[0], t.dtype, t.device
+    optical_depth = sigma * deltas
+    alpha = -torch.expm1(-optical_depth)
+    transmittance = torch.exp(-segment_cumsum(optical_depth, ray_indices, num_rays, exclusive=True))
+    weights = transmittance * alpha
+
+    zeros = torch.zeros(num_rays, dtype=dtype, device=device)
+    opacity = zeros.index_add(0, ray_indices, weights)
+    color = torch.zeros(num_rays, 3, dtype=dtype, device=device).index_add(0, ray_indices, weights[:, None] * rgb)
+    depth_sum = zeros.index_add(0, ray_indices, weights * t)
+
+    # median: first sample whose cumulative weight reaches half of the ray's last cumulative
+    # weight (the same scan's last value, so rounding cannot put it out of reach)
+    median = torch.zeros(num_rays, dtype=dtype, device=device)
+    if n:
+        cum = segment_cumsum(weights.detach(), ray_indices, num_rays)
+        _, starts, counts = _positions(ray_indices, num_rays)
+        last = (starts + counts - 1).clamp_min(0)
+        half = 0.5 * cum[last]
+        reached = cum >= half[ray_indices]
+        flat = torch.arange(n, device=device)
+        first = torch.full((num_rays,), n, dtype=torch.long, device=device)
+        first = first.scatter_reduce(0, ray_indices[reached], flat[reached], reduce="amin")
+        has = first < n
+        median = torch.where(has, t[first.clamp_max(n - 1)], median)
+    return weights, transmittance, color, opacity, depth_sum, median
+
+
+def _composite_kernel(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor):
+    # the numba kernels for float32 CPU samples whose t and deltas need no gradient, else None
+    if t.device.type != "cpu" or t.dtype != torch.float32 or t.requires_grad or deltas.requires_grad:
+        return None
+    from anerf.models.grid_cpu import kernel_module
+
+    return kernel_module("composite_numba_kernels")
+
+
+class _FusedComposite(torch.autograd.Function):
+    # composite_packed's sums in one pass per ray forward and one backward (composite_numba_kernels);
+    # gradients reach sigma and rgb (t and deltas are sample positions, not parameters)
+    @staticmethod
+    def forward(ctx, sigma, rgb, t, deltas, ray_indices, num_rays):
+        kernels = _composite_kernel(sigma, rgb, t, deltas)
+        n = sigma.shape[0]
+        weights = torch.empty(n, dtype=torch.float32)
+        trans = torch.empty(n, dtype=torch.float32)
+        color = torch.zeros(num_rays, 3, dtype=torch.float32)
+        opacity = torch.zeros(num_rays, dtype=torch.float32)
+        depth_sum = torch.zeros(num_rays, dtype=torch.float32)
+        first = torch.full((num_rays,), n, dtype=torch.int64)
+        kernels.composite_forward(sigma.detach().numpy(), rgb.detach().numpy(), t.numpy(), deltas.numpy(),
+                                  ray_indices.numpy(), weights.numpy(), trans.numpy(), color.numpy(),
+                                  opacity.numpy(), depth_sum.numpy(), first.numpy())
+        ctx.save_for_backward(sigma, rgb, t, deltas, ray_indices, weights, trans)
+        ctx.kernels, ctx.num_rays = kernels, num_rays
+        ctx.mark_non_differentiable(first)
+        return weights, trans, color, opacity, depth_sum, first
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_weights, g_trans, g_color, g_opacity, g_depth, _g_first):
+        sigma, rgb, t, deltas, ray_indices, weights, trans = ctx.saved_tensors
+        n, num_rays = sigma.shape[0], ctx.num_rays
+
+        def given(g, shape):  # an output that was not used has no gradient: zeros
+            return torch.zeros(shape, dtype=torch.float32) if g is None else g.float().contiguous()
+
+        d_sigma = torch.empty(n, dtype=torch.float32)
+        d_rgb = torch.empty(n, 3, dtype=torch.float32)
+        ctx.kernels.composite_backward(
+            sigma.detach().numpy(), rgb.detach().numpy(), t.numpy(), deltas.numpy(), ray_indices.numpy(),
+            weights.numpy(), trans.numpy(), given(g_color, (num_rays, 3)).numpy(), given(g_opacity, num_rays).numpy(),
+            given(g_depth, num_rays).numpy(), given(g_weights, n).numpy(), given(g_trans, n).numpy(),
+            d_sigma.numpy(), d_rgb.numpy())
+        return d_sigma, d_rgb, None, None, None, None
 
 
 def distortion_loss_packed(weights: Tensor, t: Tensor, deltas: Tensor, ray_indices: Tensor, num_rays: int) -> Tensor:

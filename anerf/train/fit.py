@@ -378,6 +378,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 loss = loss + adversary.generator_loss(patch_rgb)
             optim.zero_grad(set_to_none=True)
             loss.backward()
+            model.densify_sparse_gradients()
             dd.average_gradients(model, info)
             optim.step()
             if adversary is not None:

@@ -121,3 +121,39 @@ def test_double_backward_through_the_kernels_is_an_error():
     (g,) = torch.autograd.grad(out.square().sum(), enc.tables[0], create_graph=True)
     with pytest.raises(RuntimeError, match="once_differentiable|double backward|differentiable"):
         g.sum().backward()
+
+
+@pytest.mark.parametrize("start_levels,progress", [(None, 1.0), (2, 0.4)])
+def test_sparse_gradients_equal_the_dense_ones(start_levels, progress):
+    """sparse_grad: the table gradients of the PyTorch path as sparse COO tensors; added to a dense lookup's
+    gradient they give the dense sum; a level that is off gets none."""
+    enc = _encoding(start_levels=start_levels)
+    enc.set_progress(progress)
+    weights = enc.level_weights()
+    few, many = _points(300), _points(3000).flip(0).contiguous()
+    g_few = torch.randn(300, enc.out_dim, generator=_gen(4))
+
+    def table_grads(backend, sparse, with_many):
+        enc.backend = backend
+        for t in enc.tables:
+            t.grad = None
+        loss = (enc(few, sparse_grad=sparse) * g_few).sum()
+        if with_many:
+            loss = loss + enc(many).square().sum()
+        loss.backward()
+        enc.backend = "auto"
+        return [t.grad for t in enc.tables]
+
+    alone_ref = table_grads("torch", False, False)
+    alone = table_grads("auto", True, False)
+    for lvl, (a, ref, w) in enumerate(zip(alone, alone_ref, weights)):
+        if w == 0.0:
+            assert a is None
+            continue
+        assert a.is_sparse and a.shape == enc.tables[lvl].shape
+        torch.testing.assert_close(a.to_dense(), ref, atol=1e-5, rtol=1e-5, msg=f"level {lvl}")
+    summed_ref = table_grads("auto", False, True)
+    summed = table_grads("auto", True, True)
+    for lvl, (a, ref) in enumerate(zip(summed, summed_ref)):
+        assert a.layout == torch.strided  # the dense lookup's gradient absorbed the sparse one
+        torch.testing.assert_close(a, ref, atol=1e-5, rtol=1e-5, msg=f"level {lvl}")

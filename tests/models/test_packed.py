@@ -333,3 +333,33 @@ def test_training_termination_drops_only_what_rays_no_longer_see(backend):
         assert float((b - a).norm()) <= 2e-2 * float(a.norm()) + 1e-9
     with pytest.raises(ValueError, match="train_stop_eps"):
         VolumeRenderer(PackedOccupancySampler(grid, 0.02), train_stop_eps=1.0)
+
+
+def test_fused_compositing_equals_the_tensor_ops(monkeypatch):
+    """The numba compositing (float32 on the CPU) gives what the tensor ops give, outputs and gradients, also
+    through the per-sample weights and transmittance; empty rays and a ray longer than 128 samples included."""
+    pytest.importorskip("numba", reason="numba is not installed: the tensor ops are the only path")
+    from anerf.models import packed
+
+    counts = [0, 3, 1, 0, 140, 9, 25, 0]
+    ray, _, r, sigma, rgb, t, deltas = _ragged(counts, seed=5, dtype=torch.float32)
+    sigma[5:9] = torch.tensor([0.0, 1e6, 1e-6, 40.0])
+    g = _gen(6)
+    up = {"rgb": torch.rand(r, 3, generator=g), "opacity": torch.rand(r, generator=g),
+          "depth_sum": torch.rand(r, generator=g), "weights": torch.rand(len(t), generator=g),
+          "transmittance": torch.rand(len(t), generator=g)}
+    bg = torch.rand(r, 3, generator=g)
+    results = []
+    for fused in (True, False):
+        if not fused:
+            monkeypatch.setattr(packed, "_composite_kernel", lambda *a: None)
+        s, c = sigma.clone().requires_grad_(True), rgb.clone().requires_grad_(True)
+        out = composite_packed(s, c, t, deltas, ray, r, background=bg)
+        loss = sum((out[k] * w).sum() for k, w in up.items())
+        results.append((out, torch.autograd.grad(loss, (s, c))))
+    (fast, fast_g), (ref, ref_g) = results
+    assert fast["weights"].grad_fn is not None and "Fused" in type(fast["weights"].grad_fn).__name__
+    for k in (*KEYS, "weights", "transmittance"):
+        torch.testing.assert_close(fast[k], ref[k], rtol=1e-5, atol=1e-6, msg=k)
+    for a, b in zip(fast_g, ref_g):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

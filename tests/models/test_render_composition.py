@@ -226,8 +226,37 @@ def test_sparsity_term_inside_the_prior_estimates_the_box_term(region):
     prior[4:12, 4:12, 4:12] = True  # the cube [-0.5, 0.5]^3, 1/8 of the box
     model.occupancy.restrict(prior)
     radius, sigma = 0.4, 300.0
-    model.field.density = lambda x: torch.where(x.norm(dim=-1) < radius, sigma, 0.0)
+    model.field.density = lambda x, **_: torch.where(x.norm(dim=-1) < radius, sigma, 0.0)
     expected = 0.5 * (1 - math.exp(-sigma * 0.01)) * (4 / 3 * math.pi * radius**3) / 8.0
     term = float(model.regularization(cfg, _gen(0)))
     # 200k box points (or their 1/8 share in the prior): a binomial estimate, ~1 % (box) and ~1.5 % (prior)
     assert term == pytest.approx(expected, rel=0.05)
+
+
+def test_sparsity_gradients_alone_are_densified_for_the_optimizer():
+    """The sparsity term's lookup gives the tables sparse gradients (numba path); alone, without a render's dense
+    ones, densify_sparse_gradients makes them the dense gradients of the PyTorch path."""
+    pytest.importorskip("numba", reason="numba is not installed: the PyTorch path gives dense gradients")
+    from anerf.config import fit_preset
+    from anerf.models.nerf_model import NeRFModel
+
+    cfg = fit_preset("grid")
+    cfg.grid.sparsity_points = 500
+    torch.manual_seed(0)
+    model = NeRFModel(cfg, pos_bands=3, view_dependent=False, coord_scale=1.0, aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]),
+                      step_size=0.01, unbounded=False, grid_resolution=64, occupancy_resolution=16)
+    with torch.no_grad():
+        for t in model.field.grid_parameters():
+            t.normal_(0.0, 0.5, generator=_gen(1))
+    grads = {}
+    for backend in ("auto", "torch"):
+        model.field.encoding.backend = backend
+        model.zero_grad(set_to_none=True)
+        model.regularization(cfg, _gen(2)).backward()
+        if backend == "auto":
+            assert any(t.grad is not None and t.grad.is_sparse for t in model.field.grid_parameters())
+        model.densify_sparse_gradients()
+        grads[backend] = [t.grad for t in model.field.grid_parameters()]
+    for a, b in zip(*grads.values()):
+        assert a.layout == torch.strided
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)

@@ -60,6 +60,7 @@ def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: i
             loss = loss + reg
         opt.zero_grad()
         loss.backward()
+        model.densify_sparse_gradients()
         opt.step()
         if i >= warmup and i % block >= 2:  # the first steps of a block pay for the switch
             step_s[backend].append(time.perf_counter() - t0)
@@ -70,9 +71,9 @@ def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: i
     points = []
     orig_forward = enc.forward
 
-    def capture(x):
+    def capture(x, **kwargs):
         points.append(x.detach().reshape(-1, 3).clone())
-        return orig_forward(x)
+        return orig_forward(x, **kwargs)
 
     enc.forward = capture
     with torch.no_grad():

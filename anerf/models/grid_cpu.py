@@ -15,7 +15,11 @@ both paths.
   same row), hashed levels first, one level at a time per thread (``chunksize`` 1): a hashed
   level costs ~3x a dense one (cache misses), and static halves of 8 levels would idle a core;
 * with one thread, serial kernels on the calling thread (numba's pool would run the work on a
-  worker while the caller spins, taking a second core from a neighbouring job).
+  worker while the caller spins, taking a second core from a neighbouring job);
+* ``sparse_grad``: the gradient as sparse COO rows (8 per sample and level) instead of dense tables,
+  for a few points looked up beside a large batch (the sparsity term): autograd adds them into the
+  batch's dense gradient in place, where a dense one would cost a zeroed and an added copy of every
+  table (lego: 3.7 ms of a 110 ms step).
 
 Only what training needs: gradients reach the tables, not the positions (``x.requires_grad``
 takes the PyTorch path). numba is optional: without it, on CUDA, or with

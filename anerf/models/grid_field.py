@@ -249,7 +249,7 @@ class GridEncoding(nn.Module):
 
         ``sparse_grad``: the CPU kernels give the tables sparse COO gradients (the PyTorch path dense ones), for
         a lookup of a few points beside a large one in the same loss: the sparsity term's 300 points would
-        otherwise cost a zeroed and an added copy of every table (lego: 15 ms of a 130 ms step)."""
+        otherwise cost a zeroed and an added copy of every table (lego: 3.7 ms of a 110 ms step)."""
         if x.shape[-1:] != (3,):
             raise ValueError(f"x must have shape (..., 3), got {tuple(x.shape)}")
         lead = x.shape[:-1]

@@ -17,7 +17,9 @@ computed by a Hillis-Steele scan over the flat tensor (``ceil(log2 S_max)`` shif
 stay inside each ray) -- never a global cumsum minus the ray's start (``cumsum - x``), which loses
 every digit once earlier rays have piled up optical depth and gives ``inf - inf`` at huge sigma.
 All sums are of non-negative terms, so values and gradients stay finite at ``sigma = 0`` and
-``sigma -> 1e10``. Accumulation is float32 at least (autocast off, like :func:`composite`).
+``sigma -> 1e10``. Accumulation is float32 at least (autocast off, like :func:`composite`). Float32
+samples on the CPU are composited by numba kernels instead (:mod:`anerf.models.composite_numba_kernels`:
+one pass per ray forward and one backward, sums in float64; the tests hold them to the tensor ops).
 
 Marching reproduces :meth:`OccupancyGrid.march` sample for sample (same ``t``, same random offset
 ``u`` drawn from the same generator), so a packed render equals the padded one on the same field.
@@ -299,6 +301,9 @@ class _FusedComposite(torch.autograd.Function):
     def forward(ctx, sigma, rgb, t, deltas, ray_indices, num_rays):
         kernels = _composite_kernel(sigma, rgb, t, deltas)
         n = sigma.shape[0]
+        if int(ray_indices[0]) < 0 or int(ray_indices[-1]) >= num_rays:  # the kernels write rays unchecked
+            raise ValueError(f"ray_indices must lie in [0, {num_rays}) and be non-decreasing, got "
+                             f"{int(ray_indices[0])} .. {int(ray_indices[-1])}")
         weights = torch.empty(n, dtype=torch.float32)
         trans = torch.empty(n, dtype=torch.float32)
         color = torch.zeros(num_rays, 3, dtype=torch.float32)

@@ -363,3 +363,6 @@ def test_fused_compositing_equals_the_tensor_ops(monkeypatch):
         torch.testing.assert_close(fast[k], ref[k], rtol=1e-5, atol=1e-6, msg=k)
     for a, b in zip(fast_g, ref_g):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="ray_indices"):  # the kernels would write past the last ray
+        composite_packed(sigma, rgb, t, deltas, ray, int(ray.max()))

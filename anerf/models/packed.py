@@ -238,12 +238,14 @@ def composite_packed(
         fused = _composite_kernel(sigma, rgb, t, deltas) if n else None
         if fused is not None:
             weights, transmittance, color, opacity, depth_sum, first = _FusedComposite.apply(
-                sigma.contiguous(), rgb.contiguous(), t.contiguous(), deltas.contiguous(),
+                fused, sigma.contiguous(), rgb.contiguous(), t.contiguous(), deltas.contiguous(),
                 ray_indices.contiguous(), num_rays)
-            median = torch.where(first < n, t[first.clamp_max(n - 1)], torch.zeros((), dtype=dtype))
         else:
-            weights, transmittance, color, opacity, depth_sum, median = _composite_ops(
+            weights, transmittance, color, opacity, depth_sum, first = _composite_ops(
                 sigma, rgb, t, deltas, ray_indices, num_rays)
+        # median: t of the first sample whose cumulative weight reaches half of the ray's total (none: 0)
+        median = (torch.where(first < n, t[first.clamp_max(n - 1)], torch.zeros((), dtype=dtype, device=device))
+                  if n else torch.zeros(num_rays, dtype=dtype, device=device))
         if background is not None:
             background = torch.as_tensor(background, device=device).to(dtype)
             color = color + (1.0 - opacity)[:, None] * background
@@ -256,7 +258,7 @@ def composite_packed(
 
 def _composite_ops(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor, ray_indices: Tensor, num_rays: int):
     # the compositing of composite_packed out of tensor ops (any device and dtype): weights, transmittance,
-    # premultiplied colour, opacity, depth sum and median t per ray
+    # premultiplied colour, opacity, depth sum and the median's sample per ray (n where a ray has none)
     n, dtype, device = t.shape[0], t.dtype, t.device
     optical_depth = sigma * deltas
     alpha = -torch.expm1(-optical_depth)
@@ -270,7 +272,7 @@ def _composite_ops(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor, ray_in
 
     # median: first sample whose cumulative weight reaches half of the ray's last cumulative
     # weight (the same scan's last value, so rounding cannot put it out of reach)
-    median = torch.zeros(num_rays, dtype=dtype, device=device)
+    first = torch.full((num_rays,), n, dtype=torch.long, device=device)
     if n:
         cum = segment_cumsum(weights.detach(), ray_indices, num_rays)
         _, starts, counts = _positions(ray_indices, num_rays)
@@ -278,11 +280,8 @@ def _composite_ops(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor, ray_in
         half = 0.5 * cum[last]
         reached = cum >= half[ray_indices]
         flat = torch.arange(n, device=device)
-        first = torch.full((num_rays,), n, dtype=torch.long, device=device)
         first = first.scatter_reduce(0, ray_indices[reached], flat[reached], reduce="amin")
-        has = first < n
-        median = torch.where(has, t[first.clamp_max(n - 1)], median)
-    return weights, transmittance, color, opacity, depth_sum, median
+    return weights, transmittance, color, opacity, depth_sum, first
 
 
 def _composite_kernel(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor):
@@ -298,8 +297,7 @@ class _FusedComposite(torch.autograd.Function):
     # composite_packed's sums in one pass per ray forward and one backward (composite_numba_kernels);
     # gradients reach sigma and rgb (t and deltas are sample positions, not parameters)
     @staticmethod
-    def forward(ctx, sigma, rgb, t, deltas, ray_indices, num_rays):
-        kernels = _composite_kernel(sigma, rgb, t, deltas)
+    def forward(ctx, kernels, sigma, rgb, t, deltas, ray_indices, num_rays):
         n = sigma.shape[0]
         if int(ray_indices[0]) < 0 or int(ray_indices[-1]) >= num_rays:  # the kernels write rays unchecked
             raise ValueError(f"ray_indices must lie in [0, {num_rays}) and be non-decreasing, got "
@@ -334,7 +332,7 @@ class _FusedComposite(torch.autograd.Function):
             weights.numpy(), trans.numpy(), given(g_color, (num_rays, 3)).numpy(), given(g_opacity, num_rays).numpy(),
             given(g_depth, num_rays).numpy(), given(g_weights, n).numpy(), given(g_trans, n).numpy(),
             d_sigma.numpy(), d_rgb.numpy())
-        return d_sigma, d_rgb, None, None, None, None
+        return None, d_sigma, d_rgb, None, None, None, None
 
 
 def distortion_loss_packed(weights: Tensor, t: Tensor, deltas: Tensor, ray_indices: Tensor, num_rays: int) -> Tensor:

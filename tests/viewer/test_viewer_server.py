@@ -131,9 +131,17 @@ def test_a_fitted_scene_renders_the_browser_camera_preview_first_then_still(tiny
         client.wait_for(lambda m: m["type"] == "BackgroundImageMessage" and m["rgb_data"]
                         and _jpeg(m["rgb_data"]).shape[0] == 40)
     frames = _frames(client)
-    # the preview at the smallest size (no time to spare), then twice the rows each, then the still frame
-    assert [f.shape[0] for f in frames] == [4, 8, 16, 40]
-    assert [f.kind for f in viewer.frames] == ["preview", "refine", "refine", "still"]
+    deadline = time.monotonic() + 5  # the server records a frame just after sending it
+    while len(viewer.frames) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    # the server renders the preview at the smallest size (no time to spare), then twice the rows each,
+    # then the still frame
+    assert [(f.kind, f.height) for f in viewer.frames] == [("preview", 4), ("refine", 8), ("refine", 16),
+                                                           ("still", 40)]
+    # viser's send buffer replaces a background image still queued by the next one, so a loaded machine's
+    # browser may skip a refinement: it sees those frames in order, ending with the still frame
+    heights = [f.shape[0] for f in frames]
+    assert heights[-1] == 40 and heights == sorted(set(heights)) and set(heights) <= {4, 8, 16, 40}
     assert all(f.shape[1] == 2 * f.shape[0] for f in frames)  # the canvas' aspect
     expected = source.render(ViewCamera(cams.c2w[1].double().numpy(), source.setup.fov_y, 2.0), 40)
     assert np.abs(frames[-1].astype(float) - expected).mean() < 8  # JPEG

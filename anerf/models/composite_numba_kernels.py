@@ -107,3 +107,55 @@ def composite_backward(sigma, rgb, t, deltas, ray, weights, trans, g_color, g_op
             d_rgb[i, 2] = w * gc2
             after += w * v + g_trans[i] * trans[i]
         stop = start
+
+
+@njit(cache=True, boundscheck=False)
+def distortion_forward(w, s, dl, ray):
+    """Sum over the rays of mip-NeRF 360's distortion ``sum_{i,j} w_i w_j |s_i - s_j| + 1/3 sum_i w_i^2 dl_i``
+    (float64), samples grouped by ray and in order of ``s`` inside each: the double sum is
+    ``2 sum_i w_i (s_i W_{<i} - S_{<i})`` with the running sums ``W`` of ``w`` and ``S`` of ``w s``."""
+    n = w.shape[0]
+    total = 0.0
+    inter = 0.0
+    w_run = 0.0
+    ws_run = 0.0
+    for i in range(n):
+        if i > 0 and ray[i] != ray[i - 1]:
+            w_run = 0.0
+            ws_run = 0.0
+        wi = np.float64(w[i])
+        si = np.float64(s[i])
+        inter += wi * (si * w_run - ws_run)
+        total += wi * wi * np.float64(dl[i]) / 3.0
+        w_run += wi
+        ws_run += wi * si
+    return total + 2.0 * inter
+
+
+@njit(cache=True, boundscheck=False)
+def distortion_backward(w, s, dl, ray, scale, d_w):
+    """``d_w (N,)`` = ``scale`` times the gradient of :func:`distortion_forward` in ``w``:
+    ``2 sum_j w_j |s_i - s_j| + 2/3 w_i dl_i``, the sum split at ``i`` into the ray's sums before and after it."""
+    n = w.shape[0]
+    start = 0
+    while start < n:
+        r = ray[start]
+        stop = start
+        w_all = 0.0
+        ws_all = 0.0
+        while stop < n and ray[stop] == r:
+            w_all += np.float64(w[stop])
+            ws_all += np.float64(w[stop]) * np.float64(s[stop])
+            stop += 1
+        w_run = 0.0  # sums over the samples before i
+        ws_run = 0.0
+        for i in range(start, stop):
+            wi = np.float64(w[i])
+            si = np.float64(s[i])
+            w_after = w_all - w_run - wi
+            ws_after = ws_all - ws_run - wi * si
+            spread = (si * w_run - ws_run) + (ws_after - si * w_after)
+            d_w[i] = scale * (2.0 * spread + 2.0 / 3.0 * wi * np.float64(dl[i]))
+            w_run += wi
+            ws_run += wi * si
+        start = stop

@@ -235,7 +235,7 @@ def composite_packed(
     device = t.device
     with torch.autocast(device_type=device.type, enabled=False):
         sigma, rgb, t, deltas = sigma.to(dtype), rgb.to(dtype), t.to(dtype), deltas.to(dtype)
-        fused = _composite_kernel(sigma, rgb, t, deltas) if n else None
+        fused = _packed_kernels(t, deltas) if n else None
         if fused is not None:
             weights, transmittance, color, opacity, depth_sum, first = _FusedComposite.apply(
                 fused, sigma.contiguous(), rgb.contiguous(), t.contiguous(), deltas.contiguous(),
@@ -284,8 +284,9 @@ def _composite_ops(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor, ray_in
     return weights, transmittance, color, opacity, depth_sum, first
 
 
-def _composite_kernel(sigma: Tensor, rgb: Tensor, t: Tensor, deltas: Tensor):
-    # the numba kernels for float32 CPU samples whose t and deltas need no gradient, else None
+def _packed_kernels(t: Tensor, deltas: Tensor):
+    # the numba kernels for float32 CPU samples whose t and deltas need no gradient, else None (the callers
+    # have cast every input to t's dtype)
     if t.device.type != "cpu" or t.dtype != torch.float32 or t.requires_grad or deltas.requires_grad:
         return None
     from anerf.models.grid_cpu import kernel_module
@@ -366,8 +367,31 @@ def distortion_loss_packed(weights: Tensor, t: Tensor, deltas: Tensor, ray_indic
         return weights.new_zeros((), dtype=torch.promote_types(weights.dtype, torch.float32))
     dtype = torch.promote_types(weights.dtype, torch.float32)
     w, s, dl = weights.to(dtype), t.to(dtype), deltas.to(dtype)
+    if (kernels := _packed_kernels(s, dl)) is not None:  # one pass per ray (sums in float64)
+        return _FusedDistortion.apply(kernels, w.contiguous(), s.contiguous(), dl.contiguous(),
+                                      ray_indices.contiguous(), num_rays)
     w_before = segment_cumsum(w, ray_indices, num_rays, exclusive=True)
     ws_before = segment_cumsum(w * s, ray_indices, num_rays, exclusive=True)
     inter = 2.0 * (w * (s * w_before - ws_before)).sum()
     intra = (w * w * dl).sum() / 3.0
     return (inter + intra) / num_rays
+
+
+class _FusedDistortion(torch.autograd.Function):
+    # distortion_loss_packed in one pass per ray forward and one backward (composite_numba_kernels); the
+    # gradient reaches the weights (t and deltas are sample positions, not parameters)
+    @staticmethod
+    def forward(ctx, kernels, w, s, dl, ray_indices, num_rays):
+        ctx.save_for_backward(w, s, dl, ray_indices)
+        ctx.kernels, ctx.num_rays = kernels, num_rays
+        total = kernels.distortion_forward(w.detach().numpy(), s.numpy(), dl.numpy(), ray_indices.numpy())
+        return torch.tensor(total / num_rays, dtype=torch.float32)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g):
+        w, s, dl, ray_indices = ctx.saved_tensors
+        d_w = torch.empty_like(w)
+        ctx.kernels.distortion_backward(w.detach().numpy(), s.numpy(), dl.numpy(), ray_indices.numpy(),
+                                        float(g) / ctx.num_rays, d_w.numpy())
+        return None, d_w, None, None, None, None

@@ -352,7 +352,7 @@ def test_fused_compositing_equals_the_tensor_ops(monkeypatch):
     results = []
     for fused in (True, False):
         if not fused:
-            monkeypatch.setattr(packed, "_composite_kernel", lambda *a: None)
+            monkeypatch.setattr(packed, "_packed_kernels", lambda *a: None)
         s, c = sigma.clone().requires_grad_(True), rgb.clone().requires_grad_(True)
         out = composite_packed(s, c, t, deltas, ray, r, background=bg)
         loss = sum((out[k] * w).sum() for k, w in up.items())
@@ -366,3 +366,36 @@ def test_fused_compositing_equals_the_tensor_ops(monkeypatch):
     monkeypatch.undo()
     with pytest.raises(ValueError, match="ray_indices"):  # the kernels would write past the last ray
         composite_packed(sigma, rgb, t, deltas, ray, int(ray.max()))
+
+
+def test_fused_distortion_equals_the_double_sum_and_its_gradient(monkeypatch):
+    """The numba distortion loss (float32 on the CPU) gives the float64 double sum, and its gradient in the
+    weights is ``(2 sum_j w_j |s_i - s_j| + 2/3 w_i delta_i) / R``, the closed form; empty rays and a ray of
+    140 samples included. The tensor ops agree with it."""
+    pytest.importorskip("numba", reason="numba is not installed: the tensor ops are the only path")
+    from anerf.models import packed
+    from anerf.models.packed import distortion_loss_packed
+
+    counts = [0, 3, 1, 0, 140, 9, 25, 0]
+    ray, _, r, _, _, t, deltas = _ragged(counts, seed=7, dtype=torch.float32)
+    w = torch.rand(len(t), generator=_gen(8)) * 0.2
+    ref, ref_grad = 0.0, torch.zeros(len(t), dtype=torch.float64)
+    for k in range(r):
+        m = ray == k
+        wr, tr, dr = w[m].double(), t[m].double(), deltas[m].double()
+        spread = (tr[:, None] - tr[None, :]).abs()
+        ref += float((wr[:, None] * wr[None, :] * spread).sum() + (wr**2 * dr).sum() / 3)
+        ref_grad[m] = (2 * (spread * wr[None, :]).sum(1) + 2 / 3 * wr * dr) / r
+    ww = w.clone().requires_grad_(True)
+    fast = distortion_loss_packed(ww, t, deltas, ray, r)
+    (fast_g,) = torch.autograd.grad(3.0 * fast, ww)
+    assert fast.grad_fn is not None and "Fused" in type(fast.grad_fn).__name__
+    assert fast.dtype == torch.float32 and float(fast) == pytest.approx(ref / r, rel=1e-6)
+    torch.testing.assert_close(fast_g.double(), 3.0 * ref_grad, rtol=1e-5, atol=1e-9)
+    monkeypatch.setattr(packed, "_packed_kernels", lambda *a: None)
+    ww = w.clone().requires_grad_(True)
+    ops = distortion_loss_packed(ww, t, deltas, ray, r)
+    (ops_g,) = torch.autograd.grad(3.0 * ops, ww)
+    assert "Fused" not in type(ops.grad_fn).__name__
+    torch.testing.assert_close(ops, fast, rtol=1e-5, atol=0)
+    torch.testing.assert_close(ops_g, fast_g, rtol=1e-4, atol=1e-7)

@@ -79,7 +79,9 @@ class GridConfig:
     decoder_weight_decay: float = 0.0
     tv_weight: float = 0.0  # total variation of the dense levels (random vertices), added to the loss
     tv_vertices: int = 4096
-    sparsity_weight: float = 0.0  # mean opacity of one step at random box points, added to the loss
+    # mean opacity of one step at random box points, added to the loss; "auto": 1e-3 in a box, 0 in NDC (the
+    # distortion loss empties a forward-facing frustum; there the term cost a fifth of a step for nothing)
+    sparsity_weight: float | str = 0.0
     # mip-NeRF 360's distortion loss of the training rays (in t), added to the loss; "auto": 0.01 in NDC
     # (forward-facing: the occupancy grid cannot empty the frustum), 0 in a box (occupancy + sparsity do)
     distortion_weight: float | str = 0.0
@@ -166,6 +168,8 @@ class FitConfig:
         _check_auto_bool("FitConfig.field.view_dependent", self.field.view_dependent)
         if self.grid.distortion_weight != "auto":
             _check_nonnegative("FitConfig.grid.distortion_weight", self.grid.distortion_weight)
+        if self.grid.sparsity_weight != "auto":
+            _check_nonnegative("FitConfig.grid.sparsity_weight", self.grid.sparsity_weight)
         if self.grid.features_per_level != "auto":
             _check_int("FitConfig.grid.features_per_level", self.grid.features_per_level, minimum=1)
         if self.occupancy.resolution != "auto":
@@ -227,7 +231,7 @@ def _grid() -> FitConfig:
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
-        grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight=1e-3, sparsity_region="prior",
+        grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight="auto", sparsity_region="prior",
                         distortion_weight="auto", features_per_level="auto", hidden_width=32, color_width=32),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128, prior="hull"),

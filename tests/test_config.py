@@ -171,3 +171,17 @@ def test_grid_features_per_level_is_a_count_or_auto():
         apply_overrides(cfg, [bad])
         with pytest.raises(ValueError, match=field):
             cfg.validate()
+
+
+def test_grid_sparsity_weight_is_a_nonnegative_number_or_auto():
+    cfg = fit_preset("grid")
+    assert cfg.grid.sparsity_weight == "auto"
+    cfg.validate()
+    apply_overrides(cfg, ["grid.sparsity_weight=0.002"])
+    assert cfg.grid.sparsity_weight == 0.002
+    cfg.validate()
+    for bad in ("-1", "some"):
+        cfg = fit_preset("grid")
+        apply_overrides(cfg, [f"grid.sparsity_weight={bad}"])
+        with pytest.raises(ValueError, match="sparsity_weight"):
+            cfg.validate()

@@ -40,7 +40,7 @@ class NeRFModel(torch.nn.Module):
                  aabb: torch.Tensor | None, step_size: float, unbounded: bool,
                  num_samples: int | None = None, num_importance: int | None = None,
                  grid_resolution: int | None = None, occupancy_resolution: int | None = None,
-                 grid_features: int | None = None):
+                 grid_features: int | None = None, sparsity_weight: float | None = None):
         super().__init__()
         from anerf.models.field import RadianceField
 
@@ -89,6 +89,8 @@ class NeRFModel(torch.nn.Module):
                                        perturb=config.perturb, occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
                                        packed=f.kind == "grid",
                                        train_stop_eps=config.grid.train_stop_eps if f.kind == "grid" else 0.0)
+        # the sparsity term's weight as derived from the data (None: config.grid.sparsity_weight, a number)
+        self.sparsity_weight = sparsity_weight
         # the grid field casts its decoder itself (grid lookups and compositing stay fp32)
         self.precision = config.precision if f.kind == "mlp" else "fp32"
 
@@ -106,7 +108,8 @@ class NeRFModel(torch.nn.Module):
         return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], aabb,
                    derived["step_size"], unbounded=scene.unbounded, num_samples=derived.get("num_samples"),
                    num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"),
-                   occupancy_resolution=derived.get("occupancy_resolution"), grid_features=derived.get("grid_features"))
+                   occupancy_resolution=derived.get("occupancy_resolution"), grid_features=derived.get("grid_features"),
+                   sparsity_weight=derived.get("sparsity_weight"))
 
     def param_groups(self, config: FitConfig) -> list[dict[str, Any]]:
         """Adam parameter groups: one group for an MLP run (at ``config.lr``); for a grid run the
@@ -128,7 +131,11 @@ class NeRFModel(torch.nn.Module):
         terms = []
         if g.tv_weight > 0:
             terms.append(g.tv_weight * self.field.encoding.total_variation(g.tv_vertices, generator=generator))
-        if g.sparsity_weight > 0:
+        weight = g.sparsity_weight if self.sparsity_weight is None else self.sparsity_weight
+        if weight == "auto":
+            raise ValueError("grid.sparsity_weight 'auto' is resolved from the data: pass sparsity_weight "
+                             "(derive_settings' 'sparsity_weight')")
+        if weight > 0:
             occ = self.occupancy
             frac = occ.prior_fraction() if (g.sparsity_region == "prior" and occ is not None) else 1.0
             if frac < 1.0:
@@ -142,7 +149,7 @@ class NeRFModel(torch.nn.Module):
             # opacity of one marching step: pushes empty space to exactly empty, saturates on surfaces; sparse
             # table gradients (the render's dense ones absorb them; densify_sparse_gradients covers the rest)
             opacity = -torch.expm1(-self.field.density(pts, sparse_grad=True) * self.settings.step_size)
-            terms.append(g.sparsity_weight * frac * opacity.mean())
+            terms.append(weight * frac * opacity.mean())
         return sum(terms) if terms else None
 
     def densify_sparse_gradients(self) -> None:

@@ -179,6 +179,13 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
         # higher end point). In a box the occupancy grid and the sparsity term hold the samples at the
         # surfaces already (lego: 5 % of the cells occupied)
         distortion = 0.01 if ndc_aabb is not None else 0.0
+    sparsity = config.grid.sparsity_weight if config.field.kind == "grid" else 0.0
+    if sparsity == "auto":
+        # in a box the term empties the space no ray sees through (the 64 px chair overfits without it); in NDC
+        # the distortion loss gathers the weight already, and the term's 4096 points a step over the whole
+        # frustum cost more than they gave (fern, 10 minutes side by side: 23.54 dB with 2044 steps without
+        # it, 23.29 with 1671 with it)
+        sparsity = 1e-3 if ndc_aabb is None else 0.0
     num_samples, num_importance = config.num_samples, config.num_importance
     if config.occupancy.enabled and box is None and num_importance == 0:
         # no box to hold a grid (NDC, forward-facing): put the samples where the coarse pass found
@@ -187,7 +194,7 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
     return {"pos_bands": int(pos_bands), "view_dependent": bool(view_dep), "coord_scale": coord_scale,
             "pixel_footprint": footprint, "step_size": step, "num_samples": num_samples,
             "num_importance": num_importance, "occupancy_resolution": int(occupancy_resolution),
-            "distortion_weight": float(distortion),
+            "distortion_weight": float(distortion), "sparsity_weight": float(sparsity),
             **({"grid_resolution": grid_resolution,
                 "grid_features": grid_features_per_level(config, ndc_aabb is not None)} if grid_resolution else {}),
             **({"scene_box": hull_box.tolist()} if hull_box is not None else {}),

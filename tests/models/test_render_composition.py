@@ -231,6 +231,12 @@ def test_sparsity_term_inside_the_prior_estimates_the_box_term(region):
     term = float(model.regularization(cfg, _gen(0)))
     # 200k box points (or their 1/8 share in the prior): a binomial estimate, ~1 % (box) and ~1.5 % (prior)
     assert term == pytest.approx(expected, rel=0.05)
+    # the weight derived from the data (a run's derived "sparsity_weight") takes the place of the config's
+    model.sparsity_weight = 0.25
+    assert float(model.regularization(cfg, _gen(0))) == pytest.approx(term / 2, rel=1e-6)
+    model.sparsity_weight, cfg.grid.sparsity_weight = None, "auto"
+    with pytest.raises(ValueError, match="sparsity_weight 'auto'"):  # "auto" needs the data
+        model.regularization(cfg, _gen(0))
 
 
 def test_sparsity_gradients_alone_are_densified_for_the_optimizer():
@@ -241,7 +247,7 @@ def test_sparsity_gradients_alone_are_densified_for_the_optimizer():
     from anerf.models.nerf_model import NeRFModel
 
     cfg = fit_preset("grid")
-    cfg.grid.sparsity_points = 500
+    cfg.grid.sparsity_weight, cfg.grid.sparsity_points = 1e-3, 500
     torch.manual_seed(0)
     model = NeRFModel(cfg, pos_bands=3, view_dependent=False, coord_scale=1.0, aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]),
                       step_size=0.01, unbounded=False, grid_resolution=64, occupancy_resolution=16)

@@ -88,7 +88,8 @@ def test_auto_occupancy_resolution_spans_cell_px_footprints(tiny_dataset):
     cfg.occupancy.resolution = 20  # a number is taken as it is
     derived = derive_settings(cfg, data)
     assert derived["occupancy_resolution"] == 20 and NeRFModel.from_derived(cfg, derived, data).occupancy.resolution == 20
-    assert derive_settings(fit_preset("grid"), data)["distortion_weight"] == 0.0  # "auto" in a box: off
+    preset = derive_settings(fit_preset("grid"), data)
+    assert preset["distortion_weight"] == 0.0 and preset["sparsity_weight"] == 1e-3  # "auto" in a box
     cfg.occupancy.resolution = "fine"
     with pytest.raises(ValueError, match="occupancy.resolution"):
         cfg.validate()

@@ -91,6 +91,8 @@ def test_grid_preset_in_ndc_derives_box_resolution_and_step(llff_scene):
     # NDC: the scene fills its box, so "auto" keeps the coarsest occupancy grid allowed
     assert derived["occupancy_resolution"] == cfg.occupancy.auto_min_resolution == model.occupancy.resolution
     assert cfg.grid.distortion_weight == "auto" and derived["distortion_weight"] == 0.01  # NDC: on
+    assert cfg.grid.sparsity_weight == "auto" and derived["sparsity_weight"] == 0.0  # NDC: off
+    assert model.sparsity_weight == 0.0 and model.regularization(cfg, torch.Generator()) is None
     assert cfg.grid.features_per_level == "auto" and derived["grid_features"] == 4  # NDC: wider table rows
     assert model.field.encoding.features_per_level == 4 and model.field.encoding.tables[-1].shape[-1] == 4
     torch.testing.assert_close(model.occupancy.aabb_min, box[0])

@@ -26,6 +26,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   ``occupancy.cell_px`` pixel footprints, within ``[auto_min_resolution, auto_max_resolution]``
   cells per axis (lego 200 px: 73, 41 in its hull box; the 64 px chair: 32); in NDC the minimum (the scene fills its box);
 * distortion loss (``grid.distortion_weight = "auto"``, the ``grid`` preset): 0.01 in NDC, 0 in a box;
+* sparsity term (``grid.sparsity_weight = "auto"``, the ``grid`` preset): 1e-3 in a box, 0 in NDC;
 * features per grid level (``grid.features_per_level = "auto"``, the ``grid`` preset): 4 in NDC, 2 in a box
   (:func:`anerf.models.nerf_model.grid_features_per_level`, ``derived["grid_features"]``);
 * sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to

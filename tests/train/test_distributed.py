@@ -24,15 +24,31 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _torchrun(script: str, tmp_path, nproc: int = 2, timeout: float = 240.0) -> None:
+# A gloo rank that aborts in C++ thread teardown (std::terminate on a joinable thread, exit -6) although the
+# process group is destroyed at exit (anerf.train.distributed): seen in the 2-rank resume test before the destroy
+# at exit, and once since in a CI run of the baselines' test, which then passed 6 times of 6 alone
+# (pytorch/pytorch#190489 has the same message without a destroy; #179291, an atexit destroy like ours, was
+# abandoned as incomplete)
+_TEARDOWN_ABORT = "terminate called without an active exception"
+
+
+def _torchrun(script: str, tmp_path, nproc: int = 2, timeout: float = 240.0, fresh=None) -> None:
+    """Run ``script`` under torchrun; ``fresh``: the run folder the job writes from scratch, so a job hit by the
+    teardown abort above can run once more in a clean folder (a second failure of any kind fails the test)."""
+    import shutil
+
     path = tmp_path / "job.py"
     path.write_text(script)
     here = os.path.dirname(os.path.abspath(__file__))
     root = os.path.dirname(os.path.dirname(here))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([root, here])}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc), "--master_addr",
-           "127.0.0.1", "--master_port", str(_free_port()), str(path)]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    for attempt in range(2 if fresh is not None else 1):
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc), "--master_addr",
+               "127.0.0.1", "--master_port", str(_free_port()), str(path)]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+        if proc.returncode == 0 or _TEARDOWN_ABORT not in proc.stderr or attempt == 1:
+            break
+        shutil.rmtree(fresh, ignore_errors=True)
     assert proc.returncode == 0, proc.stderr[-4000:]
 
 
@@ -53,7 +69,7 @@ def _one_and_two_ranks(data, tmp_path, factory: str, module: str, kwargs: dict) 
         from anerf.train.adversarial import train
         torch.set_num_threads(1)
         train({str(data)!r}, {str(tmp_path / 'multi')!r}, {factory}(**{kwargs!r}), progress=False)
-    """), tmp_path)
+    """), tmp_path, fresh=tmp_path / "multi")
     return [[json.loads(x) for x in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
             for run in ("single", "multi")]
 
@@ -106,7 +122,7 @@ def test_fit_two_ranks_match_one(tmp_path):
         cfg.perturb, cfg.final_renders, cfg.field.view_dependent = False, False, True
         cfg.occupancy.warmup_steps = 2
         fit({str(data)!r}, {str(tmp_path / 'multi')!r}, cfg, progress=False)
-    """), tmp_path)
+    """), tmp_path, fresh=tmp_path / "multi")
     one = [json.loads(x) for x in (tmp_path / "single" / "metrics.jsonl").read_text().splitlines()]
     two = [json.loads(x) for x in (tmp_path / "multi" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3, 4]

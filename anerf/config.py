@@ -108,12 +108,23 @@ class FitConfig:
     occupancy: OccupancyConfig = dc_field(default_factory=OccupancyConfig)
     grid: GridConfig = dc_field(default_factory=GridConfig)
     rays_per_batch: int = 1024
+    # where training rays are drawn: "all" pixels of the training views, or "prior" (the pixels whose rays
+    # can meet a cell the occupancy prior allows; the others render the background exactly and give no
+    # gradient); the photometric loss is scaled by their share, so the objective stays the all-pixel mean.
+    # Lego's hull: 40 % of the rays. Side by side for 30 minutes with 1024 such rays a step: 33.60 against the
+    # preset's 33.63 dB (13747 against 16254 steps): more of each step's rays carry a gradient, the steps cost
+    # more, and the two even out, so "all" stays the default
+    ray_region: str = "all"
     lr: float = 5e-4
     lr_decay_steps: int = 250_000  # lr * 0.1 ** (step / lr_decay_steps), as nerf-pytorch
     # "steps": the rule above; "budget": the 10x decay spans lr_decay_steps or the whole run, whichever is longer:
     # lr * 0.1 ** min(step / lr_decay_steps, f), f the fraction of the run done (the larger of step / iters and
     # training time / minutes), so a long run ends 10x lower instead of far below
     lr_decay: str = "steps"
+    # the factor the lr falls by over lr_decay_steps (or, "budget", by the run's end); nerf-pytorch's
+    # decay_rate. Lego, 10 minutes of the grid preset: 0.01 gave 31.66 dB, the run beside it (the sparsity
+    # term off, level with the preset) 32.74
+    lr_decay_rate: float = 0.1
     adam_eps: float = 1e-8  # Adam's epsilon (instant-NGP's 1e-15 for small fields and grids)
     adam_betas: tuple[float, float] = (0.9, 0.999)  # instant-NGP: (0.9, 0.99) for the grids' sparse gradients
     iters: int | None = 200_000  # None: no iteration bound (the time budget `minutes` ends the run)
@@ -135,6 +146,15 @@ class FitConfig:
     final_renders: bool = True  # test-view renders and an orbit GIF when training ends
     progress_renders: bool = True  # the first test view as rendered at each evaluation: progress/step_NNNNNNN.png
     perturb: bool = True  # jittered samples along rays while training (False: deterministic, e.g. tests)
+    # training rays through a uniform random point of their pixel, not its centre: a pixel of a downscaled
+    # image (lego 200 px: the mean of 4 x 4 pixels of the 800 px render) is an area average. Off: on lego
+    # after 10 minutes 31.26 against 32.79 dB side by side (the spread of the colour over a pixel is noise
+    # to the fit, train PSNR 28.0 against 33.6; the grids' finest cells are 0.7 pixel at the object)
+    pixel_jitter: bool = False
+    # evaluation renders s x s rays per pixel (a stratified grid of sub-pixel centres) and averages them,
+    # the box filter the images were made with; s^2 the rays (render / eval of a run use it too). Lego after
+    # 10 minutes: 32.88 / 32.76 dB at s = 2 / 3 against 32.79 at 1, for 3.3x / 6.7x the evaluation time
+    eval_supersample: int = 1
     # "auto": the box of the visual hull of the training silhouettes when the images have alpha (the grids,
     # rays and occupancy grid live in it; coarser grids, as the footprint is measured nearer the object:
     # lego 200 px faster to 10 minutes but 0.6 dB lower at 30, the 64 px chair 0.45 dB lower after 3 minutes,
@@ -157,6 +177,7 @@ class FitConfig:
         _check_choice("FitConfig.precision", self.precision, ("fp32", "bf16"))
         _check_choice("FitConfig.scene_box", self.scene_box, ("file", "auto"))
         _check_choice("FitConfig.lr_decay", self.lr_decay, ("steps", "budget"))
+        _check_choice("FitConfig.ray_region", self.ray_region, ("all", "prior"))
         _check_choice("FitConfig.occupancy.prior", self.occupancy.prior, ("box", "hull"))
         _check_choice("FitConfig.grid.sparsity_region", self.grid.sparsity_region, ("box", "prior"))
         if not 0.0 <= self.grid.train_stop_eps < 1.0:
@@ -179,10 +200,12 @@ class FitConfig:
         _check_int("FitConfig.occupancy.auto_max_resolution", self.occupancy.auto_max_resolution,
                    minimum=self.occupancy.auto_min_resolution)
         for name in ("num_samples", "rays_per_batch", "lr_decay_steps", "log_every", "eval_every", "checkpoint_every",
-                     "render_chunk", "eval_views"):
+                     "render_chunk", "eval_views", "eval_supersample"):
             _check_int(f"FitConfig.{name}", getattr(self, name), minimum=1)
         _check_int("FitConfig.num_importance", self.num_importance, minimum=0)
         _check_positive("FitConfig.lr", self.lr)
+        if not 0.0 < self.lr_decay_rate <= 1.0:
+            raise ValueError(f"FitConfig.lr_decay_rate must be in (0, 1], got {self.lr_decay_rate}")
         _check_positive("FitConfig.adam_eps", self.adam_eps)
         _check_betas("FitConfig.adam_betas", self.adam_betas)
         _check_positive("FitConfig.downscale", self.downscale)

@@ -185,3 +185,17 @@ def test_grid_sparsity_weight_is_a_nonnegative_number_or_auto():
         apply_overrides(cfg, [f"grid.sparsity_weight={bad}"])
         with pytest.raises(ValueError, match="sparsity_weight"):
             cfg.validate()
+
+
+def test_ray_region_and_lr_decay_rate_are_checked():
+    cfg = fit_preset("grid")
+    assert (cfg.ray_region, cfg.lr_decay_rate, cfg.pixel_jitter, cfg.eval_supersample) == ("all", 0.1, False, 1)
+    apply_overrides(cfg, ["ray_region=prior", "lr_decay_rate=0.3", "pixel_jitter=true", "eval_supersample=2"])
+    assert (cfg.ray_region, cfg.lr_decay_rate, cfg.pixel_jitter, cfg.eval_supersample) == ("prior", 0.3, True, 2)
+    cfg.validate()
+    for bad, field in (("ray_region=hull", "ray_region"), ("lr_decay_rate=0", "lr_decay_rate"),
+                       ("lr_decay_rate=2", "lr_decay_rate")):
+        cfg = fit_preset("grid")
+        apply_overrides(cfg, [bad])
+        with pytest.raises(ValueError, match=field):
+            cfg.validate()

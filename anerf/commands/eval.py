@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
                         help="which checkpoint of RUN/checkpoints: latest or best (the best evaluation so far)")
     parser.add_argument("--json", type=Path, default=None, help="where to write the report")
+    parser.add_argument("--supersample", type=int_at_least(1), default=None,
+                        help="fit runs: s x s rays per pixel, averaged (default: the run's eval_supersample)")
 
 
 def feature_weights(args: argparse.Namespace) -> str | None:
@@ -61,7 +63,8 @@ def feature_weights(args: argparse.Namespace) -> str | None:
 
 
 def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: str = "random-conv", n: int = 256,
-                 weights: str | None = None, seed: int = 0, checkpoint: str = "latest") -> dict[str, Any]:
+                 weights: str | None = None, seed: int = 0, checkpoint: str = "latest",
+                 supersample: int | None = None) -> dict[str, Any]:
     """The report of a run folder of ``anerf train`` (against ``real``, by default its own data) or
     ``anerf fit`` (its held-out test views): the run loaded through :mod:`anerf.train`, measured by
     :mod:`anerf.eval.model_metrics`."""
@@ -91,9 +94,10 @@ def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: s
 
     fitted = load_fitted_run(run, checkpoint, max_test_views=n)
     data = fitted.data
-    rgb, _, spr = render_views(fitted.model, data.test, data, fitted.background, fitted.config.render_chunk)
+    ss = fitted.config.eval_supersample if supersample is None else supersample
+    rgb, _, spr = render_views(fitted.model, data.test, data, fitted.background, fitted.config.render_chunk, ss)
     target = composite_targets(data.test_rgb, eval_background(fitted.background))[..., :3]
-    return {"run": str(run), "kind": "fit", "step": fitted.step, "test_views": len(data.test),
+    return {"run": str(run), "kind": "fit", "step": fitted.step, "test_views": len(data.test), "supersample": ss,
             **fit_metrics(rgb, target, features=features, weights=weights, seed=seed), "samples_per_ray": spr}
 
 
@@ -108,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         check_writable_file(path, what="--json" if args.json else "the report")  # before the work, not after
         weights = feature_weights(args)
         report = evaluate_run(args.run, args.real, features=args.features, n=args.n, weights=weights,
-                              seed=args.seed, checkpoint=args.checkpoint)
+                              seed=args.seed, checkpoint=args.checkpoint, supersample=args.supersample)
     except (ValueError, OSError, DatasetError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         cams = Cameras(intr, c2w.float())
     else:
         cams = parse_blender(args.poses, downscale=config.downscale).cameras
-    rgb, depth, spr = render_views(model, cams, data, background, config.render_chunk)
+    rgb, depth, spr = render_views(model, cams, data, background, config.render_chunk, config.eval_supersample)
     args.out.mkdir(parents=True, exist_ok=True)
     frames = (rgb.numpy() * 255 + 0.5).astype(np.uint8)
     for k in range(len(cams)):

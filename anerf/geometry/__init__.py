@@ -15,7 +15,7 @@ Conventions (each tested in ``tests/geometry``):
 """
 
 from anerf.geometry.bounds import intersect_aabb, intersect_sphere, ndc_box, rays_with_aabb_bounds, rays_with_sphere_bounds
-from anerf.geometry.visual_hull import box_of_cells, visual_hull
+from anerf.geometry.visual_hull import box_of_cells, pixels_seeing_cells, visual_hull
 from anerf.geometry.cameras import Cameras, Intrinsics, focal_from_fov, fov_from_focal
 from anerf.geometry.conventions import (
     camera_to_world,
@@ -94,7 +94,7 @@ __all__ = [
     "rays_from_intrinsics", "sample_image_patches", "sample_image_pixels", "sample_patch_grid",
     # bounds
     "intersect_aabb", "intersect_sphere", "ndc_box", "rays_with_aabb_bounds", "rays_with_sphere_bounds",
-    "box_of_cells", "visual_hull",
+    "box_of_cells", "pixels_seeing_cells", "visual_hull",
 ]
 
 # Every built-in pose sampler is registered when the package loads: those of poses.py there, the

@@ -23,7 +23,7 @@ import torch
 
 from anerf.geometry.cameras import Cameras
 
-__all__ = ["box_of_cells", "distance_to_mask", "visual_hull"]
+__all__ = ["box_of_cells", "distance_to_mask", "pixels_seeing_cells", "visual_hull"]
 
 
 def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resolution: int,
@@ -76,6 +76,58 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
         near_mask = dist[v, u] <= disc + math.sqrt(0.5) + slack_px
         keep &= ~inside | near_mask
     return keep.reshape(res, res, res)
+
+
+def pixels_seeing_cells(cameras: Cameras, cells: torch.Tensor, aabb: torch.Tensor) -> torch.Tensor:
+    """The pixels whose ray (through the pixel centre) may pass through a ``True`` cell of ``cells``.
+
+    The converse of :func:`visual_hull`, with the same bound: a cell lies in the sphere of radius ``r``
+    (half its diagonal) around its centre ``c``, whose projection lies within ``f r |c| / (c_z (c_z - r))``
+    pixels of the centre's; every pixel centre within that disc is marked. Conservative: a ray that
+    meets a cell always marks its pixel; views with a cell reaching behind the camera mark every pixel.
+
+    Args:
+        cameras: ``B`` views.
+        cells: ``(R, R, R)`` bool over ``aabb`` (the layout of :func:`visual_hull`).
+        aabb: ``(2, 3)`` box ``[min, max]``.
+
+    Returns:
+        ``(B, H, W)`` bool, ``False`` where the ray meets no ``True`` cell.
+    """
+    if cells.dim() != 3 or len(set(cells.shape)) != 1:
+        raise ValueError(f"cells must be (R, R, R), got {tuple(cells.shape)}")
+    res = cells.shape[0]
+    box = torch.as_tensor(aabb, dtype=torch.float64).reshape(2, 3)
+    cell = (box[1] - box[0]) / res
+    radius = float(cell.norm()) / 2
+    centers = box[0] + (cells.cpu().nonzero().to(torch.float64) + 0.5) * cell  # (M, 3)
+    h, w = cameras.height, cameras.width
+    out = torch.zeros(len(cameras), h * w, dtype=torch.bool)
+    if centers.shape[0] == 0:
+        return out.reshape(-1, h, w)
+    cams = cameras.to(torch.float64)
+    focal = torch.maximum(cams.intrinsics.fx, cams.intrinsics.fy)
+    for b in range(len(cams)):
+        pix, z = cams[b:b + 1].project(centers[None])
+        pix, z = pix[0], z[0]
+        if bool((z <= radius).any()):
+            out[b] = True
+            continue
+        disc = focal[b] * radius * (centers - cams.centers[b]).norm(dim=-1) / (z * (z - radius))
+        seen = (pix[:, 0] + disc >= 0) & (pix[:, 0] - disc <= w - 1) & (pix[:, 1] + disc >= 0) \
+            & (pix[:, 1] - disc <= h - 1)
+        pix, disc = pix[seen], disc[seen]
+        if pix.shape[0] == 0:
+            continue
+        reach = int(math.ceil(float(disc.max()))) + 1
+        offsets = torch.arange(-reach, reach + 1, dtype=torch.float64)
+        # every pixel centre of the square around each cell's disc, kept when inside the disc
+        u = pix[:, 0].round()[:, None, None] + offsets[None, None, :]
+        v = pix[:, 1].round()[:, None, None] + offsets[None, :, None]
+        hit = ((u - pix[:, 0, None, None]) ** 2 + (v - pix[:, 1, None, None]) ** 2 <= disc[:, None, None] ** 2) \
+            & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+        out[b, (v * w + u)[hit].long()] = True
+    return out.reshape(-1, h, w)
 
 
 def distance_to_mask(mask: torch.Tensor) -> torch.Tensor:

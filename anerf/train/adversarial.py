@@ -588,6 +588,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     checkpoint()
     samples()
     folder.close()
+    if dist_info is None:  # the group this call joined: every rank leaves it together
+        dd.shutdown_distributed(info)
     return {**last, "step": step, "seconds": elapsed, "best_kid": best_kid, "derived": derived,
             "interrupted": stop.requested, "signal": stop.name}
 

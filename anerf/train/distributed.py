@@ -85,6 +85,8 @@ def _destroy_at_exit() -> None:
 
 
 def shutdown_distributed(info: DistInfo) -> None:
+    """Leave the process group at the end of a job: a barrier first, so that no rank tears down gloo's
+    connections while another still finishes (rank 0's final renders and checkpoint), then destroy it."""
     if info.enabled and dist.is_initialized():
         dist.barrier()
         dist.destroy_process_group()

@@ -203,7 +203,7 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
 
 
 def _evaluate(model, data, background, chunk, pictures: list | None = None,
-              renders: dict | None = None) -> dict[str, float]:
+              renders: dict | None = None, supersample: int = 1) -> dict[str, float]:
     """Test PSNR / SSIM over the test views (``data.test``: at most ``eval_views``), each rendered once,
     in chunks; with ``pictures``, appends a grid of (at most 4) test renders above their targets
     ``(H, W, 3)`` in [0, 1] (for TensorBoard); ``renders`` receives ``rgb`` / ``depth`` (the final
@@ -211,7 +211,7 @@ def _evaluate(model, data, background, chunk, pictures: list | None = None,
     from anerf.eval.metrics import psnr, ssim
 
     t0 = time.perf_counter()
-    rgb, depth, spr = render_views(model, data.test, data, background, chunk)
+    rgb, depth, spr = render_views(model, data.test, data, background, chunk, supersample)
     if renders is not None:
         renders.update(rgb=rgb, depth=depth)
     target = composite_targets(data.test_rgb, eval_background(background))[..., :3]
@@ -223,6 +223,22 @@ def _evaluate(model, data, background, chunk, pictures: list | None = None,
         k = min(4, len(rgb))
         pictures.append(image_grid(torch.cat([rgb[:k], target[:k].cpu()]).numpy(), cols=k))
     return {"test_psnr": p, "test_ssim": s, "test_samples_per_ray": spr, "eval_seconds": time.perf_counter() - t0}
+
+
+def training_ray_region(config: FitConfig, model, data: SceneData) -> tuple[torch.Tensor | None, float]:
+    """``ray_region = "prior"``: the flat indices of the training rays (as ``data.rays(data.train)``) that
+    may meet a cell the occupancy prior allows, and their share of all; ``(None, 1.0)`` for "all", or when
+    there is no prior to narrow them (no occupancy grid, or a prior that allows every cell)."""
+    occ = model.occupancy
+    if config.ray_region != "prior" or occ is None or data.unbounded or bool(occ.prior.all()):
+        return None, 1.0
+    from anerf.geometry.visual_hull import pixels_seeing_cells
+
+    seen = pixels_seeing_cells(data.train, occ.prior.cpu(), torch.stack([occ.aabb_min, occ.aabb_max]).cpu())
+    region = seen.reshape(-1).nonzero().squeeze(-1)
+    if len(region) == 0:
+        raise ValueError(f"{data.source}: no training ray meets the occupancy prior (ray_region = 'prior')")
+    return region, len(region) / seen.numel()
 
 
 def _save_progress_render(out: Path, step: int, rgb: torch.Tensor) -> None:
@@ -310,6 +326,9 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         occ = model.occupancy
         occ.restrict(visual_hull(data.train, masks, torch.stack([occ.aabb_min, occ.aabb_max]).cpu(), occ.resolution))
 
+    # the training rays that can see something (ray_region "prior"); region_share of all of them
+    region, region_share = training_ray_region(config, model, data)
+
     def lr_at(s: int, base: float | None = None) -> float:
         exponent = s / config.lr_decay_steps
         if config.lr_decay == "budget":
@@ -317,7 +336,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
             done = [s / config.iters] if config.iters is not None else []
             done += [clock / (config.minutes * 60.0)] if config.minutes is not None else []
             exponent = min(exponent, 1.0, max(done))
-        return (config.lr if base is None else base) * 0.1 ** exponent
+        return (config.lr if base is None else base) * config.lr_decay_rate ** exponent
 
     def checkpoint(is_best: bool) -> None:
         folder.save({"model": model.state_dict(), "optim": optim.state_dict(),
@@ -344,8 +363,19 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         while keep_going():
             t0 = time.perf_counter()
             # this rank's slice of the global batch, drawn on the CPU generator
-            idx = torch.randint(0, o.shape[0], (config.rays_per_batch,), generator=gen)[mine].to(device)
+            idx = torch.randint(0, o.shape[0] if region is None else len(region), (config.rays_per_batch,),
+                                generator=gen)
+            if region is not None:
+                idx = region[idx]
+            if config.pixel_jitter:  # through a random point of each pixel (drawn for the whole batch)
+                offset = torch.rand(config.rays_per_batch, 2, generator=gen)[mine] - 0.5
+            idx = idx[mine].to(device)
             target = targets[idx]
+            if config.pixel_jitter:
+                ray_o, ray_d, ray_n, ray_f = (t.to(device=device, dtype=o.dtype)
+                                              for t in data.train_rays_at(idx.cpu(), offset))
+            else:
+                ray_o, ray_d, ray_n, ray_f = o[idx], d[idx], n[idx], f[idx]
             bg = None
             if background == "white":
                 bg = torch.ones(3, device=device)
@@ -366,10 +396,12 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 g["lr"] = lr_at(step, g.get("base_lr"))
             if model.kind == "grid" and config.grid.c2f_steps > 0:
                 model.field.set_progress(min(1.0, step / config.grid.c2f_steps))
-            res = model.render(o[idx], d[idx], n[idx], f[idx], bg, generator=gen, training=True)
+            res = model.render(ray_o, ray_d, ray_n, ray_f, bg, generator=gen, training=True)
             loss = torch.mean((res["rgb"] - target[:, :3]) ** 2)
             if "rgb_coarse" in res:
                 loss = loss + torch.mean((res["rgb_coarse"] - target[:, :3]) ** 2)
+            if region is not None:  # the mean over all pixels: the others' error is exactly zero
+                loss = loss * region_share
             photometric = loss
             reg = model.regularization(config, gen)
             if reg is not None:
@@ -414,10 +446,13 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 if model.occupancy is not None:
                     rec["occupied_fraction"] = model.occupancy.fraction_occupied()
                 rec["world_size"] = info.world_size
+                if region is not None:
+                    rec["ray_region_share"] = region_share
                 pictures: list = []
                 if eval_now and main:
                     last_renders = {"step": step}
-                    rec.update(_evaluate(model, data, background, config.render_chunk, pictures, last_renders))
+                    rec.update(_evaluate(model, data, background, config.render_chunk, pictures, last_renders,
+                                          config.eval_supersample))
                     if config.progress_renders:  # a picture of the run's progress (Figure 4 of the seed)
                         _save_progress_render(out, step, last_renders["rgb"][0])
                 folder.log(rec)
@@ -442,6 +477,8 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         # the evaluation of the last step rendered the test views already
         _write_renders(model, data, background, config, out,
                        test_renders=last_renders if last_renders.get("step") == step else None)
+    if dist_info is None:  # the group this call joined: every rank leaves it together
+        dd.shutdown_distributed(info)
     return {**last, "step": step, "derived": derived, "best_test_psnr": best, "interrupted": stop.requested,
             "signal": stop.name}
 
@@ -458,7 +495,7 @@ def _write_renders(model, data, background, config, out: Path, max_views: int = 
     if test_renders is not None:
         rgb, depth = test_renders["rgb"][:len(cams)], test_renders["depth"][:len(cams)]
     else:
-        rgb, depth, _ = render_views(model, cams, data, background, config.render_chunk)
+        rgb, depth, _ = render_views(model, cams, data, background, config.render_chunk, config.eval_supersample)
     for k in range(len(cams)):
         atomic_save_image(out / "renders" / f"test_{k:03d}.png", (rgb[k].numpy() * 255 + 0.5).astype(np.uint8))
         d = depth[k].numpy()

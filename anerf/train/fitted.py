@@ -68,15 +68,22 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
     return FittedRun(model, data, background, config, derived, int(state["step"]), ckpt)
 
 
-def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: str, chunk: int
-                 ) -> tuple[torch.Tensor, torch.Tensor, float]:
+def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: str, chunk: int,
+                 supersample: int = 1) -> tuple[torch.Tensor, torch.Tensor, float]:
     """Render full images ``(B, H, W, 3)`` and expected z-depth ``(B, H, W)``, over the evaluation
-    background of a run trained on ``background``; also the samples evaluated per ray."""
-    o, d, n, f = data.rays(cams)
+    background of a run trained on ``background``; also the samples evaluated per ray.
+
+    ``supersample = s``: each pixel is the mean of ``s x s`` rays through the centres of an even grid of
+    its sub-pixels (the cameras at ``s`` times the size, averaged back), as a box-downscaled image is
+    made; the samples per ray count those rays."""
+    s = int(supersample)
+    if s < 1:
+        raise ValueError(f"supersample must be a whole number >= 1, got {supersample}")
+    b, h, w = len(cams), cams.height, cams.width
+    o, d, n, f = data.rays(cams.resize(w * s, h * s) if s > 1 else cams)
     bg = background_color(eval_background(background))
     with torch.no_grad():
         out = model.render(o, d, n, f, bg, training=False, chunk=chunk)
-    b, h, w = len(cams), cams.height, cams.width
-    rgb = out["rgb"].reshape(b, h, w, 3).clamp(0, 1).cpu()
-    depth = out["depth"].reshape(b, h, w).cpu()
+    rgb = out["rgb"].reshape(b, h, s, w, s, 3).mean(dim=(2, 4)).clamp(0, 1).cpu()
+    depth = out["depth"].reshape(b, h, s, w, s).mean(dim=(2, 4)).cpu()
     return rgb, depth, float(out["samples_evaluated"]) / o.shape[0]

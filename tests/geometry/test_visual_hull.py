@@ -122,3 +122,47 @@ def test_distance_to_mask_is_scipys_exact_transform():
         assert torch.allclose(got, want, atol=1e-5)
     with pytest.raises(ValueError, match=r"\(H, W\)"):
         distance_to_mask(torch.ones(2, 2, 2, dtype=torch.bool))
+
+
+def _rays_meeting_cells(cams, cells: torch.Tensor) -> torch.Tensor:
+    """Reference for :func:`pixels_seeing_cells`: the slab test of every pixel-centre ray against every
+    ``True`` cell's box, ``(B, H, W)`` bool."""
+    from anerf.geometry import intersect_aabb
+
+    res = cells.shape[0]
+    cell = (BOX[1] - BOX[0]) / res
+    rays = rays_from_cameras(cams)
+    o, d = rays.origins.reshape(-1, 3), rays.directions.reshape(-1, 3)
+    hit = torch.zeros(o.shape[0], dtype=torch.bool)
+    for ijk in cells.nonzero().to(torch.float64):
+        lo = BOX[0] + ijk * cell
+        _, _, h = intersect_aabb(o, d, lo, lo + cell)
+        hit |= h
+    return hit.reshape(len(cams), cams.height, cams.width)
+
+
+def test_pixels_seeing_cells_mark_every_ray_that_meets_a_cell_and_few_others():
+    from anerf.geometry import pixels_seeing_cells
+
+    cams, _ = _sphere_views(6, size=40)
+    res = 10
+    nearest, _ = _cell_distances(res)
+    cells = nearest < RADIUS  # the cells the sphere touches
+    seen = pixels_seeing_cells(cams, cells, BOX)
+    exact = _rays_meeting_cells(cams, cells)
+    assert seen.shape == exact.shape == (6, 40, 40) and seen.dtype == torch.bool
+    assert not (exact & ~seen).any()  # conservative: no ray through a cell is left out
+    assert 0 < exact.sum() <= seen.sum() < 1.5 * exact.sum()  # and tight: the bound adds a thin rim
+    assert not seen.all()
+    # one corner cell: its pixels only, a small part of each image
+    one = torch.zeros(res, res, res, dtype=torch.bool)
+    one[0, 0, 0] = True
+    seen_one, exact_one = pixels_seeing_cells(cams, one, BOX), _rays_meeting_cells(cams, one)
+    assert not (exact_one & ~seen_one).any() and seen_one.sum() < 0.1 * seen_one.numel()
+    # no cell: no pixel; a camera inside a cell's bounding sphere sees through it everywhere
+    assert not pixels_seeing_cells(cams, torch.zeros_like(one), BOX).any()
+    inside = Cameras(Intrinsics.from_fov(0.7, 8, 8, dtype=torch.float64),
+                     poses_looking_at(torch.tensor([[-0.9, -0.9, -0.9]], dtype=torch.float64)))
+    assert pixels_seeing_cells(inside, one, BOX).all()
+    with pytest.raises(ValueError, match="cells"):
+        pixels_seeing_cells(cams, torch.zeros(4, 4, 5, dtype=torch.bool), BOX)

@@ -224,6 +224,13 @@ def test_budget_lr_decay_ends_every_run_ten_times_lower(tiny_dataset, tmp_path):
     fit(tiny_dataset, tmp_path / "short", cfg, progress=False)
     logged = [json.loads(x) for x in (tmp_path / "short" / "metrics.jsonl").read_text().splitlines()]
     assert logged[-1]["step"] == 20 and logged[-1]["lr"] == pytest.approx(cfg.lr * 0.1 ** 0.5, rel=1e-6)
+    # lr_decay_rate: the factor of the whole decay (nerf-pytorch's decay_rate), here 100x by the run's end
+    cfg = _tiny_config(iters=20)
+    cfg.lr_decay, cfg.lr_decay_steps, cfg.lr_decay_rate = "budget", 10, 0.01
+    cfg.eval_every = cfg.checkpoint_every = 10**6
+    fit(tiny_dataset, tmp_path / "rate", cfg, progress=False)
+    logged = [json.loads(x) for x in (tmp_path / "rate" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["lr"] for r in logged] == pytest.approx([cfg.lr * 0.01 ** (s / 20) for s in (5, 10, 15, 20)], rel=1e-6)
 
 
 def test_alpha_background_random_trains_over_random_colours_and_evaluates_over_white(tiny_dataset, tmp_path):

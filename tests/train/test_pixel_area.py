@@ -1,5 +1,6 @@
-"""Pixels as areas: training rays through random points of their pixels (``pixel_jitter``) and evaluation
-renders that average ``s x s`` sub-pixel rays (``eval_supersample``), the box filter of a downscaled image."""
+"""Which training rays a fit draws, and how it renders a pixel: rays through random points of their pixels
+(``pixel_jitter``), evaluation renders that average ``s x s`` sub-pixel rays (``eval_supersample``, the box
+filter of a downscaled image), and rays drawn only where the occupancy prior can be seen (``ray_region``)."""
 
 from __future__ import annotations
 
@@ -10,19 +11,10 @@ import torch
 
 from anerf.cli import main
 from anerf.config import fit_preset
-from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
 from anerf.data.scene_data import composite_targets, load_scene_data
 from anerf.eval.metrics import psnr
 from anerf.train.fit import fit, training_ray_region
 from anerf.train.fitted import load_fitted_run, render_views
-
-
-@pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("chair12_area")
-    prepare_object(MeshSource("chair", chair_seed=5), out,
-                   PrepareOptions(views=8, resolution=12, sampler="hemisphere", split=(0.75, 0.0, 0.25)))
-    return out
 
 
 def _tiny_config(iters: int = 20):
@@ -42,8 +34,8 @@ def _pixel_of(data, view: torch.Tensor, origins: torch.Tensor, directions: torch
     return uv[:, 0]
 
 
-def test_jittered_training_rays_pass_through_the_offset_point_of_their_pixel(tiny_dataset):
-    data, _ = load_scene_data(tiny_dataset)
+def test_jittered_training_rays_pass_through_the_offset_point_of_their_pixel(tiny_scene):
+    data, _ = load_scene_data(tiny_scene)
     h, w = data.train.height, data.train.width
     g = torch.Generator().manual_seed(0)
     idx = torch.randint(0, len(data.train) * h * w, (64,), generator=g)
@@ -71,9 +63,9 @@ def test_rays_through_match_ndc_rays_of_whole_images(shared_data):
         assert torch.allclose(a, b, atol=1e-6)
 
 
-def test_supersampled_render_is_the_mean_of_its_sub_pixel_rays(tiny_dataset, tmp_path):
+def test_supersampled_render_is_the_mean_of_its_sub_pixel_rays(tiny_scene, tmp_path):
     run = tmp_path / "run"
-    fit(tiny_dataset, run, _tiny_config(10), progress=False)
+    fit(tiny_scene, run, _tiny_config(10), progress=False)
     fitted = load_fitted_run(run, "latest")
     model, data, bg = fitted.model, fitted.data, fitted.background
     cams = data.test[torch.arange(1)]
@@ -98,11 +90,11 @@ def test_supersampled_render_is_the_mean_of_its_sub_pixel_rays(tiny_dataset, tmp
         render_views(model, cams, data, bg, 4096, supersample=0)
 
 
-def test_fit_with_pixel_jitter_reports_the_supersampled_psnr_and_eval_can_change_it(tiny_dataset, tmp_path, capsys):
+def test_fit_with_pixel_jitter_reports_the_supersampled_psnr_and_eval_can_change_it(tiny_scene, tmp_path, capsys):
     run = tmp_path / "run"
     cfg = _tiny_config(20)
     cfg.pixel_jitter, cfg.eval_supersample = True, 2
-    summary = fit(tiny_dataset, run, cfg, progress=False)
+    summary = fit(tiny_scene, run, cfg, progress=False)
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert lines[-1]["step"] == 20 and lines[-1]["train_loss"] < lines[0]["train_loss"]
     fitted = load_fitted_run(run, "latest")
@@ -124,12 +116,12 @@ def test_eval_supersample_must_be_a_whole_number_of_at_least_one():
         cfg.validate()
 
 
-def test_ray_region_prior_draws_only_rays_that_can_meet_the_prior_and_the_rest_render_background(tiny_dataset,
+def test_ray_region_prior_draws_only_rays_that_can_meet_the_prior_and_the_rest_render_background(tiny_scene,
                                                                                               tmp_path):
     run = tmp_path / "run"
     cfg = _tiny_config(20)
     cfg.ray_region = "prior"
-    fit(tiny_dataset, run, cfg, progress=False)
+    fit(tiny_scene, run, cfg, progress=False)
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert lines[-1]["train_loss"] < lines[0]["train_loss"]
     fitted = load_fitted_run(run, "latest")

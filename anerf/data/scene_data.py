@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras, rays_from_intrinsics
+from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
 
 __all__ = ["SceneData", "load_scene_data", "composite_targets", "eval_background", "background_color",
            "spread_subset"]
@@ -60,13 +60,12 @@ class SceneData:
         """``origins, directions, near, far``, flattened: ``(N * H * W, ...)`` for every pixel of
         ``cams``, or ``(B * P, ...)`` through ``pixels (B, P, 2)``. Blender data: bounds from the
         scene box (``near >= 0.05``); LLFF: NDC rays with the reference camera."""
-        return self._bounded(rays_from_cameras(cams, pixels).flatten())
-
-    def rays_through(self, cams: Cameras, view: torch.Tensor, pixels: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """:meth:`rays` of one point per ray: ``pixels (R, 2)`` (any sub-pixel position) in the views
-        ``view (R,)`` of ``cams``; ``(R, ...)`` each (a training batch drawn from all views)."""
-        sub = cams[view]
-        return self._bounded(rays_from_intrinsics(sub.intrinsics, sub.c2w, pixels[:, None]).flatten())
+        rays = rays_from_cameras(cams, pixels).flatten()
+        if self.kind == "llff":
+            nd = ndc_rays(RayBundle(rays.origins, rays.directions, rays.z_scale), self.ndc_intrinsics, near=1.0)
+            return nd.origins, nd.directions, nd.near, nd.far
+        near, far, _ = intersect_aabb(rays.origins, rays.directions, self.aabb[0], self.aabb[1], min_near=0.05)
+        return rays.origins, rays.directions, near, far
 
     def train_rays_at(self, index: torch.Tensor, offset: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The training rays of the flat pixel indices ``index (R,)`` (the order of ``rays(self.train)``:
@@ -75,14 +74,7 @@ class SceneData:
         view, pixel = index // (h * w), index % (h * w)
         dtype = self.train.c2w.dtype
         uv = torch.stack([pixel % w, pixel // w], -1).to(dtype) + offset.to(dtype)
-        return self.rays_through(self.train, view, uv)
-
-    def _bounded(self, rays: RayBundle) -> tuple[torch.Tensor, ...]:
-        if self.kind == "llff":
-            nd = ndc_rays(RayBundle(rays.origins, rays.directions, rays.z_scale), self.ndc_intrinsics, near=1.0)
-            return nd.origins, nd.directions, nd.near, nd.far
-        near, far, _ = intersect_aabb(rays.origins, rays.directions, self.aabb[0], self.aabb[1], min_near=0.05)
-        return rays.origins, rays.directions, near, far
+        return self.rays(self.train[view], uv[:, None])  # one camera per ray, one pixel each
 
     def fingerprint(self) -> dict[str, Any]:
         """What a resumed fit checks its data against: the kind, the view counts and the image size."""

@@ -63,11 +63,8 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
         if bool(m.all()):
             continue
         dist = distance_to_mask(m).to(torch.float64).cpu()
-        pix, z = cams[b:b + 1].project(centers[None])
-        pix, z = pix[0], z[0]
-        dist_cam = (centers - cams.centers[b]).norm(dim=-1)
+        pix, z, disc = _projected_discs(cams, b, centers, radius, focal[b])
         front = z > radius
-        disc = focal[b] * radius * dist_cam / (z * (z - radius)).clamp_min(1e-12)
         # pixel (i, j) is centred at (u, v) = (i, j): the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]
         inside = front & (pix[:, 0] - disc >= -0.5) & (pix[:, 0] + disc <= w - 0.5) \
             & (pix[:, 1] - disc >= -0.5) & (pix[:, 1] + disc <= h - 0.5)
@@ -76,6 +73,17 @@ def visual_hull(cameras: Cameras, masks: torch.Tensor, aabb: torch.Tensor, resol
         near_mask = dist[v, u] <= disc + math.sqrt(0.5) + slack_px
         keep &= ~inside | near_mask
     return keep.reshape(res, res, res)
+
+
+def _projected_discs(cams: Cameras, b: int, centers: torch.Tensor, radius: float, focal: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """View ``b``'s pixels ``(M, 2)`` and depths ``(M,)`` of the cell centres ``(M, 3)``, and the radius ``(M,)``
+    in pixels of the disc that holds the projection of each cell's bounding sphere (the module docstring's bound;
+    meaningful where ``z > radius``)."""
+    pix, z = cams[b:b + 1].project(centers[None])
+    pix, z = pix[0], z[0]
+    dist_cam = (centers - cams.centers[b]).norm(dim=-1)
+    return pix, z, focal * radius * dist_cam / (z * (z - radius)).clamp_min(1e-12)
 
 
 def pixels_seeing_cells(cameras: Cameras, cells: torch.Tensor, aabb: torch.Tensor) -> torch.Tensor:
@@ -108,12 +116,10 @@ def pixels_seeing_cells(cameras: Cameras, cells: torch.Tensor, aabb: torch.Tenso
     cams = cameras.to(torch.float64)
     focal = torch.maximum(cams.intrinsics.fx, cams.intrinsics.fy)
     for b in range(len(cams)):
-        pix, z = cams[b:b + 1].project(centers[None])
-        pix, z = pix[0], z[0]
+        pix, z, disc = _projected_discs(cams, b, centers, radius, focal[b])
         if bool((z <= radius).any()):
             out[b] = True
             continue
-        disc = focal[b] * radius * (centers - cams.centers[b]).norm(dim=-1) / (z * (z - radius))
         seen = (pix[:, 0] + disc >= 0) & (pix[:, 0] - disc <= w - 1) & (pix[:, 1] + disc >= 0) \
             & (pix[:, 1] - disc <= h - 1)
         pix, disc = pix[seen], disc[seen]

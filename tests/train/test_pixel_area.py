@@ -53,7 +53,7 @@ def test_jittered_training_rays_pass_through_the_offset_point_of_their_pixel(tin
         assert torch.allclose(got, want, atol=1e-6)
 
 
-def test_rays_through_match_ndc_rays_of_whole_images(shared_data):
+def test_offset_free_training_rays_match_the_ndc_rays_of_whole_images(shared_data):
     data, _ = load_scene_data(shared_data / "llff_fern")
     h, w = data.train.height, data.train.width
     idx = torch.tensor([0, 17, w * h - 1, 3 * w * h + 5 * w + 7])

@@ -59,7 +59,12 @@ class OccupancyConfig:
 class GridConfig:
     """Multi-resolution feature-grid field (``field.kind = "grid"``, :class:`anerf.models.grid_field.GridField`)."""
 
+    # "hash": instant-NGP's multi-resolution (dense / hashed) grids; "vm": TensoRF's vector-matrix factors
+    # (anerf.models.vm_encoding), num_levels scales of vm_components plane-line pairs, finest at finest_resolution
+    encoding: str = "hash"
     num_levels: int = 8
+    vm_components: int = 16
+    vm_init_scale: float = 0.1  # factors start N(0, this^2) (a product of zeros has no gradient)
     # or "auto": 4 in NDC (forward-facing scenes fill half their box and stay underfit), 2 in a box, where a
     # wider table row costs more (Adam, zeroing) than it gives
     features_per_level: int | str = 2
@@ -179,6 +184,9 @@ class FitConfig:
         _check_choice("FitConfig.lr_decay", self.lr_decay, ("steps", "budget"))
         _check_choice("FitConfig.ray_region", self.ray_region, ("all", "prior"))
         _check_choice("FitConfig.occupancy.prior", self.occupancy.prior, ("box", "hull"))
+        _check_choice("FitConfig.grid.encoding", self.grid.encoding, ("hash", "vm"))
+        _check_int("FitConfig.grid.vm_components", self.grid.vm_components, minimum=1)
+        _check_positive("FitConfig.grid.vm_init_scale", self.grid.vm_init_scale)
         _check_choice("FitConfig.grid.sparsity_region", self.grid.sparsity_region, ("box", "prior"))
         if not 0.0 <= self.grid.train_stop_eps < 1.0:
             raise ValueError(f"FitConfig.grid.train_stop_eps must be in [0, 1), got {self.grid.train_stop_eps}")

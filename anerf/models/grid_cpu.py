@@ -38,9 +38,9 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-__all__ = ["attach_tables", "available", "grid_lookup", "kernel_module"]
+__all__ = ["KERNEL_LOCK", "attach_tables", "available", "grid_lookup", "kernel_module"]
 
-_LOCK = threading.Lock()  # numba's default (workqueue) thread pool is not re-entrant across threads
+KERNEL_LOCK = threading.Lock()  # numba's default (workqueue) thread pool is not re-entrant across threads
 _kernels = None
 _modules: dict[str, object] = {}
 
@@ -104,7 +104,7 @@ def _table_grads(u: Tensor, spec, shapes, grad_out: Tensor) -> list[Tensor]:
     order = np.concatenate([np.flatnonzero(~dense), np.flatnonzero(dense)]).astype(np.int64)
     order = order[level_w[order] > 0]  # switched-off levels get no gradient (zeros)
     args = (u.numpy(), _rows(tuple(grads)), res, dense, level_w, mask, g.numpy(), order)
-    with _LOCK:
+    with KERNEL_LOCK:
         numba, kernels, threads = _session()
         if threads == 1:
             kernels.backward_serial(*args)
@@ -147,7 +147,7 @@ class _GridLookup(torch.autograd.Function):
     def forward(ctx, u, spec, sparse_grad, *tables):
         res, dense, level_w, mask = spec
         out = torch.empty(u.shape[0], len(tables), tables[0].shape[-1], dtype=torch.float32)
-        with _LOCK:
+        with KERNEL_LOCK:
             numba, kernels, threads = _session()
             fwd = kernels.forward_parallel if threads > 1 else kernels.forward_serial
             fwd(u.numpy(), _rows(tables), res, dense, level_w, mask, out.numpy())

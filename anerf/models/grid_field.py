@@ -64,6 +64,7 @@ from anerf.geometry.random import randint
 from anerf.models import grid_cpu
 from anerf.models.encoding import PositionalEncoding
 from anerf.models.field import check_broadcast, SplitLinear, trunc_exp
+from anerf.models.vm_encoding import VMEncoding
 
 __all__ = ["GridEncoding", "GridField", "HASH_PRIMES", "level_resolutions", "spatial_hash"]
 
@@ -329,6 +330,9 @@ class GridField(nn.Module):
         density_bias: constant added to the raw density before the activation.
         decoder_precision: ``"fp32"`` or ``"bf16"`` (autocast of the two MLPs only).
         generator: randomness of the grid initialisation (the MLPs use the global RNG, as nn.Linear).
+        encoding: ``"hash"`` (:class:`GridEncoding`) or ``"vm"`` (:class:`~anerf.models.vm_encoding.VMEncoding`:
+            ``num_levels`` scales of ``vm_components`` plane-line pairs, factors ``N(0, init_scale^2)``;
+            ``features_per_level``, ``log2_table_size`` and ``base_resolution`` unused).
     """
 
     def __init__(
@@ -353,8 +357,12 @@ class GridField(nn.Module):
         init_scale: float = 1e-4,
         start_levels: int | None = None,
         generator: torch.Generator | None = None,
+        encoding: Literal["hash", "vm"] = "hash",
+        vm_components: int = 16,
     ) -> None:
         super().__init__()
+        if encoding not in ("hash", "vm"):
+            raise ValueError(f"encoding must be 'hash' or 'vm', got {encoding!r}")
         if hidden_width < 1 or color_width < 1 or geo_feat_dim < 1:
             raise ValueError(f"hidden_width, color_width and geo_feat_dim must be >= 1, got "
                              f"{hidden_width}, {color_width}, {geo_feat_dim}")
@@ -364,8 +372,12 @@ class GridField(nn.Module):
             raise ValueError(f"density_activation must be 'softplus' or 'trunc_exp', got {density_activation!r}")
         if decoder_precision not in ("fp32", "bf16"):
             raise ValueError(f"decoder_precision must be 'fp32' or 'bf16', got {decoder_precision!r}")
-        self.encoding = GridEncoding(aabb_min, aabb_max, num_levels, features_per_level, log2_table_size,
-                                     base_resolution, finest_resolution, init_scale, start_levels, generator)
+        if encoding == "vm":  # num_levels scales of vm_components plane-line pairs; init_scale of the factors
+            self.encoding = VMEncoding(aabb_min, aabb_max, num_levels, vm_components, finest_resolution,
+                                       init_scale, start_levels, generator)
+        else:
+            self.encoding = GridEncoding(aabb_min, aabb_max, num_levels, features_per_level, log2_table_size,
+                                         base_resolution, finest_resolution, init_scale, start_levels, generator)
         self.shape_dim, self.appearance_dim = int(shape_dim), int(appearance_dim)
         self.view_dependent = bool(view_dependent)
         self.density_activation = density_activation

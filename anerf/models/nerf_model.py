@@ -65,7 +65,9 @@ class NeRFModel(torch.nn.Module):
                                  geo_feat_dim=g.geo_feat_dim, color_width=g.color_width, dir_bands=f.dir_bands,
                                  view_dependent=view_dependent, density_activation=f.density_activation,
                                  decoder_precision=config.precision,
-                                 start_levels=min(g.c2f_start_levels, g.num_levels) if g.c2f_steps > 0 else None)
+                                 start_levels=min(g.c2f_start_levels, g.num_levels) if g.c2f_steps > 0 else None,
+                                 encoding=g.encoding, vm_components=g.vm_components,
+                                 **({"init_scale": g.vm_init_scale} if g.encoding == "vm" else {}))
             return RadianceField(pos_bands=pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
                                  skips=tuple(f.skips), color_width=f.color_width, view_dependent=view_dependent,
                                  density_activation=f.density_activation, coord_scale=coord_scale)

@@ -1,0 +1,283 @@
+"""Vector-matrix (VM) factorised feature grid, TensoRF's (Chen et al. 2022) decomposition, as an encoding.
+
+A dense ``S^3 x R`` feature volume costs ``S^3 R`` numbers; TensoRF writes it as a sum of outer products of
+planes and lines, ``V[x, y, z] ~ sum_p M_p[a, b] (x) v_p[c]`` over the three axis pairs. Here each of the
+``3 R`` products is one feature for the decoder (TensoRF's appearance branch: the concatenation, then a
+small network), so a point's encoding is::
+
+    u = (x - aabb_min) / (aabb_max - aabb_min)                     clamped to [0, 1]^3
+    plane p in {xy, xz, yz}, line p along {z, y, x}:
+        feature[p, r] = bilinear(M_p[..., r])(u_a, u_b) * linear(v_p[..., r])(u_c),  r < R
+    encoding(x) = [scale 0 (3 R) | scale 1 (3 R) | ...]                                (..., K * 3 R)
+
+Storage: per scale a plane tensor ``(3, S, S, R)`` indexed ``[p, b, a, r]`` and a line tensor ``(3, S, R)``
+(``S = N + 1`` texels for ``N`` cells; texel ``i`` at ``u = i / N``). Components last: the ``R`` values of a
+texel share cache lines, so a point reads 12 plane texels and 6 line texels per scale, against the
+8 random rows per level of the hashed grid (:mod:`anerf.models.grid_field`). A scale costs ``3 S^2 R + 3 S R``
+numbers (lego's 291 cells, R = 16: 4.1 M).
+
+Initialisation: planes and lines ``N(0, init_scale^2)`` (TensoRF's 0.1): a product of two factors has no
+gradient while both are 0.
+
+Scales run coarse to fine, the finest has ``finest_resolution`` cells, each coarser half as many; coarse-to-
+fine progress switches scales on as :class:`~anerf.models.grid_field.GridEncoding` switches levels.
+
+On the CPU the lookup runs as numba kernels (:mod:`anerf.models.vm_numba_kernels`) unless the positions
+need gradients; ``ANERF_GRID_BACKEND=torch`` or ``VMEncoding.backend = "torch"`` selects the PyTorch path
+(:func:`torch.nn.functional.grid_sample`), which the tests compare with the kernels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
+
+from anerf.geometry.random import randint
+from anerf.models import grid_cpu
+
+__all__ = ["PLANE_AXES", "VMEncoding", "vm_resolutions"]
+
+# plane p spans box axes (a, b); its line runs along c
+PLANE_AXES = ((0, 1, 2), (0, 2, 1), (1, 2, 0))
+
+
+def vm_resolutions(num_scales: int, finest_resolution: int, min_resolution: int = 2) -> list[int]:
+    """Cells per axis of each scale, coarse to fine: ``finest / 2^(K - 1 - k)`` (rounded, at least
+    ``min_resolution``)."""
+    if num_scales < 1:
+        raise ValueError(f"num_scales must be >= 1, got {num_scales}")
+    if finest_resolution < 1:
+        raise ValueError(f"finest_resolution must be >= 1, got {finest_resolution}")
+    return [max(min_resolution, round(finest_resolution / 2 ** (num_scales - 1 - k))) for k in range(num_scales)]
+
+
+def _kernels():
+    return grid_cpu.kernel_module("vm_numba_kernels")
+
+
+def _threads() -> int:
+    import numba
+
+    threads = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+    if threads > 1:
+        numba.set_num_threads(threads)
+    return threads
+
+
+def _vm_forward(u: Tensor, params: Sequence[Tensor], weights: Sequence[float], components: int) -> Tensor:
+    n, scales = u.shape[0], len(params) // 2
+    out = torch.zeros(n, scales * 3 * components, dtype=torch.float32)
+    un, on = u.numpy(), out.numpy()
+    with grid_cpu.KERNEL_LOCK:
+        kernels = _kernels()
+        fwd = kernels.forward_parallel if _threads() > 1 else kernels.forward_serial
+        for k in range(scales):
+            if weights[k] > 0:
+                fwd(un, params[2 * k].detach().numpy(), params[2 * k + 1].detach().numpy(),
+                    np.float32(weights[k]), k * 3 * components, on)
+    return out
+
+
+def _vm_backward(u: Tensor, params: Sequence[Tensor], weights: Sequence[float], grad_out: Tensor) -> list[Tensor]:
+    g = grad_out.float().contiguous()
+    grads = [torch.zeros(p.shape, dtype=torch.float32) for p in params]
+    components = params[0].shape[-1]
+    un, gn = u.numpy(), g.numpy()
+    with grid_cpu.KERNEL_LOCK:
+        kernels = _kernels()
+        bwd = kernels.backward_parallel if _threads() > 1 else kernels.backward_serial
+        for k in range(len(params) // 2):
+            if weights[k] > 0:
+                bwd(un, params[2 * k].detach().numpy(), params[2 * k + 1].detach().numpy(), np.float32(weights[k]),
+                    k * 3 * components, gn, grads[2 * k].numpy(), grads[2 * k + 1].numpy())
+    return grads
+
+
+class _VMLookup(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, u, weights, *params):
+        ctx.save_for_backward(u, *params)
+        ctx.weights = weights
+        return _vm_forward(u, params, weights, params[0].shape[-1])
+
+    @staticmethod
+    @once_differentiable  # no double backward through the kernels (an error, not a silent zero)
+    def backward(ctx, grad_out):
+        u, *params = ctx.saved_tensors
+        return (None, None, *_vm_backward(u, params, ctx.weights, grad_out))
+
+
+class _VMAttach(torch.autograd.Function):
+    # features looked up earlier without gradients, given back with the factors' gradient of that lookup
+    @staticmethod
+    def forward(ctx, u, features, weights, *params):
+        ctx.save_for_backward(u, *params)
+        ctx.weights = weights
+        return features.clone()
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out):
+        u, *params = ctx.saved_tensors
+        return (None, None, None, *_vm_backward(u, params, ctx.weights, grad_out))
+
+
+class VMEncoding(nn.Module):
+    """Multi-scale vector-matrix feature grid over a box (layout in the module docstring).
+
+    Args:
+        aabb_min, aabb_max: ``(3,)`` box corners (world units).
+        num_scales: ``K`` scales, the finest with ``finest_resolution`` cells per axis.
+        components: ``R`` components per plane-line pair (features: ``K * 3 * R``).
+        init_scale: factors start ``N(0, init_scale^2)``.
+        start_levels: scales on at coarse-to-fine progress 0 (default: all).
+        generator: randomness of the initialisation (default: the global RNG).
+
+    Attributes:
+        resolutions: cells per axis of each scale; out_dim: ``K * 3 * R``; tables: the factors
+        ``[plane_0, line_0, plane_1, line_1, ...]`` (the name :class:`GridField` gives its grid parameters).
+    """
+
+    def __init__(
+        self,
+        aabb_min: Sequence[float] | Tensor = (-1.0, -1.0, -1.0),
+        aabb_max: Sequence[float] | Tensor = (1.0, 1.0, 1.0),
+        num_scales: int = 1,
+        components: int = 16,
+        finest_resolution: int = 128,
+        init_scale: float = 0.1,
+        start_levels: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        lo = torch.as_tensor(aabb_min, dtype=torch.float32).reshape(3).clone()
+        hi = torch.as_tensor(aabb_max, dtype=torch.float32).reshape(3).clone()
+        if not bool((hi > lo).all()):
+            raise ValueError(f"aabb_max {hi.tolist()} must exceed aabb_min {lo.tolist()} on every axis")
+        if components < 1:
+            raise ValueError(f"components must be >= 1, got {components}")
+        self.resolutions = vm_resolutions(num_scales, finest_resolution)
+        self.num_levels = len(self.resolutions)
+        self.components = int(components)
+        self.out_dim = self.num_levels * 3 * self.components
+        start = self.num_levels if start_levels is None else int(start_levels)
+        if not 1 <= start <= self.num_levels:
+            raise ValueError(f"start_levels must be in [1, {self.num_levels}], got {start_levels}")
+        self.start_levels = start
+        self.register_buffer("aabb_min", lo)
+        self.register_buffer("aabb_max", hi)
+        self.register_buffer("progress", torch.ones((), dtype=torch.float32))
+        self._progress = 1.0
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._sync_progress())
+        factors = []
+        for res in self.resolutions:
+            s = res + 1
+            for shape in ((3, s, s, self.components), (3, s, self.components)):
+                init = torch.randn(shape, generator=generator) if generator is not None else torch.randn(shape)
+                factors.append(nn.Parameter(init * init_scale))
+        self.tables = nn.ParameterList(factors)
+        self.backend: Literal["auto", "torch"] = "auto"
+
+    def extra_repr(self) -> str:
+        return f"scales={self.resolutions}, R={self.components}"
+
+    # ------------------------------------------------------------------ coarse-to-fine (as GridEncoding)
+    def _sync_progress(self) -> None:
+        self._progress = float(self.progress)
+
+    def set_progress(self, progress: float) -> None:
+        """Coarse-to-fine progress in ``[0, 1]`` (clamped); 1.0: every scale on."""
+        progress = float(progress)
+        if math.isnan(progress):
+            raise ValueError("progress is NaN")
+        self._progress = min(max(progress, 0.0), 1.0)
+        self.progress.fill_(self._progress)
+
+    def level_weights(self) -> list[float]:
+        """Weight of each scale: 1 for the first ``start_levels``, then a linear ramp over the progress."""
+        active = self.start_levels + self._progress * (self.num_levels - self.start_levels)
+        return [1.0 if k < self.start_levels else min(max(active - k, 0.0), 1.0) for k in range(self.num_levels)]
+
+    # ------------------------------------------------------------------ lookups
+    def normalize(self, x: Tensor) -> Tensor:
+        """World points ``(N, 3)`` -> box coordinates ``u (N, 3)`` in ``[0, 1]`` (clamped)."""
+        lo = self.aabb_min.to(x.dtype)
+        hi = self.aabb_max.to(x.dtype)
+        return ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
+
+    def _use_kernels(self, x: Tensor) -> bool:
+        return (self.backend == "auto" and x.device.type == "cpu" and x.shape[:-1].numel() > 0
+                and not (x.requires_grad and torch.is_grad_enabled())
+                and all(t.dtype == torch.float32 and t.device.type == "cpu" and t.is_contiguous() for t in self.tables)
+                and _kernels() is not None)
+
+    def _torch_scale(self, plane: Tensor, line: Tensor, u: Tensor) -> Tensor:
+        # grid_sample on channel-first views: plane p (R, S_b, S_a) at (x, y) = (u_a, u_b); line p (R, S, 1) at u_c
+        g = u * 2 - 1
+        feats = []
+        for p, (a, b, c) in enumerate(PLANE_AXES):
+            pg = torch.stack((g[:, a], g[:, b]), -1).reshape(1, -1, 1, 2)
+            pv = F.grid_sample(plane[p].permute(2, 0, 1)[None], pg, mode="bilinear", align_corners=True)
+            lg = torch.stack((torch.zeros_like(g[:, c]), g[:, c]), -1).reshape(1, -1, 1, 2)
+            lv = F.grid_sample(line[p].t()[None, :, :, None], lg, mode="bilinear", align_corners=True)
+            feats.append((pv * lv).reshape(self.components, -1).t())
+        return torch.cat(feats, -1)  # (N, 3 R)
+
+    def forward(self, x: Tensor, sparse_grad: bool = False) -> Tensor:
+        """Encode world points ``x (..., 3)`` -> ``(..., K * 3 R)`` float32, scale-major then plane then component.
+
+        ``sparse_grad`` is accepted for :class:`GridEncoding`'s interface; the factors' gradients are dense."""
+        if x.shape[-1:] != (3,):
+            raise ValueError(f"x must have shape (..., 3), got {tuple(x.shape)}")
+        lead = x.shape[:-1]
+        u = self.normalize(x.reshape(-1, 3).float())
+        weights = self.level_weights()
+        if self._use_kernels(x):
+            return _VMLookup.apply(u.contiguous(), weights, *self.tables).reshape(*lead, self.out_dim)
+        n = u.shape[0]
+        feats = []
+        for k, w in enumerate(weights):
+            if w <= 0.0 or n == 0:
+                feats.append(u.new_zeros(n, 3 * self.components))
+                continue
+            f = self._torch_scale(self.tables[2 * k], self.tables[2 * k + 1], u)
+            feats.append(f if w >= 1.0 else f * w)
+        return torch.cat(feats, -1).reshape(*lead, self.out_dim)
+
+    def lookup_detached(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``(u (N, 3), features (N, out_dim))`` of world points ``x (N, 3)`` without gradients (see :meth:`attach`)."""
+        with torch.no_grad():
+            return self.normalize(x.reshape(-1, 3).float()), self.forward(x.reshape(-1, 3))
+
+    def attach(self, x: Tensor, u: Tensor, features: Tensor) -> Tensor:
+        """``features`` of :meth:`lookup_detached` at ``x``, differentiable in the factors (the kernels do not
+        repeat the lookup; elsewhere it is repeated with gradients)."""
+        if self._use_kernels(x):
+            return _VMAttach.apply(u.float().contiguous(), features.detach(), self.level_weights(), *self.tables)
+        return self.forward(x)
+
+    # ------------------------------------------------------------------ regularisers
+    def total_variation(self, num_vertices: int, generator: torch.Generator | None = None) -> Tensor:
+        """Mean squared difference between neighbouring texels of the planes (``num_vertices`` random texels
+        per scale and plane, both directions) and of the whole lines, averaged over the scales."""
+        terms = []
+        for k, w in enumerate(self.level_weights()):
+            if w <= 0.0:
+                continue
+            plane, line = self.tables[2 * k], self.tables[2 * k + 1]
+            s = plane.shape[1]
+            ij = randint(0, s - 1, (3, num_vertices, 2), generator, plane.device)
+            p = torch.arange(3, device=plane.device)[:, None]
+            v = plane[p, ij[..., 1], ij[..., 0]]
+            tv = ((plane[p, ij[..., 1], ij[..., 0] + 1] - v) ** 2).mean() + ((plane[p, ij[..., 1] + 1, ij[..., 0]] - v) ** 2).mean()
+            terms.append(tv + ((line[:, 1:] - line[:, :-1]) ** 2).mean())
+        if not terms:
+            return self.aabb_min.new_zeros(())
+        return torch.stack(terms).mean()

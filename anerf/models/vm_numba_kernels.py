@@ -1,0 +1,109 @@
+"""numba kernels of :mod:`anerf.models.vm_encoding` (imported lazily through
+:func:`anerf.models.grid_cpu.kernel_module`: numba is optional).
+
+One scale of the encoding is a plane tensor ``(3, S, S, R)`` indexed ``[p, b, a, r]`` and a line tensor
+``(3, S, R)`` indexed ``[p, c, r]``: plane ``p`` spans the box axes ``(a, b) = (x, y), (x, z), (y, z)`` and
+its line runs along the remaining axis ``c = z, y, x``. Components are last, so the ``R`` values a texel
+holds share cache lines. Feature ``(p, r)`` of a point is ``bilinear(plane p)[r] * linear(line p)[r]``,
+written to column ``offset + p * R + r`` of the output, times the scale's coarse-to-fine weight.
+Texel ``i`` sits at ``u = i / (S - 1)`` (grid_sample's ``align_corners=True``; ``u`` is clamped to [0, 1]).
+"""
+
+import numpy as np
+from numba import njit, prange
+
+_A = (0, 0, 1)  # plane p: first axis (texel columns)
+_B = (1, 2, 2)  # plane p: second axis (texel rows)
+_C = (2, 1, 0)  # line p: its axis
+
+
+@njit(inline="always")
+def _texel(u, s):
+    # low texel of the interval holding u in [0, s - 2] and the position inside it; NaN stays in range
+    p = min(max(u, np.float32(0.0)), np.float32(1.0)) * np.float32(s - 1)
+    c = np.floor(p)
+    i = np.int64(c) if c == c else np.int64(0)
+    i = min(max(i, 0), s - 2)
+    return i, p - np.float32(i)
+
+
+@njit(inline="always")
+def _forward_range(u, plane, line, wl, offset, out, start, stop):
+    s = plane.shape[1]
+    nr = plane.shape[3]
+    one = np.float32(1.0)
+    for i in range(start, stop):
+        for p in range(3):
+            ia, fa = _texel(u[i, _A[p]], s)
+            ib, fb = _texel(u[i, _B[p]], s)
+            ic, fc = _texel(u[i, _C[p]], s)
+            w00 = (one - fa) * (one - fb)
+            w10 = fa * (one - fb)
+            w01 = (one - fa) * fb
+            w11 = fa * fb
+            col = offset + p * nr
+            for r in range(nr):
+                pv = (w00 * plane[p, ib, ia, r] + w10 * plane[p, ib, ia + 1, r]
+                      + w01 * plane[p, ib + 1, ia, r] + w11 * plane[p, ib + 1, ia + 1, r])
+                lv = (one - fc) * line[p, ic, r] + fc * line[p, ic + 1, r]
+                out[i, col + r] = wl * pv * lv
+
+
+@njit(inline="always")
+def _backward_plane(u, plane, line, wl, offset, g, p, gplane, gline):
+    # d loss / d (plane p, line p) of one scale; the texel values are read again (cheaper than storing them)
+    s = plane.shape[1]
+    nr = plane.shape[3]
+    one = np.float32(1.0)
+    col = offset + p * nr
+    for i in range(u.shape[0]):
+        ia, fa = _texel(u[i, _A[p]], s)
+        ib, fb = _texel(u[i, _B[p]], s)
+        ic, fc = _texel(u[i, _C[p]], s)
+        w00 = (one - fa) * (one - fb)
+        w10 = fa * (one - fb)
+        w01 = (one - fa) * fb
+        w11 = fa * fb
+        for r in range(nr):
+            gr = wl * g[i, col + r]
+            if gr == 0.0:
+                continue
+            pv = (w00 * plane[p, ib, ia, r] + w10 * plane[p, ib, ia + 1, r]
+                  + w01 * plane[p, ib + 1, ia, r] + w11 * plane[p, ib + 1, ia + 1, r])
+            lv = (one - fc) * line[p, ic, r] + fc * line[p, ic + 1, r]
+            gp = gr * lv
+            gl = gr * pv
+            gplane[p, ib, ia, r] += w00 * gp
+            gplane[p, ib, ia + 1, r] += w10 * gp
+            gplane[p, ib + 1, ia, r] += w01 * gp
+            gplane[p, ib + 1, ia + 1, r] += w11 * gp
+            gline[p, ic, r] += (one - fc) * gl
+            gline[p, ic + 1, r] += fc * gl
+
+
+_CHUNK = 512  # samples per parallel task of the forward
+
+
+@njit(parallel=True, cache=True, boundscheck=False)
+def forward_parallel(u, plane, line, wl, offset, out):
+    n = u.shape[0]
+    for ch in prange((n + _CHUNK - 1) // _CHUNK):
+        _forward_range(u, plane, line, wl, offset, out, ch * _CHUNK, min(n, (ch + 1) * _CHUNK))
+
+
+@njit(cache=True, boundscheck=False)
+def forward_serial(u, plane, line, wl, offset, out):
+    _forward_range(u, plane, line, wl, offset, out, 0, u.shape[0])
+
+
+@njit(parallel=True, cache=True, boundscheck=False)
+def backward_parallel(u, plane, line, wl, offset, g, gplane, gline):
+    # one plane per task: the three planes (and their lines) own disjoint gradients
+    for p in prange(3):
+        _backward_plane(u, plane, line, wl, offset, g, p, gplane, gline)
+
+
+@njit(cache=True, boundscheck=False)
+def backward_serial(u, plane, line, wl, offset, g, gplane, gline):
+    for p in range(3):
+        _backward_plane(u, plane, line, wl, offset, g, p, gplane, gline)

@@ -26,8 +26,9 @@ def tiny_dataset(tmp_path_factory):
     return out
 
 
-def _tiny_config(iters: int = 30):
+def _tiny_config(iters: int = 30, encoding: str = "hash"):
     cfg = fit_preset("grid")
+    cfg.grid.encoding = encoding
     cfg.iters, cfg.rays_per_batch, cfg.eval_every, cfg.log_every, cfg.checkpoint_every = iters, 256, 15, 5, 15
     cfg.field.view_dependent = True  # skip the data-driven test; exercises the direction head
     cfg.occupancy.warmup_steps = 8
@@ -95,9 +96,10 @@ def test_auto_occupancy_resolution_spans_cell_px_footprints(tiny_dataset):
         cfg.validate()
 
 
-def test_grid_fit_learns_and_renders(tiny_dataset, tmp_path):
+@pytest.mark.parametrize("encoding", ["hash", "vm"])
+def test_grid_fit_learns_and_renders(tiny_dataset, tmp_path, encoding):
     run = tmp_path / "run"
-    cfg = _tiny_config(30)
+    cfg = _tiny_config(30, encoding)
     cfg.final_renders = True
     cfg.adam_betas = (0.9, 0.99)
     fit(tiny_dataset, run, cfg, progress=False)
@@ -113,8 +115,9 @@ def test_grid_fit_learns_and_renders(tiny_dataset, tmp_path):
     assert (out / "rgb_001.png").is_file() and (out / "depth_001.npy").is_file()
 
 
-def test_interrupted_grid_fit_resumes_to_the_uninterrupted_result(tiny_dataset, tmp_path):
-    full = fit(tiny_dataset, tmp_path / "full", _tiny_config(30), progress=False)
+@pytest.mark.parametrize("encoding", ["hash", "vm"])
+def test_interrupted_grid_fit_resumes_to_the_uninterrupted_result(tiny_dataset, tmp_path, encoding):
+    full = fit(tiny_dataset, tmp_path / "full", _tiny_config(30, encoding), progress=False)
 
     class Interrupt(Exception):
         pass
@@ -124,9 +127,9 @@ def test_interrupted_grid_fit_resumes_to_the_uninterrupted_result(tiny_dataset, 
             raise Interrupt
 
     with pytest.raises(Interrupt):
-        fit(tiny_dataset, tmp_path / "cut", _tiny_config(30), progress=False, on_log=stop_at_20)
+        fit(tiny_dataset, tmp_path / "cut", _tiny_config(30, encoding), progress=False, on_log=stop_at_20)
     assert torch.load(tmp_path / "cut/checkpoints/latest.pt", weights_only=False)["step"] == 15
-    resumed = fit(tiny_dataset, tmp_path / "cut", _tiny_config(30), progress=False)
+    resumed = fit(tiny_dataset, tmp_path / "cut", _tiny_config(30, encoding), progress=False)
     assert resumed["test_psnr"] == full["test_psnr"] and resumed["train_loss"] == full["train_loss"]
     a = torch.load(tmp_path / "full/checkpoints/latest.pt", weights_only=False)
     b = torch.load(tmp_path / "cut/checkpoints/latest.pt", weights_only=False)

@@ -71,6 +71,12 @@ def _threads() -> int:
     return threads
 
 
+def _component_blocks(threads: int, components: int) -> int:
+    # the backward's 3 * blocks tasks (plane, block of components) split evenly over the threads where they can;
+    # blocks of at least 2 components (a row of the output gradient is read once per block)
+    return max(1, min(threads // math.gcd(3, threads), components // 2))
+
+
 def _vm_forward(u: Tensor, params: Sequence[Tensor], weights: Sequence[float], components: int) -> Tensor:
     n, scales = u.shape[0], len(params) // 2
     out = torch.zeros(n, scales * 3 * components, dtype=torch.float32)
@@ -92,11 +98,16 @@ def _vm_backward(u: Tensor, params: Sequence[Tensor], weights: Sequence[float], 
     un, gn = u.numpy(), g.numpy()
     with grid_cpu.KERNEL_LOCK:
         kernels = _kernels()
-        bwd = kernels.backward_parallel if _threads() > 1 else kernels.backward_serial
+        threads = _threads()
+        blocks = _component_blocks(threads, components)
         for k in range(len(params) // 2):
             if weights[k] > 0:
-                bwd(un, params[2 * k].detach().numpy(), params[2 * k + 1].detach().numpy(), np.float32(weights[k]),
-                    k * 3 * components, gn, grads[2 * k].numpy(), grads[2 * k + 1].numpy())
+                args = (un, params[2 * k].detach().numpy(), params[2 * k + 1].detach().numpy(), np.float32(weights[k]),
+                        k * 3 * components, gn, grads[2 * k].numpy(), grads[2 * k + 1].numpy())
+                if threads > 1:
+                    kernels.backward_parallel(*args, blocks)
+                else:
+                    kernels.backward_serial(*args)
     return grads
 
 

@@ -50,8 +50,9 @@ def _forward_range(u, plane, line, wl, offset, out, start, stop):
 
 
 @njit(inline="always")
-def _backward_plane(u, plane, line, wl, offset, g, p, gplane, gline):
-    # d loss / d (plane p, line p) of one scale; the texel values are read again (cheaper than storing them)
+def _backward_plane(u, plane, line, wl, offset, g, p, r0, r1, gplane, gline):
+    # d loss / d (plane p, line p), components r0 <= r < r1, of one scale; the texel values are read again
+    # (cheaper than storing them)
     s = plane.shape[1]
     nr = plane.shape[3]
     one = np.float32(1.0)
@@ -64,7 +65,7 @@ def _backward_plane(u, plane, line, wl, offset, g, p, gplane, gline):
         w10 = fa * (one - fb)
         w01 = (one - fa) * fb
         w11 = fa * fb
-        for r in range(nr):
+        for r in range(r0, r1):
             gr = wl * g[i, col + r]
             if gr == 0.0:
                 continue
@@ -97,13 +98,17 @@ def forward_serial(u, plane, line, wl, offset, out):
 
 
 @njit(parallel=True, cache=True, boundscheck=False)
-def backward_parallel(u, plane, line, wl, offset, g, gplane, gline):
-    # one plane per task: the three planes (and their lines) own disjoint gradients
-    for p in prange(3):
-        _backward_plane(u, plane, line, wl, offset, g, p, gplane, gline)
+def backward_parallel(u, plane, line, wl, offset, g, gplane, gline, blocks):
+    # one (plane, block of components) per task: they own disjoint gradients; 3 * blocks tasks, so that two
+    # threads get equal shares (3 planes alone would leave one thread two of them)
+    nr = plane.shape[3]
+    for t in prange(3 * blocks):
+        p, b = t // blocks, t % blocks
+        _backward_plane(u, plane, line, wl, offset, g, p, b * nr // blocks, (b + 1) * nr // blocks, gplane, gline)
 
 
 @njit(cache=True, boundscheck=False)
 def backward_serial(u, plane, line, wl, offset, g, gplane, gline):
+    nr = plane.shape[3]
     for p in range(3):
-        _backward_plane(u, plane, line, wl, offset, g, p, gplane, gline)
+        _backward_plane(u, plane, line, wl, offset, g, p, 0, nr, gplane, gline)

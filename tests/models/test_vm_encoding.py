@@ -54,22 +54,35 @@ def test_features_are_plane_times_line_of_separable_polynomials(backend):
         torch.testing.assert_close(out[:, p], expect, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("scales,start_levels,progress", [(1, None, 1.0), (3, None, 1.0), (3, 1, 0.3)])
-def test_kernels_match_the_grid_sample_path(scales, start_levels, progress):
+@pytest.mark.parametrize("scales,start_levels,progress,threads",
+                         [(1, None, 1.0, 1), (1, None, 1.0, 2), (3, None, 1.0, 3), (3, 1, 0.3, 2), (1, None, 1.0, 4)])
+def test_kernels_match_the_grid_sample_path(scales, start_levels, progress, threads):
+    # threads: the serial kernels (1) and the parallel ones with their (plane, block of components) tasks:
+    # 5 components in 2 uneven blocks (2 and 4 threads) or in 1 (3 threads)
     pytest.importorskip("numba", reason="numba is not installed: the PyTorch path is the only one")
+    import numba
+
+    if threads > numba.config.NUMBA_NUM_THREADS:
+        pytest.skip(f"numba runs at most {numba.config.NUMBA_NUM_THREADS} threads here")
     enc = VMEncoding(LO, HI, num_scales=scales, components=5, finest_resolution=12, start_levels=start_levels,
                      generator=_gen(0))
     enc.set_progress(progress)
     x = _points()
     grad_out = torch.randn(x.shape[0], enc.out_dim, generator=_gen(3))
     results = []
-    for backend in ("auto", "torch"):
-        enc.backend = backend
-        for t in enc.tables:
-            t.grad = None
-        out = enc(x)
-        (out * grad_out).sum().backward()
-        results.append((out.detach(), [torch.zeros_like(t) if t.grad is None else t.grad.clone() for t in enc.tables]))
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for backend in ("auto", "torch"):
+            enc.backend = backend
+            for t in enc.tables:
+                t.grad = None
+            out = enc(x)
+            (out * grad_out).sum().backward()
+            results.append((out.detach(), [torch.zeros_like(t) if t.grad is None else t.grad.clone()
+                                           for t in enc.tables]))
+    finally:
+        torch.set_num_threads(previous)
     (fk, gk), (ft, gt) = results
     torch.testing.assert_close(fk, ft, rtol=1e-5, atol=1e-6)
     for a, b in zip(gk, gt):
@@ -129,7 +142,7 @@ def test_grid_field_on_vm_factors_renders_and_learns():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     assert sigma.shape == (256,) and (sigma >= 0).all()
     assert losses[-1] < 0.2 * losses[0]
     with pytest.raises(ValueError, match="encoding"):

@@ -59,10 +59,12 @@ class OccupancyConfig:
 class GridConfig:
     """Multi-resolution feature-grid field (``field.kind = "grid"``, :class:`anerf.models.grid_field.GridField`)."""
 
-    # "hash": instant-NGP's multi-resolution (dense / hashed) grids; "vm": TensoRF's vector-matrix factors
-    # (anerf.models.vm_encoding), num_levels scales of vm_components plane-line pairs, finest at finest_resolution
+    # "hash": instant-NGP's multi-resolution (dense / hashed) grids of num_levels levels; "vm": TensoRF's
+    # vector-matrix factors (anerf.models.vm_encoding), vm_scales scales (each half the cells of the next, the
+    # finest at finest_resolution) of vm_components plane-line pairs; "auto": vm in a box, hash in NDC
     encoding: str = "hash"
     num_levels: int = 8
+    vm_scales: int = 2
     vm_components: int = 16
     vm_init_scale: float = 0.1  # factors start N(0, this^2) (a product of zeros has no gradient)
     # or "auto": 4 in NDC (forward-facing scenes fill half their box and stay underfit), 2 in a box, where a
@@ -184,8 +186,9 @@ class FitConfig:
         _check_choice("FitConfig.lr_decay", self.lr_decay, ("steps", "budget"))
         _check_choice("FitConfig.ray_region", self.ray_region, ("all", "prior"))
         _check_choice("FitConfig.occupancy.prior", self.occupancy.prior, ("box", "hull"))
-        _check_choice("FitConfig.grid.encoding", self.grid.encoding, ("hash", "vm"))
+        _check_choice("FitConfig.grid.encoding", self.grid.encoding, ("hash", "vm", "auto"))
         _check_int("FitConfig.grid.vm_components", self.grid.vm_components, minimum=1)
+        _check_int("FitConfig.grid.vm_scales", self.grid.vm_scales, minimum=1)
         _check_positive("FitConfig.grid.vm_init_scale", self.grid.vm_init_scale)
         _check_choice("FitConfig.grid.sparsity_region", self.grid.sparsity_region, ("box", "prior"))
         if not 0.0 <= self.grid.train_stop_eps < 1.0:
@@ -259,11 +262,15 @@ def _grid() -> FitConfig:
     # cost a fifth of a step; half as wide gives 1.2-1.5x the steps, lego / fern 0.3-3.3 dB higher up to 10 minutes
     # and level at 30, the 64 px chair level from 30 s on (0.4-0.6 dB lower at 10 s)
     # (bench/results/real_scenes/README.md, "A 32-wide decoder").
+    # TensoRF's vector-matrix factors in a box (two scales of 16 plane-line pairs), the hash grids in NDC: lego 30
+    # min alone 35.04 against 33.84 dB, 10 min beside another run 33.40 against 32.83; the 64 px chair 38.47
+    # against 38.10 at 3 min (bench/results/real_scenes/README.md, "Vector-matrix factors").
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),
-        grid=GridConfig(c2f_steps=300, c2f_start_levels=4, sparsity_weight="auto", sparsity_region="prior",
-                        distortion_weight="auto", features_per_level="auto", hidden_width=32, color_width=32),
+        grid=GridConfig(encoding="auto", c2f_steps=300, c2f_start_levels=4, sparsity_weight="auto",
+                        sparsity_region="prior", distortion_weight="auto", features_per_level="auto", hidden_width=32,
+                        color_width=32),
         separate_fine_field=False, num_samples=48, num_importance=0,
         occupancy=OccupancyConfig(enabled=True, resolution="auto", update_every=8, warmup_steps=128, prior="hull"),
         rays_per_batch=2048, lr=5e-3, adam_eps=1e-15, lr_decay="budget", lr_decay_steps=5_000, iters=20_000,

@@ -18,7 +18,7 @@ from anerf.models.samplers import OccupancySampler, PackedOccupancySampler, PDFS
 if TYPE_CHECKING:
     from anerf.config import FitConfig
 
-__all__ = ["NeRFModel", "compile_fields", "grid_features_per_level"]
+__all__ = ["NeRFModel", "compile_fields", "grid_encoding_kind", "grid_features_per_level"]
 
 
 def grid_features_per_level(config: FitConfig, ndc: bool) -> int:
@@ -33,6 +33,18 @@ def grid_features_per_level(config: FitConfig, ndc: bool) -> int:
     return int(f)
 
 
+def grid_encoding_kind(config: FitConfig, ndc: bool) -> str:
+    """``config.grid.encoding``, with ``"auto"`` resolved: TensoRF's vector-matrix factors (``"vm"``) in a box,
+    the hash grids in NDC (forward-facing).
+
+    Lego 200 px, 10 minutes beside another run: two VM scales 33.40 dB (6708 steps), one 33.33 (9811), the
+    hash grids 32.83 (7078, the same machine speed); in NDC the VM factors are not measured."""
+    e = config.grid.encoding
+    if e == "auto":
+        return "hash" if ndc else "vm"
+    return str(e)
+
+
 class NeRFModel(torch.nn.Module):
     """Field(s), occupancy grid and the per-scene ray settings of a supervised fit."""
 
@@ -40,7 +52,8 @@ class NeRFModel(torch.nn.Module):
                  aabb: torch.Tensor | None, step_size: float, unbounded: bool,
                  num_samples: int | None = None, num_importance: int | None = None,
                  grid_resolution: int | None = None, occupancy_resolution: int | None = None,
-                 grid_features: int | None = None, sparsity_weight: float | None = None):
+                 grid_features: int | None = None, sparsity_weight: float | None = None,
+                 grid_encoding: str | None = None):
         super().__init__()
         from anerf.models.field import RadianceField
 
@@ -57,7 +70,9 @@ class NeRFModel(torch.nn.Module):
                 from anerf.models.grid_field import GridField
 
                 g = config.grid
-                return GridField(aabb[0].tolist(), aabb[1].tolist(), num_levels=g.num_levels,
+                encoding = grid_encoding or grid_encoding_kind(config, unbounded)
+                levels = g.vm_scales if encoding == "vm" else g.num_levels
+                return GridField(aabb[0].tolist(), aabb[1].tolist(), num_levels=levels,
                                  features_per_level=grid_features or grid_features_per_level(config, unbounded),
                                  log2_table_size=g.log2_table_size,
                                  base_resolution=min(g.base_resolution, grid_resolution),
@@ -65,9 +80,9 @@ class NeRFModel(torch.nn.Module):
                                  geo_feat_dim=g.geo_feat_dim, color_width=g.color_width, dir_bands=f.dir_bands,
                                  view_dependent=view_dependent, density_activation=f.density_activation,
                                  decoder_precision=config.precision,
-                                 start_levels=min(g.c2f_start_levels, g.num_levels) if g.c2f_steps > 0 else None,
-                                 encoding=g.encoding, vm_components=g.vm_components,
-                                 **({"init_scale": g.vm_init_scale} if g.encoding == "vm" else {}))
+                                 start_levels=min(g.c2f_start_levels, levels) if g.c2f_steps > 0 else None,
+                                 encoding=encoding, vm_components=g.vm_components,
+                                 **({"init_scale": g.vm_init_scale} if encoding == "vm" else {}))
             return RadianceField(pos_bands=pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
                                  skips=tuple(f.skips), color_width=f.color_width, view_dependent=view_dependent,
                                  density_activation=f.density_activation, coord_scale=coord_scale)
@@ -111,7 +126,7 @@ class NeRFModel(torch.nn.Module):
                    derived["step_size"], unbounded=scene.unbounded, num_samples=derived.get("num_samples"),
                    num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"),
                    occupancy_resolution=derived.get("occupancy_resolution"), grid_features=derived.get("grid_features"),
-                   sparsity_weight=derived.get("sparsity_weight"))
+                   sparsity_weight=derived.get("sparsity_weight"), grid_encoding=derived.get("grid_encoding"))
 
     def param_groups(self, config: FitConfig) -> list[dict[str, Any]]:
         """Adam parameter groups: one group for an MLP run (at ``config.lr``); for a grid run the

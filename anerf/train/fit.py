@@ -29,6 +29,8 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 * sparsity term (``grid.sparsity_weight = "auto"``, the ``grid`` preset): 1e-3 in a box, 0 in NDC;
 * features per grid level (``grid.features_per_level = "auto"``, the ``grid`` preset): 4 in NDC, 2 in a box
   (:func:`anerf.models.nerf_model.grid_features_per_level`, ``derived["grid_features"]``);
+* grid encoding (``grid.encoding = "auto"``): TensoRF's vector-matrix factors in a box, the hash grids in NDC
+  (:func:`anerf.models.nerf_model.grid_encoding_kind`, ``derived["grid_encoding"]``);
 * sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to
   hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);
 * grid field (``field.kind = "grid"``, the ``grid`` preset): the finest grid resolution makes
@@ -56,7 +58,7 @@ from anerf.config import FitConfig, config_from_dict
 from anerf.data.scene_data import SceneData, composite_targets, eval_background, load_scene_data
 from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
-from anerf.models.nerf_model import NeRFModel, compile_fields, grid_features_per_level
+from anerf.models.nerf_model import NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
 from anerf.models.packed import distortion_loss_packed
 from anerf.progress import progress_bar
 from anerf.train.fitted import render_views, scene_of_run
@@ -197,7 +199,8 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
             "num_importance": num_importance, "occupancy_resolution": int(occupancy_resolution),
             "distortion_weight": float(distortion), "sparsity_weight": float(sparsity),
             **({"grid_resolution": grid_resolution,
-                "grid_features": grid_features_per_level(config, ndc_aabb is not None)} if grid_resolution else {}),
+                "grid_features": grid_features_per_level(config, ndc_aabb is not None),
+                "grid_encoding": grid_encoding_kind(config, ndc_aabb is not None)} if grid_resolution else {}),
             **({"scene_box": hull_box.tolist()} if hull_box is not None else {}),
             **({"ndc_aabb": ndc_aabb} if ndc_aabb is not None else {})}
 

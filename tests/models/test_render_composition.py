@@ -247,6 +247,7 @@ def test_sparsity_gradients_alone_are_densified_for_the_optimizer():
     from anerf.models.nerf_model import NeRFModel
 
     cfg = fit_preset("grid")
+    cfg.grid.encoding = "hash"  # the VM factors' gradients are dense
     cfg.grid.sparsity_weight, cfg.grid.sparsity_points = 1e-3, 500
     torch.manual_seed(0)
     model = NeRFModel(cfg, pos_bands=3, view_dependent=False, coord_scale=1.0, aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]),

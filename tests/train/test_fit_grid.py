@@ -11,7 +11,8 @@ import torch
 from anerf.cli import main
 from anerf.config import config_from_dict, fit_preset
 from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
-from anerf.models.grid_field import GridField
+from anerf.models.grid_field import GridEncoding, GridField
+from anerf.models.vm_encoding import VMEncoding, vm_resolutions
 from anerf.data.scene_data import load_scene_data
 from anerf.models.nerf_model import NeRFModel
 from anerf.train.fit import derive_settings, fit
@@ -32,7 +33,7 @@ def _tiny_config(iters: int = 30, encoding: str = "hash"):
     cfg.iters, cfg.rays_per_batch, cfg.eval_every, cfg.log_every, cfg.checkpoint_every = iters, 256, 15, 5, 15
     cfg.field.view_dependent = True  # skip the data-driven test; exercises the direction head
     cfg.occupancy.warmup_steps = 8
-    cfg.grid.num_levels, cfg.grid.base_resolution = 4, 4
+    cfg.grid.num_levels, cfg.grid.base_resolution, cfg.grid.vm_scales = 4, 4, 3
     # every optional part on, so resuming has to restore all of it
     cfg.grid.c2f_steps, cfg.grid.c2f_start_levels = 20, 2
     cfg.grid.tv_weight, cfg.grid.sparsity_weight, cfg.grid.tv_vertices, cfg.grid.sparsity_points = 1e-3, 1e-3, 256, 256
@@ -66,6 +67,23 @@ def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
     cfg.field.kind = "tree"
     with pytest.raises(ValueError, match="field.kind"):
         NeRFModel.from_derived(cfg, derived, data)
+
+
+def test_grid_preset_fits_vm_factors_in_a_box_and_earlier_runs_keep_their_hash_grids(tiny_dataset):
+    cfg = fit_preset("grid")
+    data, _ = load_scene_data(tiny_dataset, max_test_views=1)
+    derived = derive_settings(cfg, data)
+    data = scene_of_run(data, derived)
+    assert cfg.grid.encoding == "auto" and derived["grid_encoding"] == "vm"
+    enc = NeRFModel.from_derived(cfg, derived, data).field.encoding
+    assert isinstance(enc, VMEncoding) and enc.resolutions == vm_resolutions(cfg.grid.vm_scales,
+                                                                            derived["grid_resolution"])
+    assert enc.out_dim == cfg.grid.vm_scales * 3 * cfg.grid.vm_components
+    # a run from before "auto": no derived encoding, its config's (the dataclass default) "hash"
+    old = {k: v for k, v in derived.items() if k != "grid_encoding"}
+    old_cfg = config_from_dict({**cfg.to_dict(), "grid": {k: v for k, v in cfg.to_dict()["grid"].items()
+                                                          if k != "encoding"}})
+    assert isinstance(NeRFModel.from_derived(old_cfg, old, data).field.encoding, GridEncoding)
 
 
 def test_auto_occupancy_resolution_spans_cell_px_footprints(tiny_dataset):

@@ -95,6 +95,7 @@ def test_grid_preset_in_ndc_derives_box_resolution_and_step(llff_scene):
     assert model.sparsity_weight == 0.0 and model.regularization(cfg, torch.Generator()) is None
     assert cfg.grid.features_per_level == "auto" and derived["grid_features"] == 4  # NDC: wider table rows
     assert model.field.encoding.features_per_level == 4 and model.field.encoding.tables[-1].shape[-1] == 4
+    assert cfg.grid.encoding == "auto" and derived["grid_encoding"] == "hash"  # NDC: the hash grids
     torch.testing.assert_close(model.occupancy.aabb_min, box[0])
     torch.testing.assert_close(model.field.encoding.aabb_max, box[1])
     # the MLP presets keep hierarchical sampling in NDC (no box)

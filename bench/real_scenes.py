@@ -164,9 +164,10 @@ def _fmt(v, spec: str = ".2f") -> str:
 
 
 def _at(rec: dict, seconds: float, key: str):
-    """The evaluation at the time point ``seconds`` (the first at or after it), or None."""
+    """The evaluation at the time point ``seconds`` (the first at or after it, within 5 % and 5 s: a run's
+    evaluation comes at the first step past its point), or None where the run was not evaluated there."""
     for e in rec["evals"]:
-        if e["seconds"] >= seconds - 1e-6:
+        if seconds - 1e-6 <= e["seconds"] <= seconds * 1.05 + 5.0:
             return e[key]
     return None
 

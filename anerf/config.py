@@ -263,8 +263,8 @@ def _grid() -> FitConfig:
     # and level at 30, the 64 px chair level from 30 s on (0.4-0.6 dB lower at 10 s)
     # (bench/results/real_scenes/README.md, "A 32-wide decoder").
     # TensoRF's vector-matrix factors in a box (two scales of 16 plane-line pairs), the hash grids in NDC: lego 30
-    # min alone 35.04 against 33.84 dB, 10 min beside another run 33.40 against 32.83; the 64 px chair 38.47
-    # against 38.10 at 3 min (bench/results/real_scenes/README.md, "Vector-matrix factors").
+    # min alone 35.04 and 34.97 dB (two seeds) against 33.84, 10 min beside another run 33.40 against 32.83; the
+    # 64 px chair 38.47 against 38.10 at 3 min (bench/results/real_scenes/README.md, "Vector-matrix factors").
     return FitConfig(
         preset="grid",
         field=FieldConfig(kind="grid", dir_bands=2, view_dependent="auto", density_activation="trunc_exp"),

@@ -7,9 +7,12 @@ Two measurements on the lego 200 px scene with the ``grid`` preset, side by side
   (the points the occupancy grid keeps along the preset's 2048 training rays, in ray order);
 * whole training steps (occupancy update, marching, field, compositing, backward, Adam).
 
-Writes ``bench/results/grid_backend.md``. Usage::
+Writes ``bench/results/grid_backend.md`` (``--out``). Usage::
 
-    .venv/bin/python bench/grid_backend.py [--threads 1 2] [--steps 600] [--data DIR]
+    .venv/bin/python bench/grid_backend.py [--threads 1 2] [--steps 600] [--data DIR] [--set KEY=VALUE ...]
+
+The preset's encoding in a box is TensoRF's vector-matrix factors since 2026-12-22; ``grid_backend.md`` holds
+the hash grids (``--set grid.encoding=hash``), ``grid_backend_vm.md`` the factors.
 """
 
 from __future__ import annotations
@@ -32,11 +35,12 @@ DEFAULT_DATA = ROOT.parent / "shared" / "data" / "nerf_synthetic_lego_200"
 BACKENDS = ("auto", "torch")  # auto: the numba kernels
 
 
-def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: int = 300) -> dict:
+def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: int = 300,
+            overrides: list[str] | None = None) -> dict:
     torch.set_num_threads(threads)
     data, background = load_scene_data(data_dir)
     cfg = fit_preset("grid")
-    apply_overrides(cfg, [])
+    apply_overrides(cfg, overrides or [])
     derived = derive_settings(cfg, data)
     model = NeRFModel.from_derived(cfg, derived, data)
     origins, dirs, near, far = data.rays(data.train)
@@ -102,12 +106,13 @@ def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: i
                 "fwd_bwd_ms": 1000 * statistics.median(timed[b, "fwd_bwd"]),
                 "step_ms": 1000 * statistics.median(step_s[b]), "steps": len(step_s[b])} for b in BACKENDS}
     enc.backend = "auto"
-    return {"threads": threads, "samples": x.shape[0], "samples_per_ray": samples_per_ray, "rows": rows}
+    return {"threads": threads, "samples": x.shape[0], "samples_per_ray": samples_per_ray, "rows": rows,
+            "encoding": type(enc).__name__}
 
 
 def write_table(results: list[dict], path: Path, command: str) -> None:
     lines = [
-        "# Grid encoding on the CPU: numba kernels vs the PyTorch path",
+        f"# Grid encoding on the CPU ({results[0]['encoding']}): numba kernels vs the PyTorch path",
         "",
         f"Command: `{command}` ({time.strftime('%Y-%m-%d')}). Lego 200 px, `grid` preset; both backends in one",
         "process, blocks of 20 training steps alternating between them; medians. The encoding rows time",
@@ -138,6 +143,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "grid_backend.md")
+    ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="config overrides (grid.encoding=vm)")
     args = ap.parse_args()
     if not args.data.is_dir():
         raise SystemExit(f"{args.data}: no such scene (the lego 200 px set of ../shared/data)")
@@ -145,11 +151,12 @@ def main() -> None:
         raise SystemExit("numba is not installed (or ANERF_GRID_BACKEND=torch): nothing to compare")
     results = []
     for threads in args.threads:
-        r = measure(args.data, threads, args.steps)
+        r = measure(args.data, threads, args.steps, overrides=args.set)
         print(r, flush=True)
         results.append(r)
     command = "python bench/grid_backend.py " + " ".join(
-        ["--threads", *map(str, args.threads), "--steps", str(args.steps)])
+        ["--threads", *map(str, args.threads), "--steps", str(args.steps), *(["--set", *args.set] if args.set else []),
+         *(["--out", str(args.out.relative_to(ROOT))] if args.out.is_relative_to(ROOT) else [])])
     write_table(results, args.out, command)
     print(args.out.read_text())
 

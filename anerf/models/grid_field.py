@@ -62,6 +62,7 @@ from torch import Tensor, nn
 
 from anerf.geometry.random import randint
 from anerf.models import grid_cpu
+from anerf.models.box_encoding import BoxEncoding
 from anerf.models.encoding import PositionalEncoding
 from anerf.models.field import check_broadcast, SplitLinear, trunc_exp
 from anerf.models.vm_encoding import VMEncoding
@@ -111,7 +112,7 @@ def spatial_hash(ijk: Tensor, table_size: int) -> Tensor:
     return torch.bitwise_and(h, table_size - 1)
 
 
-class GridEncoding(nn.Module):
+class GridEncoding(BoxEncoding):
     """Multi-resolution trilinear feature grid over a box (layout and hash in the module docstring).
 
     Args:
@@ -142,30 +143,17 @@ class GridEncoding(nn.Module):
         start_levels: int | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
-        super().__init__()
-        lo = torch.as_tensor(aabb_min, dtype=torch.float32).reshape(3).clone()
-        hi = torch.as_tensor(aabb_max, dtype=torch.float32).reshape(3).clone()
-        if not bool((hi > lo).all()):
-            raise ValueError(f"aabb_max {hi.tolist()} must exceed aabb_min {lo.tolist()} on every axis")
         if features_per_level < 1:
             raise ValueError(f"features_per_level must be >= 1, got {features_per_level}")
         if not 1 <= log2_table_size <= 30:
             raise ValueError(f"log2_table_size must be in [1, 30], got {log2_table_size}")
-        self.resolutions = level_resolutions(num_levels, base_resolution, finest_resolution)
-        self.num_levels = len(self.resolutions)
+        resolutions = level_resolutions(num_levels, base_resolution, finest_resolution)
+        super().__init__(aabb_min, aabb_max, len(resolutions), start_levels)
+        self.resolutions = resolutions
         self.features_per_level = int(features_per_level)
         self.table_size = 2 ** int(log2_table_size)
         self.out_dim = self.num_levels * self.features_per_level
         self.dense = [(r + 1) ** 3 <= self.table_size for r in self.resolutions]
-        start = self.num_levels if start_levels is None else int(start_levels)
-        if not 1 <= start <= self.num_levels:
-            raise ValueError(f"start_levels must be in [1, {self.num_levels}], got {start_levels}")
-        self.start_levels = start
-        self.register_buffer("aabb_min", lo)
-        self.register_buffer("aabb_max", hi)
-        self.register_buffer("progress", torch.ones((), dtype=torch.float32))
-        self._progress = 1.0  # python copy of the buffer (no device sync per forward)
-        self.register_load_state_dict_post_hook(lambda module, _keys: module._sync_progress())
 
         tables = []
         f = self.features_per_level
@@ -190,32 +178,7 @@ class GridEncoding(nn.Module):
         kinds = ", ".join(f"{r}{'' if d else 'h'}" for r, d in zip(self.resolutions, self.dense))
         return f"levels=[{kinds}] (h: hashed, T={self.table_size}), F={self.features_per_level}"
 
-    # ------------------------------------------------------------------ coarse-to-fine
-    def _sync_progress(self) -> None:
-        self._progress = float(self.progress)
-
-    def set_progress(self, progress: float) -> None:
-        """Coarse-to-fine progress in ``[0, 1]`` (clamped); 1.0: every level on."""
-        progress = float(progress)
-        if math.isnan(progress):
-            raise ValueError("progress is NaN")
-        self._progress = min(max(progress, 0.0), 1.0)
-        self.progress.fill_(self._progress)
-
-    def level_weights(self) -> list[float]:
-        """Weight of each level at the current progress: 1 for the first ``start_levels``, then a
-        linear ramp, ``clamp(start + p (L - start) - l, 0, 1)`` for level ``l >= start``."""
-        active = self.start_levels + self._progress * (self.num_levels - self.start_levels)
-        return [1.0 if lvl < self.start_levels else min(max(active - lvl, 0.0), 1.0)
-                for lvl in range(self.num_levels)]
-
     # ------------------------------------------------------------------ lookups
-    def normalize(self, x: Tensor) -> Tensor:
-        """World points ``(N, 3)`` -> box coordinates ``u (N, 3)`` in ``[0, 1]`` (clamped)."""
-        lo = self.aabb_min.to(x.dtype)
-        hi = self.aabb_max.to(x.dtype)
-        return ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
-
     def _dense_level(self, table: Tensor, u: Tensor) -> Tensor:
         # grid_sample wants (1, F, D, H, W) (a strided view of the (D, H, W, F) table) and a grid
         # (1, N, 1, 1, 3) of (x, y, z) in [-1, 1].

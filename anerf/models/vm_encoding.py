@@ -41,6 +41,7 @@ from torch.autograd.function import once_differentiable
 
 from anerf.geometry.random import randint
 from anerf.models import grid_cpu
+from anerf.models.box_encoding import BoxEncoding
 
 __all__ = ["PLANE_AXES", "VMEncoding", "vm_resolutions"]
 
@@ -140,7 +141,7 @@ class _VMAttach(torch.autograd.Function):
         return (None, None, None, *_vm_backward(u, params, ctx.weights, grad_out))
 
 
-class VMEncoding(nn.Module):
+class VMEncoding(BoxEncoding):
     """Multi-scale vector-matrix feature grid over a box (layout in the module docstring).
 
     Args:
@@ -167,26 +168,13 @@ class VMEncoding(nn.Module):
         start_levels: int | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
-        super().__init__()
-        lo = torch.as_tensor(aabb_min, dtype=torch.float32).reshape(3).clone()
-        hi = torch.as_tensor(aabb_max, dtype=torch.float32).reshape(3).clone()
-        if not bool((hi > lo).all()):
-            raise ValueError(f"aabb_max {hi.tolist()} must exceed aabb_min {lo.tolist()} on every axis")
         if components < 1:
             raise ValueError(f"components must be >= 1, got {components}")
-        self.resolutions = vm_resolutions(num_scales, finest_resolution)
-        self.num_levels = len(self.resolutions)
+        resolutions = vm_resolutions(num_scales, finest_resolution)
+        super().__init__(aabb_min, aabb_max, len(resolutions), start_levels)
+        self.resolutions = resolutions
         self.components = int(components)
         self.out_dim = self.num_levels * 3 * self.components
-        start = self.num_levels if start_levels is None else int(start_levels)
-        if not 1 <= start <= self.num_levels:
-            raise ValueError(f"start_levels must be in [1, {self.num_levels}], got {start_levels}")
-        self.start_levels = start
-        self.register_buffer("aabb_min", lo)
-        self.register_buffer("aabb_max", hi)
-        self.register_buffer("progress", torch.ones((), dtype=torch.float32))
-        self._progress = 1.0
-        self.register_load_state_dict_post_hook(lambda module, _keys: module._sync_progress())
         factors = []
         for res in self.resolutions:
             s = res + 1
@@ -199,30 +187,8 @@ class VMEncoding(nn.Module):
     def extra_repr(self) -> str:
         return f"scales={self.resolutions}, R={self.components}"
 
-    # ------------------------------------------------------------------ coarse-to-fine (as GridEncoding)
-    def _sync_progress(self) -> None:
-        self._progress = float(self.progress)
-
-    def set_progress(self, progress: float) -> None:
-        """Coarse-to-fine progress in ``[0, 1]`` (clamped); 1.0: every scale on."""
-        progress = float(progress)
-        if math.isnan(progress):
-            raise ValueError("progress is NaN")
-        self._progress = min(max(progress, 0.0), 1.0)
-        self.progress.fill_(self._progress)
-
-    def level_weights(self) -> list[float]:
-        """Weight of each scale: 1 for the first ``start_levels``, then a linear ramp over the progress."""
-        active = self.start_levels + self._progress * (self.num_levels - self.start_levels)
-        return [1.0 if k < self.start_levels else min(max(active - k, 0.0), 1.0) for k in range(self.num_levels)]
-
-    # ------------------------------------------------------------------ lookups
-    def normalize(self, x: Tensor) -> Tensor:
-        """World points ``(N, 3)`` -> box coordinates ``u (N, 3)`` in ``[0, 1]`` (clamped)."""
-        lo = self.aabb_min.to(x.dtype)
-        hi = self.aabb_max.to(x.dtype)
-        return ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
-
+    # ------------------------------------------------------------------ lookups (coarse-to-fine and box
+    # coordinates: BoxEncoding)
     def _use_kernels(self, x: Tensor) -> bool:
         return (self.backend == "auto" and x.device.type == "cpu" and x.shape[:-1].numel() > 0
                 and not (x.requires_grad and torch.is_grad_enabled())

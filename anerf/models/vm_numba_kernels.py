@@ -28,19 +28,23 @@ def _texel(u, s):
 
 
 @njit(inline="always")
+def _plane_texels(u, i, p, s):
+    # point i on plane p: its low texels (a, b) and line texel c, the 4 bilinear weights, the line's fraction
+    one = np.float32(1.0)
+    ia, fa = _texel(u[i, _A[p]], s)
+    ib, fb = _texel(u[i, _B[p]], s)
+    ic, fc = _texel(u[i, _C[p]], s)
+    return ia, ib, ic, (one - fa) * (one - fb), fa * (one - fb), (one - fa) * fb, fa * fb, fc
+
+
+@njit(inline="always")
 def _forward_range(u, plane, line, wl, offset, out, start, stop):
     s = plane.shape[1]
     nr = plane.shape[3]
     one = np.float32(1.0)
     for i in range(start, stop):
         for p in range(3):
-            ia, fa = _texel(u[i, _A[p]], s)
-            ib, fb = _texel(u[i, _B[p]], s)
-            ic, fc = _texel(u[i, _C[p]], s)
-            w00 = (one - fa) * (one - fb)
-            w10 = fa * (one - fb)
-            w01 = (one - fa) * fb
-            w11 = fa * fb
+            ia, ib, ic, w00, w10, w01, w11, fc = _plane_texels(u, i, p, s)
             col = offset + p * nr
             for r in range(nr):
                 pv = (w00 * plane[p, ib, ia, r] + w10 * plane[p, ib, ia + 1, r]
@@ -58,13 +62,7 @@ def _backward_plane(u, plane, line, wl, offset, g, p, r0, r1, gplane, gline):
     one = np.float32(1.0)
     col = offset + p * nr
     for i in range(u.shape[0]):
-        ia, fa = _texel(u[i, _A[p]], s)
-        ib, fb = _texel(u[i, _B[p]], s)
-        ic, fc = _texel(u[i, _C[p]], s)
-        w00 = (one - fa) * (one - fb)
-        w10 = fa * (one - fb)
-        w01 = (one - fa) * fb
-        w11 = fa * fb
+        ia, ib, ic, w00, w10, w01, w11, fc = _plane_texels(u, i, p, s)
         for r in range(r0, r1):
             gr = wl * g[i, col + r]
             if gr == 0.0:

@@ -10,6 +10,7 @@ import torch
 
 from anerf.models import grid_cpu
 from anerf.models.grid_field import GridEncoding
+from encoding_backends import features_and_grads_of_both_backends
 
 pytest.importorskip("numba", reason="numba is not installed: the PyTorch path is the only one")
 
@@ -38,21 +39,6 @@ def _points(n: int = 3000) -> torch.Tensor:
     return LO + u * (HI - LO)
 
 
-def _both(enc: GridEncoding, x: torch.Tensor, grad_out: torch.Tensor):
-    """(features, table gradients) of the numba path and of the PyTorch path."""
-    results = []
-    for backend in ("auto", "torch"):
-        enc.backend = backend
-        for t in enc.tables:
-            t.grad = None
-        out = enc(x)
-        (out * grad_out).sum().backward()
-        grads = [torch.zeros_like(t) if t.grad is None else t.grad.clone() for t in enc.tables]
-        results.append((out.detach(), grads))
-    enc.backend = "auto"
-    return results
-
-
 @pytest.mark.parametrize("f,start_levels,progress", [(2, None, 1.0), (3, None, 1.0), (2, 2, 0.4)])
 def test_kernels_match_the_pytorch_path(f, start_levels, progress):
     assert grid_cpu.available()
@@ -61,7 +47,7 @@ def test_kernels_match_the_pytorch_path(f, start_levels, progress):
     x = _points()
     g = torch.randn(x.shape[0], enc.out_dim, generator=_gen(3))
     assert enc._use_kernels(x)
-    (fast, fast_grads), (ref, ref_grads) = _both(enc, x, g)
+    (fast, fast_grads), (ref, ref_grads) = features_and_grads_of_both_backends(enc, x, g)
     torch.testing.assert_close(fast, ref, atol=1e-5, rtol=1e-5)
     for lvl, (a, b) in enumerate(zip(fast_grads, ref_grads)):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-5, msg=f"level {lvl}")

@@ -10,6 +10,7 @@ import torch
 
 from anerf.models.grid_field import GridField
 from anerf.models.vm_encoding import PLANE_AXES, VMEncoding, vm_resolutions
+from encoding_backends import features_and_grads_of_both_backends
 
 LO, HI = torch.tensor([-1.0, -0.5, 0.0]), torch.tensor([1.0, 1.5, 3.0])
 
@@ -69,21 +70,12 @@ def test_kernels_match_the_grid_sample_path(scales, start_levels, progress, thre
     enc.set_progress(progress)
     x = _points()
     grad_out = torch.randn(x.shape[0], enc.out_dim, generator=_gen(3))
-    results = []
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        for backend in ("auto", "torch"):
-            enc.backend = backend
-            for t in enc.tables:
-                t.grad = None
-            out = enc(x)
-            (out * grad_out).sum().backward()
-            results.append((out.detach(), [torch.zeros_like(t) if t.grad is None else t.grad.clone()
-                                           for t in enc.tables]))
+        (fk, gk), (ft, gt) = features_and_grads_of_both_backends(enc, x, grad_out)
     finally:
         torch.set_num_threads(previous)
-    (fk, gk), (ft, gt) = results
     torch.testing.assert_close(fk, ft, rtol=1e-5, atol=1e-6)
     for a, b in zip(gk, gt):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

@@ -4,13 +4,16 @@
 (vector-matrix factors) both map a world point to box coordinates ``u = (x - aabb_min) / (aabb_max - aabb_min)``
 clamped to ``[0, 1]^3``, and switch their levels (scales) on coarse to fine: at progress ``p`` the first
 ``start + p (L - start)`` levels are on, the next one ramping in linearly. ``p`` is a buffer, so a checkpoint keeps
-it and a restored field renders as it was trained.
+it and a restored field renders as it was trained. Both look up on the CPU with numba kernels where those apply
+(``backend = "auto"``; ``"torch"``: the PyTorch path everywhere), and give a lookup without gradients back with them
+(:meth:`BoxEncoding.lookup_detached`, then the subclass's ``attach``).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Literal
 
 import torch
 from torch import Tensor, nn
@@ -44,6 +47,7 @@ class BoxEncoding(nn.Module):
         self.register_buffer("progress", torch.ones((), dtype=torch.float32))
         self._progress = 1.0  # python copy of the buffer (no device sync per forward)
         self.register_load_state_dict_post_hook(lambda module, _keys: module._sync_progress())
+        self.backend: Literal["auto", "torch"] = "auto"  # auto: the numba kernels where they apply
 
     def _sync_progress(self) -> None:
         self._progress = float(self.progress)
@@ -68,3 +72,21 @@ class BoxEncoding(nn.Module):
         lo = self.aabb_min.to(x.dtype)
         hi = self.aabb_max.to(x.dtype)
         return ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
+
+    # ------------------------------------------------------------------ kernels
+    def _kernels_apply(self) -> bool:
+        """Whether this encoding's numba kernels can run on its tables (subclasses: the module loads, layouts)."""
+        return False
+
+    def _use_kernels(self, x: Tensor) -> bool:
+        # the numba kernels give gradients to the tables only, on float32 CPU tensors
+        return (self.backend == "auto" and x.device.type == "cpu" and x.shape[:-1].numel() > 0
+                and not (x.requires_grad and torch.is_grad_enabled())
+                and all(t.dtype == torch.float32 and t.device.type == "cpu" for t in self.tables)
+                and self._kernels_apply())
+
+    def lookup_detached(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """The encoding of world points ``x (N, 3)`` without gradients and their box coordinates ``u (N, 3)``:
+        ``(u, features (N, out_dim))``, for ``attach`` to give (a subset of) back with gradients."""
+        with torch.no_grad():
+            return self.normalize(x.reshape(-1, 3).float()), self.forward(x.reshape(-1, 3))

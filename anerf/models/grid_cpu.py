@@ -38,7 +38,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-__all__ = ["KERNEL_LOCK", "attach_tables", "available", "grid_lookup", "kernel_module"]
+__all__ = ["KERNEL_LOCK", "attach_tables", "available", "grid_lookup", "kernel_module", "kernel_threads"]
 
 KERNEL_LOCK = threading.Lock()  # numba's default (workqueue) thread pool is not re-entrant across threads
 _kernels = None
@@ -87,13 +87,20 @@ def _rows(tables: tuple[Tensor, ...]) -> tuple[np.ndarray, ...]:
     return tuple(t.detach().reshape(-1, t.shape[-1]).numpy() for t in tables)
 
 
-def _session():
-    # numba's threads follow torch's (torch.set_num_threads, torchrun's OMP_NUM_THREADS)
-    numba, kernels = _kernels
+def kernel_threads() -> int:
+    """Threads for the numba kernels, following torch's (``torch.set_num_threads``, torchrun's
+    ``OMP_NUM_THREADS``) within numba's pool; sets numba's count to it. Call under :data:`KERNEL_LOCK`."""
+    import numba
+
     threads = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
     if threads > 1:
         numba.set_num_threads(threads)
-    return numba, kernels, threads
+    return threads
+
+
+def _session():
+    numba, kernels = _kernels
+    return numba, kernels, kernel_threads()
 
 
 def _table_grads(u: Tensor, spec, shapes, grad_out: Tensor) -> list[Tensor]:

@@ -162,7 +162,6 @@ class GridEncoding(BoxEncoding):
             init = torch.rand(shape, generator=generator) if generator is not None else torch.rand(shape)
             tables.append(nn.Parameter((init * 2 - 1) * init_scale))
         self.tables = nn.ParameterList(tables)
-        self.backend: Literal["auto", "torch"] = "auto"  # auto: the numba kernels where they apply
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # dense levels were (F, S, S, S) before 2026-12-17: transpose such checkpoints to (S, S, S, F)
@@ -201,12 +200,8 @@ class GridEncoding(BoxEncoding):
         vals = table.index_select(0, rows.reshape(-1)).reshape(-1, 8, table.shape[1])
         return (vals * w[..., None].to(table.dtype)).sum(1)  # (N, F)
 
-    def _use_kernels(self, x: Tensor) -> bool:
-        # the numba kernels give gradients to the tables only, on float32 CPU tensors
-        return (self.backend == "auto" and x.device.type == "cpu" and x.shape[:-1].numel() > 0
-                and not (x.requires_grad and torch.is_grad_enabled())
-                and all(t.dtype == torch.float32 and t.device.type == "cpu" for t in self.tables)
-                and grid_cpu.available())
+    def _kernels_apply(self) -> bool:
+        return grid_cpu.available()
 
     def forward(self, x: Tensor, sparse_grad: bool = False) -> Tensor:
         """Encode world points ``x (..., 3)`` -> ``(..., L * F)`` (float32, level-major).
@@ -231,12 +226,6 @@ class GridEncoding(BoxEncoding):
             level = self._dense_level(table, u) if dense else self._hashed_level(table, u, res)
             feats.append(level if w >= 1.0 else level * w)
         return torch.cat(feats, dim=-1).reshape(*lead, self.out_dim)
-
-    def lookup_detached(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """The encoding of world points ``x (N, 3)`` without gradients and their box coordinates ``u (N, 3)``:
-        ``(u, features (N, L * F))``, for :meth:`attach` to give (a subset of) back with gradients."""
-        with torch.no_grad():
-            return self.normalize(x.reshape(-1, 3).float()), self.forward(x.reshape(-1, 3))
 
     def attach(self, x: Tensor, u: Tensor, features: Tensor) -> Tensor:
         """``features`` of :meth:`lookup_detached` at ``x (N, 3)`` (box coordinates ``u``), differentiable in

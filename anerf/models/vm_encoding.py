@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal
 
 import numpy as np
 import torch
@@ -63,28 +62,19 @@ def _kernels():
     return grid_cpu.kernel_module("vm_numba_kernels")
 
 
-def _threads() -> int:
-    import numba
-
-    threads = max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
-    if threads > 1:
-        numba.set_num_threads(threads)
-    return threads
-
-
 def _component_blocks(threads: int, components: int) -> int:
     # the backward's 3 * blocks tasks (plane, block of components) split evenly over the threads where they can;
     # blocks of at least 2 components (a row of the output gradient is read once per block)
     return max(1, min(threads // math.gcd(3, threads), components // 2))
 
 
-def _vm_forward(u: Tensor, params: Sequence[Tensor], weights: Sequence[float], components: int) -> Tensor:
-    n, scales = u.shape[0], len(params) // 2
+def _vm_forward(u: Tensor, params: Sequence[Tensor], weights: Sequence[float]) -> Tensor:
+    n, scales, components = u.shape[0], len(params) // 2, params[0].shape[-1]
     out = torch.zeros(n, scales * 3 * components, dtype=torch.float32)
     un, on = u.numpy(), out.numpy()
     with grid_cpu.KERNEL_LOCK:
         kernels = _kernels()
-        fwd = kernels.forward_parallel if _threads() > 1 else kernels.forward_serial
+        fwd = kernels.forward_parallel if grid_cpu.kernel_threads() > 1 else kernels.forward_serial
         for k in range(scales):
             if weights[k] > 0:
                 fwd(un, params[2 * k].detach().numpy(), params[2 * k + 1].detach().numpy(),
@@ -99,7 +89,7 @@ def _vm_backward(u: Tensor, params: Sequence[Tensor], weights: Sequence[float], 
     un, gn = u.numpy(), g.numpy()
     with grid_cpu.KERNEL_LOCK:
         kernels = _kernels()
-        threads = _threads()
+        threads = grid_cpu.kernel_threads()
         blocks = _component_blocks(threads, components)
         for k in range(len(params) // 2):
             if weights[k] > 0:
@@ -117,7 +107,7 @@ class _VMLookup(torch.autograd.Function):
     def forward(ctx, u, weights, *params):
         ctx.save_for_backward(u, *params)
         ctx.weights = weights
-        return _vm_forward(u, params, weights, params[0].shape[-1])
+        return _vm_forward(u, params, weights)
 
     @staticmethod
     @once_differentiable  # no double backward through the kernels (an error, not a silent zero)
@@ -179,21 +169,16 @@ class VMEncoding(BoxEncoding):
         for res in self.resolutions:
             s = res + 1
             for shape in ((3, s, s, self.components), (3, s, self.components)):
-                init = torch.randn(shape, generator=generator) if generator is not None else torch.randn(shape)
-                factors.append(nn.Parameter(init * init_scale))
+                factors.append(nn.Parameter(torch.randn(shape, generator=generator) * init_scale))
         self.tables = nn.ParameterList(factors)
-        self.backend: Literal["auto", "torch"] = "auto"
 
     def extra_repr(self) -> str:
         return f"scales={self.resolutions}, R={self.components}"
 
     # ------------------------------------------------------------------ lookups (coarse-to-fine and box
     # coordinates: BoxEncoding)
-    def _use_kernels(self, x: Tensor) -> bool:
-        return (self.backend == "auto" and x.device.type == "cpu" and x.shape[:-1].numel() > 0
-                and not (x.requires_grad and torch.is_grad_enabled())
-                and all(t.dtype == torch.float32 and t.device.type == "cpu" and t.is_contiguous() for t in self.tables)
-                and _kernels() is not None)
+    def _kernels_apply(self) -> bool:
+        return all(t.is_contiguous() for t in self.tables) and _kernels() is not None
 
     def _torch_scale(self, plane: Tensor, line: Tensor, u: Tensor) -> Tensor:
         # grid_sample on channel-first views: plane p (R, S_b, S_a) at (x, y) = (u_a, u_b); line p (R, S, 1) at u_c
@@ -227,11 +212,6 @@ class VMEncoding(BoxEncoding):
             f = self._torch_scale(self.tables[2 * k], self.tables[2 * k + 1], u)
             feats.append(f if w >= 1.0 else f * w)
         return torch.cat(feats, -1).reshape(*lead, self.out_dim)
-
-    def lookup_detached(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """``(u (N, 3), features (N, out_dim))`` of world points ``x (N, 3)`` without gradients (see :meth:`attach`)."""
-        with torch.no_grad():
-            return self.normalize(x.reshape(-1, 3).float()), self.forward(x.reshape(-1, 3))
 
     def attach(self, x: Tensor, u: Tensor, features: Tensor) -> Tensor:
         """``features`` of :meth:`lookup_detached` at ``x``, differentiable in the factors (the kernels do not

@@ -19,9 +19,9 @@ __all__ = ["FieldConfig", "OccupancyConfig", "GridConfig", "FitConfig", "FIT_PRE
 
 @dataclass
 class FieldConfig:
-    """Radiance-field MLP (see :class:`anerf.models.field.RadianceField`).
+    """Radiance-field MLP (see :class:`anerf.models.fields.mlp_field.RadianceField`).
 
-    ``kind = "grid"`` builds a :class:`anerf.models.grid_field.GridField` instead (options in
+    ``kind = "grid"`` builds a :class:`anerf.models.fields.grid_field.GridField` instead (options in
     :class:`GridConfig`); it reads ``dir_bands``, ``view_dependent`` and ``density_activation`` from here.
     """
 
@@ -57,10 +57,10 @@ class OccupancyConfig:
 
 @dataclass
 class GridConfig:
-    """Multi-resolution feature-grid field (``field.kind = "grid"``, :class:`anerf.models.grid_field.GridField`)."""
+    """Multi-resolution feature-grid field (``field.kind = "grid"``, :class:`anerf.models.fields.grid_field.GridField`)."""
 
     # "hash": instant-NGP's multi-resolution (dense / hashed) grids of num_levels levels; "vm": TensoRF's
-    # vector-matrix factors (anerf.models.vm_encoding), vm_scales scales (each half the cells of the next, the
+    # vector-matrix factors (anerf.models.fields.encodings.vector_matrix), vm_scales scales (each half the cells of the next, the
     # finest at finest_resolution) of vm_components plane-line pairs; "auto": vm in a box, hash in NDC
     encoding: str = "hash"
     num_levels: int = 8
@@ -313,7 +313,7 @@ def config_from_dict(d: dict[str, Any]) -> FitConfig:
 # --------------------------------------------------------------------------- adversarial training
 @dataclass
 class TriplaneConfig:
-    """Tri-plane generator (``model = "triplane"``, :mod:`anerf.models.triplane`)."""
+    """Tri-plane generator (``model = "triplane"``, :mod:`anerf.models.gan.triplane`)."""
 
     features: int = 16  # channels per plane
     plane_resolution: int | str = "auto"  # or a power of two; auto: the image resolution (>= 16)
@@ -330,7 +330,7 @@ class TriplaneConfig:
 
 @dataclass
 class PlatonicConfig:
-    """Platonic GAN voxel generator (``model = "platonicgan"``, :mod:`anerf.models.platonicgan`).
+    """Platonic GAN voxel generator (``model = "platonicgan"``, :mod:`anerf.models.gan.platonicgan`).
 
     The paper's grid is 64^3 from a 200-d code; 32^3 here is the CPU size (one voxel per pixel
     footprint at 32 px), 64 for GPUs (``chairs64-platonicgan``)."""
@@ -343,7 +343,7 @@ class PlatonicConfig:
 
 @dataclass
 class HologanConfig:
-    """HoloGAN generator (``model = "hologan"``, :mod:`anerf.models.hologan`).
+    """HoloGAN generator (``model = "hologan"``, :mod:`anerf.models.gan.hologan`).
 
     The paper (64 px): a 4^3 x 512 constant, 3D deconvs to 16^3 x 64, two 3D convs after the
     rotation, projection to 16^2 x 1024, 2D deconvs to 64 px. CPU size at 32 px: 4^3 x 128 ->

@@ -47,10 +47,10 @@ def _cpu_flags() -> str:
 def _gan_setup(preset: str):
     from anerf.config import gan_preset
     from anerf.geometry import Intrinsics, make_pose_sampler
-    from anerf.models.discriminator import PatchDiscriminator
-    from anerf.models.field import RadianceField
-    from anerf.models.generator import RadianceGenerator
-    from anerf.models.pipeline import RenderSettings
+    from anerf.models.gan.discriminator import PatchDiscriminator
+    from anerf.models.fields.mlp_field import RadianceField
+    from anerf.models.gan.generator import RadianceGenerator
+    from anerf.models.rendering.volume_renderer import RenderSettings
 
     c = gan_preset(preset)
     f = c.field
@@ -77,7 +77,7 @@ def _variants(G_field):
 
 def gan_iteration(preset: str, reps: int) -> dict:
     from anerf.geometry import sample_patch_grid
-    from anerf.models.losses import d_loss_nonsaturating, g_loss_nonsaturating, r1_penalty
+    from anerf.models.gan.losses import d_loss_nonsaturating, g_loss_nonsaturating, r1_penalty
 
     c, G, D = _gan_setup(preset)
     opt_g = torch.optim.Adam(G.parameters(), lr=1e-4)
@@ -124,8 +124,8 @@ def gan_iteration(preset: str, reps: int) -> dict:
 
 
 def fit_step(kind: str, reps: int) -> dict:
-    from anerf.models.field import RadianceField
-    from anerf.models.pipeline import RenderSettings, render_rays
+    from anerf.models.fields.mlp_field import RadianceField
+    from anerf.models.rendering.volume_renderer import RenderSettings, render_rays
 
     torch.manual_seed(0)
     if kind == "fast":
@@ -172,7 +172,7 @@ def grid_step(resolution: int, reps: int) -> dict:
     (2048 rays x ~8 samples = 16384 points), forward + backward + fused Adam. ``bf16`` is the
     field's own ``decoder_precision`` (grid lookups and interpolation stay fp32)."""
     from anerf.config import GridConfig
-    from anerf.models.grid_field import GridField
+    from anerf.models.fields.grid_field import GridField
 
     g = GridConfig()
     torch.manual_seed(0)

@@ -138,7 +138,7 @@ def matmul_and_field_throughput() -> dict:
     """fp32 matmul GFLOP/s and the fast / vanilla fields' forward+backward GFLOP/s, same process."""
     import torch
 
-    from anerf.models.field import RadianceField
+    from anerf.models.fields.mlp_field import RadianceField
 
     def timeit(fn, reps=5):
         fn()

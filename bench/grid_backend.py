@@ -1,4 +1,4 @@
-"""Grid encoding on the CPU: the numba kernels (anerf.models.grid_cpu) against the PyTorch path.
+"""Grid encoding on the CPU: the numba kernels (anerf.models.kernels.grid_cpu) against the PyTorch path.
 
 Two measurements on the lego 200 px scene with the ``grid`` preset, side by side in one process
 (blocks of steps alternate between the backends, so both see the same machine load):
@@ -26,7 +26,7 @@ import torch
 
 from anerf.config import apply_overrides, fit_preset
 from anerf.data.scene_data import composite_targets, load_scene_data
-from anerf.models import grid_cpu
+from anerf.models.kernels import grid_cpu
 from anerf.models.nerf_model import NeRFModel
 from anerf.train.fit import derive_settings
 

@@ -1,4 +1,4 @@
-"""The layering of DESIGN.md, read from the source (imports parsed, nothing run):
+"""The layering of docs/architecture.md, read from the source (imports parsed, nothing run):
 
     geometry -> data -> models -> eval -> train -> commands / viewer
                           (viz: pictures, below train)
@@ -12,8 +12,13 @@
 * nothing outside the command layer imports it, and nothing imports another module's private
   (``_name``) names -- in the package, the tests, the benchmarks and the tools.
 
-Every layer (a sub-package of ``anerf`` or a top-level module) is named in :data:`RULES`, so a new
-one fails here until its place is decided.
+Inside models: kernels -> fields / rendering -> nerf_model / gan (fields and rendering never import each
+other: the renderer calls a field through a callback); inside data: parsers, meshes and render below the
+modules that combine them (collections, scene_data, prepare).
+
+Every layer (a sub-package of ``anerf`` or a top-level module) is named in :data:`RULES`, and every
+sub-layer of a layer with sub-packages in :data:`SUB_RULES`, so a new one fails here until its place is
+decided.
 """
 
 from __future__ import annotations
@@ -112,6 +117,56 @@ def test_layer_imports_only_what_it_may(layer):
     assert not bad, f"anerf.{layer} reaches a layer it must not:\n" + "\n".join(bad)
 
 
+#: inside a layer with sub-packages: sub-layer (a sub-package or a module directly in the layer) -> the
+#: sibling sub-layers it must never import. Every sub-layer of such a layer is named here.
+SUB_RULES: dict[str, dict[str, set[str]]] = {
+    "models": {
+        "kernels": {"fields", "rendering", "gan", "nerf_model"},  # the leaf: numba kernels and their loader
+        "fields": {"rendering", "gan", "nerf_model"},  # fields know nothing of rays
+        "rendering": {"fields", "gan", "nerf_model"},  # fields reach the renderer through callbacks only
+        "nerf_model": {"gan"},  # the fitting model
+        "gan": {"nerf_model"},
+        "__init__": {"kernels", "fields", "rendering", "gan", "nerf_model"},
+    },
+    "data": {
+        "parsers": {"meshes", "render", "collections", "depth_views", "prepare", "scene_data"},
+        "meshes": {"parsers", "render", "collections", "depth_views", "prepare", "scene_data"},
+        "render": {"parsers", "collections", "depth_views", "prepare", "scene_data"},
+        "collections": {"prepare"}, "depth_views": {"prepare"}, "scene_data": {"prepare"}, "prepare": set(),
+        "__init__": {"parsers", "meshes", "render", "collections", "depth_views", "prepare", "scene_data"},
+    },
+}
+
+
+def _sub_layer_of(path: Path) -> str:
+    rel = path.relative_to(PACKAGE).parts
+    return rel[1] if len(rel) > 2 else rel[1][:-3]
+
+
+def test_every_sub_package_has_rules():
+    """A layer that has sub-packages has a rule for each of its sub-layers (and no rule for a gone one)."""
+    layered = {p.parent.relative_to(PACKAGE).parts[0] for p in PACKAGE.glob("*/*/__init__.py")}
+    assert layered <= set(SUB_RULES), f"layers with sub-packages but no SUB_RULES: {sorted(layered - set(SUB_RULES))}"
+    for layer, rules in SUB_RULES.items():
+        found = {_sub_layer_of(p) for p in (PACKAGE / layer).rglob("*.py")}
+        assert found == set(rules), f"anerf.{layer}: sub-layers {sorted(found)} against rules {sorted(rules)}"
+
+
+@pytest.mark.parametrize("layer", sorted(SUB_RULES))
+def test_sub_layer_imports_only_what_it_may(layer):
+    bad = []
+    for path in (PACKAGE / layer).rglob("*.py"):
+        mine = _sub_layer_of(path)
+        forbidden = SUB_RULES[layer][mine]
+        for line, module, names in _anerf_imports(path):
+            parts = module.split(".")
+            if parts[:2] != ["anerf", layer]:
+                continue
+            targets = [parts[2]] if len(parts) > 2 else names
+            bad += [f"{path.relative_to(REPO)}:{line} imports {module}" for t in targets if t != mine and t in forbidden]
+    assert not bad, f"a sub-layer of anerf.{layer} reaches a sibling it must not:\n" + "\n".join(bad)
+
+
 def test_geometry_depends_on_torch_and_kornia_only():
     bad = []
     for path in (PACKAGE / "geometry").rglob("*.py"):
@@ -163,7 +218,7 @@ def test_no_module_imports_another_modules_private_names():
 def test_private_name_check_sees_both_forms(tmp_path):
     """The check above finds ``from m import _x`` and ``m._x`` (it would pass vacuously otherwise)."""
     probe = REPO / "tests" / "_layering_probe_tmp.py"
-    probe.write_text("from anerf.models.field import _hidden\nfrom anerf.models import registry\n"
+    probe.write_text("from anerf.models.fields.mlp_field import _hidden\nfrom anerf.models.gan import registry\n"
                      "registry._MODELS.pop('x')\nimport anerf.geometry.poses as P\nP._REGISTRY\n")
     try:
         found = _private_uses(probe)

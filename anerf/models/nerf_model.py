@@ -2,7 +2,7 @@
 
 :class:`NeRFModel` is built from a :class:`~anerf.config.FitConfig` and the values a fit derived
 from its data (``config.json``'s ``derived``; see :mod:`anerf.train.fit`); it renders rays through
-:class:`anerf.models.pipeline.VolumeRenderer` (composed by :meth:`NeRFModel.renderer`).
+:class:`anerf.models.rendering.volume_renderer.VolumeRenderer` (composed by :meth:`NeRFModel.renderer`).
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from anerf.models.pipeline import RenderSettings, VolumeRenderer, conditional_field
-from anerf.models.samplers import OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, StratifiedSampler
+from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field
+from anerf.models.rendering.samplers import OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, StratifiedSampler
 
 if TYPE_CHECKING:
     from anerf.config import FitConfig
@@ -55,7 +55,7 @@ class NeRFModel(torch.nn.Module):
                  grid_features: int | None = None, sparsity_weight: float | None = None,
                  grid_encoding: str | None = None):
         super().__init__()
-        from anerf.models.field import RadianceField
+        from anerf.models.fields.mlp_field import RadianceField
 
         f = config.field
         self.kind = f.kind
@@ -67,7 +67,7 @@ class NeRFModel(torch.nn.Module):
 
         def make_field():
             if f.kind == "grid":
-                from anerf.models.grid_field import GridField
+                from anerf.models.fields.grid_field import GridField
 
                 g = config.grid
                 encoding = grid_encoding or grid_encoding_kind(config, unbounded)
@@ -93,7 +93,7 @@ class NeRFModel(torch.nn.Module):
         self.fine_field = make_field() if (config.separate_fine_field and num_importance > 0) else None
         self.occupancy = None
         if config.occupancy.enabled and aabb is not None:
-            from anerf.models.occupancy import OccupancyGrid
+            from anerf.models.rendering.occupancy import OccupancyGrid
 
             o = config.occupancy
             resolution = o.resolution if occupancy_resolution is None else occupancy_resolution

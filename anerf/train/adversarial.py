@@ -197,7 +197,7 @@ class _Evaluator:
         self.feature_space = feature_space
         # silhouettes (posed collections): real masks at shared poses, built once (ray casting, seconds)
         self.reference = None
-        from anerf.models.registry import model_spec
+        from anerf.models.gan.registry import model_spec
 
         if collection.poses is not None and model_spec(config.model).posed:
             from anerf.eval.silhouette import build_reference
@@ -275,9 +275,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             sample grid whenever it is drawn); ``None``: when the ``tensorboard`` package is installed.
     """
     from anerf.data.collections import load_collection
-    from anerf.models import registry
-    from anerf.models.generator import copy_for_ema, ema_update
-    from anerf.models.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
+    from anerf.models.gan import registry
+    from anerf.models.gan.generator import copy_for_ema, ema_update
+    from anerf.models.gan.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
                                      mode_seeking_loss, opacity_binary_prior, r1_penalty)
     from anerf.train import distributed as dd
 

@@ -18,7 +18,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 * background: white when the images have an alpha channel (composited into the targets),
   else none;
 * PE bands: the highest band whose period spans two pixel footprints at the nearest object
-  distance (:func:`anerf.models.encoding.auto_num_bands`);
+  distance (:func:`anerf.models.fields.encodings.positional.auto_num_bands`);
 * view dependence: off when the dataset has depth maps and the colours of the same surface
   point agree across views (median difference < 1/100), on otherwise;
 * marching step (occupancy mode): ``step_ratio`` x the pixel footprint;
@@ -35,7 +35,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);
 * grid field (``field.kind = "grid"``, the ``grid`` preset): the finest grid resolution makes
   one cell ``grid.finest_cell_px`` pixel footprints across, and the marching step is
-  ``grid.step_cells`` finest cells; samples are packed (:mod:`anerf.models.packed`). On LLFF
+  ``grid.step_cells`` finest cells; samples are packed (:mod:`anerf.models.rendering.packed`). On LLFF
   data the grids, the occupancy grid and the marching live in NDC, where the frustum is a box
   (DVGO v2, Plenoxels): the box of the training rays over ``t in [0, 1]``
   (:func:`anerf.geometry.ndc_box`, ``derived["ndc_aabb"]``), the footprint ``2 / max(W, H)``;
@@ -59,7 +59,7 @@ from anerf.data.scene_data import SceneData, composite_targets, eval_background,
 from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
 from anerf.models.nerf_model import NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
-from anerf.models.packed import distortion_loss_packed
+from anerf.models.rendering.packed import distortion_loss_packed
 from anerf.progress import progress_bar
 from anerf.train.fitted import render_views, scene_of_run
 from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
@@ -119,7 +119,7 @@ def scene_box_from_silhouettes(config: FitConfig, data: SceneData) -> torch.Tens
 
 def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
     """Resolve the "auto" values from the data."""
-    from anerf.models.encoding import auto_num_bands, pixel_footprint
+    from anerf.models.fields.encodings.positional import auto_num_bands, pixel_footprint
 
     hull_box = scene_box_from_silhouettes(config, data)
     if hull_box is not None:

@@ -1,5 +1,5 @@
 """A run folder of ``anerf train`` rebuilt for sampling and evaluation: its config, the models
-(:mod:`anerf.models.registry`) and a checkpoint's weights, with the schedules inside the generator
+(:mod:`anerf.models.gan.registry`) and a checkpoint's weights, with the schedules inside the generator
 set to the checkpoint's step. Used by ``anerf sample`` / ``anerf eval`` / ``anerf demo`` / ``anerf view``.
 """
 
@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from anerf.config import GanConfig, gan_config_from_dict
-from anerf.models import registry
-from anerf.models.generator import copy_for_ema
+from anerf.models.gan import registry
+from anerf.models.gan.generator import copy_for_ema
 from anerf.train.adversarial import pe_progress_at, set_pe_progress
 from anerf.train.checkpoints import load_checkpoint
 

@@ -41,7 +41,7 @@ class PatchAdversary:
     def __init__(self, weight: float, images: Tensor, cameras: Cameras, rays_fn: RaysFn, *, patch_size: int = 16,
                  batch: int = 2, min_scale: float = 0.25, max_scale: float = 1.0, lr: float = 1e-4,
                  r1_weight: float = 1.0, device: torch.device | str = "cpu") -> None:
-        from anerf.models.discriminator import PatchDiscriminator
+        from anerf.models.gan.discriminator import PatchDiscriminator
 
         if weight <= 0:
             raise ValueError(f"adversarial weight must be > 0, got {weight}")
@@ -70,7 +70,7 @@ class PatchAdversary:
 
     def generator_loss(self, rgb: Tensor) -> Tensor:
         """``W * softplus(-D(fake))`` for the rendered patch colours (gradients reach the field only)."""
-        from anerf.models.losses import g_loss_nonsaturating
+        from anerf.models.gan.losses import g_loss_nonsaturating
 
         self.D.requires_grad_(False)
         loss = self.weight * g_loss_nonsaturating(self.D(self._fake(rgb)))
@@ -79,7 +79,7 @@ class PatchAdversary:
 
     def discriminator_step(self, real: Tensor, rgb: Tensor) -> dict[str, float]:
         """One D update on real patches vs the (detached) rendered ones."""
-        from anerf.models.losses import d_loss_nonsaturating, r1_penalty
+        from anerf.models.gan.losses import d_loss_nonsaturating, r1_penalty
 
         real = real.detach().requires_grad_(self.r1_weight > 0)
         d_real = self.D(real)

@@ -65,7 +65,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
     """Write the pictures listed in the module docstring for generator ``G`` (usually the EMA one).
 
     Args:
-        G: a :class:`~anerf.models.generator.RadianceGenerator` (or the 2D baseline: no depth, no orbit).
+        G: a :class:`~anerf.models.gan.generator.RadianceGenerator` (or the 2D baseline: no depth, no orbit).
         out: output folder.
         n: identities.
         seed: seed of the latent codes.

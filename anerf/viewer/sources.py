@@ -443,8 +443,8 @@ class GeneratorSource:
     kind = "gan"
 
     def __init__(self, run: str | Path, checkpoint: str = "latest", raw: bool = False) -> None:
-        from anerf.models.generator import PosedGenerator
-        from anerf.models.hologan import HoloGenerator
+        from anerf.models.gan.generator import PosedGenerator
+        from anerf.models.gan.hologan import HoloGenerator
         from anerf.train.gan_run import load_run
         from anerf.train.samples import canonical_view
 

@@ -69,7 +69,7 @@ def test_prepared_collection_keeps_the_renders_alpha_as_object_masks(chairs):
 
 def test_discriminator_sees_the_silhouette_with_disc_alpha(chairs, tmp_path):
     from anerf.config import GanConfig, TriplaneConfig
-    from anerf.models.registry import build_discriminator
+    from anerf.models.gan.registry import build_discriminator
     from anerf.train.adversarial import train
 
     cfg = GanConfig(preset="test", model="triplane", resolution=16, full_frames=True, patch_size=16,

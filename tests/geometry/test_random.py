@@ -31,7 +31,7 @@ def test_result_lands_on_the_requested_device_from_a_cpu_generator():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_cuda_tensors_from_a_cpu_generator_match_the_cpu_draw():
     from anerf.geometry.rays import sample_patch_grid
-    from anerf.models.sampling import stratified_samples
+    from anerf.models.rendering.samplers import stratified_samples
 
     near = torch.full((8,), 1.0, device="cuda")
     t = stratified_samples(near, near + 2, 16, perturb=True, generator=torch.Generator().manual_seed(4))

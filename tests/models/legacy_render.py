@@ -7,10 +7,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.packed import PackedSamples, composite_packed, march_packed
-from anerf.models.renderer import composite, deltas_from_t
-from anerf.models.sampling import sample_edges, sample_pdf, stratified_samples
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.packed import PackedSamples, composite_packed, march_packed
+from anerf.models.rendering.compositing import composite, deltas_from_t
+from anerf.models.rendering.samplers import sample_edges, sample_pdf, stratified_samples
 
 def _evaluate_packed(field, samples: PackedSamples, origins, directions, z_shape, z_app) -> tuple[Tensor, Tensor]:
     ray = samples.ray_indices
@@ -46,7 +46,7 @@ def legacy_render_rays_packed(
     Args:
         field: ``(x (N, 3), d (N, 3), z_shape=, z_app=) -> (sigma (N,), rgb (N, 3))``.
         origins, directions: ``(R, 3)``; near, far: ``(R,)``.
-        settings: a :class:`~anerf.models.pipeline.RenderSettings` (step_size, perturb,
+        settings: a :class:`~anerf.models.rendering.volume_renderer.RenderSettings` (step_size, perturb,
             early_stop_eps, segment are used).
         occupancy: the :class:`OccupancyGrid`.
         background: ``(3,)`` / ``(R, 3)`` or ``None``; z_shape, z_app: ``(R, D)`` or ``None``.

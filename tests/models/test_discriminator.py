@@ -9,8 +9,8 @@ import pytest
 import torch
 from torch import nn
 
-from anerf.models.discriminator import PatchDiscriminator
-from anerf.models.losses import d_loss_nonsaturating
+from anerf.models.gan.discriminator import PatchDiscriminator
+from anerf.models.gan.losses import d_loss_nonsaturating
 
 SMALL = {"base_channels": 8, "max_channels": 32}
 NORMS = ["spectral", "instance", "spectral+instance", "none"]
@@ -162,7 +162,7 @@ def test_one_adam_step_separates_real_from_fake(norm):
 
 def test_bf16_autocast_forward_and_r1():
     """Mixed precision: bf16 logits, yet the losses and R1 come out float32 and finite."""
-    from anerf.models.losses import r1_penalty
+    from anerf.models.gan.losses import r1_penalty
 
     torch.manual_seed(6)
     d = PatchDiscriminator(16, norm="spectral+instance", **SMALL)

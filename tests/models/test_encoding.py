@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from anerf.geometry import Cameras, Intrinsics, look_at
-from anerf.models.encoding import (
+from anerf.models.fields.encodings.positional import (
     PositionalEncoding,
     PrecisionWarning,
     auto_num_bands,

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from anerf.models.field import RadianceField, SplitLinear, trunc_exp
+from anerf.models.fields.mlp_field import RadianceField, SplitLinear, trunc_exp
 
 SMALL = {"pos_bands": 4, "dir_bands": 2, "width": 32, "depth": 4, "skips": (1,), "color_width": 16}
 

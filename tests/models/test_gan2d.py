@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from anerf.models.gan2d import ResBlock, ResNetDiscriminator, ResNetGenerator
+from anerf.models.gan.gan2d import ResBlock, ResNetDiscriminator, ResNetGenerator
 
 SMALL = {"base_channels": 8, "max_channels": 32}
 

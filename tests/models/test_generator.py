@@ -8,11 +8,11 @@ import torch
 from torch import nn
 
 from anerf.geometry import Cameras, Intrinsics, look_at, make_pose_sampler, sample_patch_grid
-from anerf.models.discriminator import PatchDiscriminator
-from anerf.models.field import RadianceField
-from anerf.models.generator import RadianceGenerator, copy_for_ema, ema_update
-from anerf.models.losses import g_loss_nonsaturating
-from anerf.models.pipeline import RenderSettings
+from anerf.models.gan.discriminator import PatchDiscriminator
+from anerf.models.fields.mlp_field import RadianceField
+from anerf.models.gan.generator import RadianceGenerator, copy_for_ema, ema_update
+from anerf.models.gan.losses import g_loss_nonsaturating
+from anerf.models.rendering.volume_renderer import RenderSettings
 
 
 def _generator(res=16, samples=16, shape_dim=4, app_dim=3, field=None, background=(1.0, 1.0, 1.0)):

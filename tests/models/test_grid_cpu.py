@@ -1,4 +1,4 @@
-"""numba kernels of the grid encoding (anerf.models.grid_cpu) against the PyTorch path: the same
+"""numba kernels of the grid encoding (anerf.models.kernels.grid_cpu) against the PyTorch path: the same
 features and the same table gradients on dense and hashed levels, with coarse-to-fine weights, the
 box border and points outside it; positions that need gradients take the PyTorch path; checkpoints
 of the old channel-first dense layout load transposed."""
@@ -8,8 +8,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from anerf.models import grid_cpu
-from anerf.models.grid_field import GridEncoding
+from anerf.models.kernels import grid_cpu
+from anerf.models.fields.grid_field import GridEncoding
 from encoding_backends import features_and_grads_of_both_backends
 
 pytest.importorskip("numba", reason="numba is not installed: the PyTorch path is the only one")

@@ -1,4 +1,4 @@
-"""Grid field (anerf.models.grid_field): exact at vertices, trilinear between them (brute-force
+"""Grid field (anerf.models.fields.grid_field): exact at vertices, trilinear between them (brute-force
 reference), continuous across cells, the instant-NGP hash, gradients only on touched vertices,
 the RadianceField call contract, coarse-to-fine, total variation, bf16 decoder."""
 
@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from anerf.models.grid_field import GridEncoding, GridField, level_resolutions, spatial_hash
+from anerf.models.fields.grid_field import GridEncoding, GridField, level_resolutions, spatial_hash
 
 LO, HI = torch.tensor([-1.0, -0.5, 0.0]), torch.tensor([1.0, 1.5, 3.0])  # unequal extents on purpose
 

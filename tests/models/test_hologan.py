@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from anerf.geometry import Intrinsics, look_at, make_pose_sampler, spherical_to_cartesian
-from anerf.models.hologan import AdaIN, HoloGenerator, HoloSynthesis, rotate_volume, rotation_from_angles
+from anerf.models.gan.hologan import AdaIN, HoloGenerator, HoloSynthesis, rotate_volume, rotation_from_angles
 
 N = 8
 

@@ -9,8 +9,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from anerf.models.discriminator import PatchDiscriminator
-from anerf.models.losses import (
+from anerf.models.gan.discriminator import PatchDiscriminator
+from anerf.models.gan.losses import (
     d_loss_nonsaturating,
     g_loss_nonsaturating,
     logit_stats,
@@ -209,7 +209,7 @@ def test_mode_seeking_loss_closed_form():
     codes = torch.zeros(4, 2)
     codes[2] += 1.0
     codes[3] += 0.5
-    from anerf.models.losses import mode_seeking_loss
+    from anerf.models.gan.losses import mode_seeking_loss
 
     assert mode_seeking_loss(images, codes, eps=0.0).item() == pytest.approx(2.0)
     # a collapsed batch costs the most, bounded by 1 / eps; a batch of one has nothing to compare
@@ -218,7 +218,7 @@ def test_mode_seeking_loss_closed_form():
 
 
 def test_mode_seeking_loss_gradient_spreads_images():
-    from anerf.models.losses import mode_seeking_loss
+    from anerf.models.gan.losses import mode_seeking_loss
 
     g = torch.Generator().manual_seed(0)
     images = (0.5 + 0.01 * torch.randn(6, 3, 4, 4, generator=g)).requires_grad_(True)

@@ -1,4 +1,4 @@
-"""The numba march (anerf.models.march_numba_kernels) against the PyTorch path of march_packed: the
+"""The numba march (anerf.models.kernels.march_numba) against the PyTorch path of march_packed: the
 same samples, bit for bit, on rays from inside and outside the box, grazing its faces, with NaN
 directions and on an empty grid; float64 rays and ANERF_GRID_BACKEND=torch take the PyTorch path."""
 
@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from anerf.geometry import intersect_aabb
-from anerf.models import grid_cpu
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.packed import march_packed
+from anerf.models.kernels import grid_cpu
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.packed import march_packed
 
 pytest.importorskip("numba", reason="numba is not installed: the PyTorch path is the only one")
 
@@ -43,7 +43,7 @@ def _march(backend: str, monkeypatch, *args, **kwargs):
 @pytest.mark.parametrize("stratified", [False, True])
 def test_kernel_keeps_the_samples_of_the_pytorch_path(stratified, monkeypatch):
     grid, o, d, n, f = _scene()
-    assert grid_cpu.kernel_module("march_numba_kernels") is not None
+    assert grid_cpu.kernel_module("march_numba") is not None
     step = 0.011
     fast = _march("auto", monkeypatch, grid, o, d, n, f, step, stratified=stratified, generator=_gen(5))
     ref = _march("torch", monkeypatch, grid, o, d, n, f, step, stratified=stratified, generator=_gen(5))
@@ -64,7 +64,7 @@ def test_kernel_keeps_the_samples_of_the_pytorch_path(stratified, monkeypatch):
 def test_kernel_is_used_only_where_it_applies(monkeypatch):
     grid, o, d, n, f = _scene(200)
     calls = []
-    kernels = grid_cpu.kernel_module("march_numba_kernels")
+    kernels = grid_cpu.kernel_module("march_numba")
     original = kernels.march_kept
     monkeypatch.setattr(kernels, "march_kept", lambda *a: calls.append(1) or original(*a))
     march_packed(grid, o, d, n, f, 0.02)

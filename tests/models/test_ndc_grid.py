@@ -1,6 +1,6 @@
 """Grids in NDC (forward-facing scenes): the NDC frustum is a box, so the occupancy grid and
 packed marching of bounded scenes apply there. Checked against the MLP route through NDC --
-dense stratified samples over ``t in [0, 1]`` (:func:`anerf.models.pipeline.render_rays` without
+dense stratified samples over ``t in [0, 1]`` (:func:`anerf.models.rendering.volume_renderer.render_rays` without
 occupancy) -- on fixed fields: same image within 1e-5, and an occupancy grid updated from the
 field skips the empty NDC space (fewer field evaluations, same image)."""
 
@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from anerf.geometry import Intrinsics, look_at, ndc_box, ndc_rays, rays_from_intrinsics
-from anerf.models.grid_field import GridField
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.pipeline import RenderSettings, render_rays
+from anerf.models.fields.grid_field import GridField
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.volume_renderer import RenderSettings, render_rays
 
 KEYS = ("rgb", "depth", "opacity")
 

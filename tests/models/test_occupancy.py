@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from anerf.geometry.bounds import intersect_aabb
-from anerf.models.occupancy import OccupancyGrid
+from anerf.models.rendering.occupancy import OccupancyGrid
 
 RADIUS = 0.3
 RES = 32

@@ -1,4 +1,4 @@
-"""Packed marching and compositing (anerf.models.packed) against the padded reference: the
+"""Packed marching and compositing (anerf.models.rendering.packed) against the padded reference: the
 segmented scan, the compositing equations, extremes, the marched samples, and whole renders
 (same image within 1e-5, fewer field evaluations than padded tensors hold)."""
 
@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from anerf.geometry import intersect_aabb
-from anerf.models.grid_field import GridField
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.packed import composite_packed, march_packed, segment_cumsum
-from anerf.models.pipeline import RenderSettings, VolumeRenderer, conditional_field, render_rays, render_rays_chunked
-from anerf.models.samplers import PackedOccupancySampler, Rays
-from anerf.models.renderer import composite
+from anerf.models.fields.grid_field import GridField
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.packed import composite_packed, march_packed, segment_cumsum
+from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field, render_rays, render_rays_chunked
+from anerf.models.rendering.samplers import PackedOccupancySampler, Rays
+from anerf.models.rendering.compositing import composite
 
 KEYS = ("rgb", "depth", "depth_sum", "depth_median", "opacity")
 
@@ -275,7 +275,7 @@ def test_march_packed_clipped_to_the_occupied_box_keeps_march_samples(stratified
 def test_distortion_loss_packed_equals_the_double_sum():
     """The O(N log S) form equals mip-NeRF 360's double sum per ray (float64), empty rays count 0,
     and weight gathered at one point costs less than the same weight spread along the ray."""
-    from anerf.models.packed import distortion_loss_packed
+    from anerf.models.rendering.packed import distortion_loss_packed
 
     g = _gen(4)
     counts = torch.tensor([3, 0, 7, 1, 12])
@@ -339,7 +339,7 @@ def test_fused_compositing_equals_the_tensor_ops(monkeypatch):
     """The numba compositing (float32 on the CPU) gives what the tensor ops give, outputs and gradients, also
     through the per-sample weights and transmittance; empty rays and a ray longer than 128 samples included."""
     pytest.importorskip("numba", reason="numba is not installed: the tensor ops are the only path")
-    from anerf.models import packed
+    from anerf.models.rendering import packed
 
     counts = [0, 3, 1, 0, 140, 9, 25, 0]
     ray, _, r, sigma, rgb, t, deltas = _ragged(counts, seed=5, dtype=torch.float32)
@@ -373,8 +373,8 @@ def test_fused_distortion_equals_the_double_sum_and_its_gradient(monkeypatch):
     weights is ``(2 sum_j w_j |s_i - s_j| + 2/3 w_i delta_i) / R``, the closed form; empty rays and a ray of
     140 samples included. The tensor ops agree with it."""
     pytest.importorskip("numba", reason="numba is not installed: the tensor ops are the only path")
-    from anerf.models import packed
-    from anerf.models.packed import distortion_loss_packed
+    from anerf.models.rendering import packed
+    from anerf.models.rendering.packed import distortion_loss_packed
 
     counts = [0, 3, 1, 0, 140, 9, 25, 0]
     ray, _, r, _, _, t, deltas = _ragged(counts, seed=7, dtype=torch.float32)

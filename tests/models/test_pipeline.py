@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from anerf.geometry import intersect_aabb
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.pipeline import RenderSettings, render_rays, render_rays_chunked
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.volume_renderer import RenderSettings, render_rays, render_rays_chunked
 
 
 class SphereField(torch.nn.Module):

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from anerf.geometry import Intrinsics, intersect_aabb, look_at, make_pose_sampler, rays_from_intrinsics
-from anerf.models.pipeline import RenderSettings
-from anerf.models.platonicgan import PlatonicGenerator, VoxelSynthesis, sample_volume
+from anerf.models.rendering.volume_renderer import RenderSettings
+from anerf.models.gan.platonicgan import PlatonicGenerator, VoxelSynthesis, sample_volume
 
 RES = 33  # odd: the centre pixel (16, 16) lies on the optical axis
 

@@ -1,10 +1,10 @@
-"""The modular renderer (samplers -> rgb_sigma_fn -> compositor, :mod:`anerf.models.samplers` /
-:mod:`anerf.models.pipeline`) renders what the flag-switched ``render_rays`` rendered before it
+"""The modular renderer (samplers -> rgb_sigma_fn -> compositor, :mod:`anerf.models.rendering.samplers` /
+:mod:`anerf.models.rendering.volume_renderer`) renders what the flag-switched ``render_rays`` rendered before it
 (frozen in ``tests/models/legacy_render.py``): same images, depths, opacities, sample counts and
 gradients on fixed fields, bit for bit, in every mode -- stratified, hierarchical with a separate
 fine field, unbounded (NDC), occupancy marching padded and packed, training and early-terminated
 inference, chunked, per-ray backgrounds and latent codes -- and through the composers that use it
-(:class:`~anerf.models.nerf_model.NeRFModel`, :class:`~anerf.models.generator.RadianceGenerator`)."""
+(:class:`~anerf.models.nerf_model.NeRFModel`, :class:`~anerf.models.gan.generator.RadianceGenerator`)."""
 
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ import pytest
 import torch
 
 from anerf.geometry import Intrinsics, intersect_aabb, make_pose_sampler
-from anerf.models.field import RadianceField
-from anerf.models.generator import RadianceGenerator
-from anerf.models.grid_field import GridField
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.pipeline import RenderSettings, VolumeRenderer, conditional_field, render_rays, render_rays_chunked
-from anerf.models.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples,
+from anerf.models.fields.mlp_field import RadianceField
+from anerf.models.gan.generator import RadianceGenerator
+from anerf.models.fields.grid_field import GridField
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field, render_rays, render_rays_chunked
+from anerf.models.rendering.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples,
                                    StratifiedSampler)
 from legacy_render import legacy_render_rays, legacy_render_rays_chunked  # tests/models/legacy_render.py
 

@@ -1,4 +1,4 @@
-"""Volume compositing (anerf.models.renderer): analytic media, extremes, gradients, precision."""
+"""Volume compositing (anerf.models.rendering.compositing): analytic media, extremes, gradients, precision."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from anerf.models.renderer import composite, deltas_from_t, make_background
-from anerf.models.sampling import sample_edges, stratified_samples
+from anerf.models.rendering.compositing import composite, deltas_from_t, make_background
+from anerf.models.rendering.samplers import sample_edges, stratified_samples
 
 KEYS = ("rgb", "depth", "depth_sum", "depth_median", "opacity", "weights", "transmittance")
 

@@ -1,11 +1,11 @@
-"""Stratified and hierarchical sampling along rays (anerf.models.sampling)."""
+"""Stratified and hierarchical sampling along rays (anerf.models.rendering.samplers)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from anerf.models.sampling import sample_edges, sample_pdf, stratified_samples
+from anerf.models.rendering.samplers import sample_edges, sample_pdf, stratified_samples
 
 
 def _gen(seed: int = 0) -> torch.Generator:

@@ -10,9 +10,9 @@ import torch
 
 from anerf.config import GanConfig, TriplaneConfig
 from anerf.geometry import Intrinsics, look_at, make_pose_sampler
-from anerf.models import registry
-from anerf.models.pipeline import RenderSettings
-from anerf.models.triplane import TriplaneDecoder, TriplaneGenerator, TriplaneSynthesis, sample_triplanes
+from anerf.models.gan import registry
+from anerf.models.rendering.volume_renderer import RenderSettings
+from anerf.models.gan.triplane import TriplaneDecoder, TriplaneGenerator, TriplaneSynthesis, sample_triplanes
 
 
 def _generator(solid_start=True, res=16, samples=32, seed=0, features=4, app=3):
@@ -134,7 +134,7 @@ def test_registry_builds_every_model_and_names_unknown_ones():
 
 
 def test_pose_conditioned_discriminator_sees_the_pose():
-    from anerf.models.discriminator import PatchDiscriminator
+    from anerf.models.gan.discriminator import PatchDiscriminator
 
     torch.manual_seed(0)
     D = PatchDiscriminator(16, base_channels=8, max_channels=16, norm="none", pose_conditioned=True)
@@ -162,7 +162,7 @@ def test_blob_fades_out_with_the_run():
 
 
 def test_minibatch_std_lets_the_discriminator_see_a_batch_without_variety():
-    from anerf.models.discriminator import PatchDiscriminator
+    from anerf.models.gan.discriminator import PatchDiscriminator
 
     torch.manual_seed(0)
     D = PatchDiscriminator(16, base_channels=8, max_channels=16, norm="none", minibatch_std=4)
@@ -188,7 +188,7 @@ def test_synthesis_init_gives_each_code_its_own_planes():
 
 
 def test_plane_total_variation_closed_form_and_regularizer():
-    from anerf.models.triplane import plane_total_variation
+    from anerf.models.gan.triplane import plane_total_variation
 
     flat = torch.ones(2, 3, 4, 8, 8)
     assert plane_total_variation(flat).item() == 0.0

@@ -1,4 +1,4 @@
-"""The vector-matrix encoding (anerf.models.vm_encoding): a closed form (factors sampled from separable
+"""The vector-matrix encoding (anerf.models.fields.encodings.vector_matrix): a closed form (factors sampled from separable
 polynomials that bilinear / linear interpolation reproduces exactly), the numba kernels against the
 grid_sample path (features and factor gradients, coarse-to-fine weights, points outside the box), the
 prepass reuse, and a GridField built on it."""
@@ -8,8 +8,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from anerf.models.grid_field import GridField
-from anerf.models.vm_encoding import PLANE_AXES, VMEncoding, vm_resolutions
+from anerf.models.fields.grid_field import GridField
+from anerf.models.fields.encodings.vector_matrix import PLANE_AXES, VMEncoding, vm_resolutions
 from encoding_backends import features_and_grads_of_both_backends
 
 LO, HI = torch.tensor([-1.0, -0.5, 0.0]), torch.tensor([1.0, 1.5, 3.0])

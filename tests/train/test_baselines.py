@@ -64,7 +64,7 @@ def test_presets_carry_the_papers_recipes_and_round_trip():
 
 @pytest.mark.parametrize("model", ["platonicgan", "hologan"])
 def test_one_step_changes_the_weights_and_a_resumed_run_is_exact(chairs, tmp_path, model):
-    from anerf.models import registry
+    from anerf.models.gan import registry
 
     assert model in registry.available_models() and registry.model_spec(model).posed
     cfg = _tiny_baseline(model, iters=5)

@@ -11,8 +11,8 @@ import torch
 from anerf.cli import main
 from anerf.config import config_from_dict, fit_preset
 from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
-from anerf.models.grid_field import GridEncoding, GridField
-from anerf.models.vm_encoding import VMEncoding, vm_resolutions
+from anerf.models.fields.grid_field import GridEncoding, GridField
+from anerf.models.fields.encodings.vector_matrix import VMEncoding, vm_resolutions
 from anerf.data.scene_data import load_scene_data
 from anerf.models.nerf_model import NeRFModel
 from anerf.train.fit import derive_settings, fit

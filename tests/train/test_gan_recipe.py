@@ -133,8 +133,8 @@ def test_pose_conditioned_discriminator_and_patches_train(chairs, tmp_path):
 
 
 def test_a_registered_model_trains_without_touching_the_trainer(chairs, tmp_path):
-    """A new generator plugs in through anerf.models.registry alone (here: tri-planes with a frozen blob)."""
-    from anerf.models import registry
+    """A new generator plugs in through anerf.models.gan.registry alone (here: tri-planes with a frozen blob)."""
+    from anerf.models.gan import registry
 
     def build(config, derived):
         G = registry.model_spec("triplane").build_generator(config, derived)

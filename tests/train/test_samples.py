@@ -9,8 +9,8 @@ import torch
 from torch import nn
 
 from anerf.geometry import Intrinsics, look_at, make_pose_sampler
-from anerf.models.pipeline import RenderSettings
-from anerf.models.triplane import TriplaneGenerator, TriplaneSynthesis
+from anerf.models.rendering.volume_renderer import RenderSettings
+from anerf.models.gan.triplane import TriplaneGenerator, TriplaneSynthesis
 from anerf.train.samples import render_batch
 
 RATE = math.log(4.0)  # density of the cube: a unit-length crossing leaves opacity 1 - 1/4 = 0.75

@@ -25,7 +25,7 @@ outside it the decoder is as free as without it. ``solid_start=False`` gives the
 ``blob_weight = 0``, bias 0, ``softplus(0) = 0.69`` per unit everywhere, the usual
 semi-transparent start.
 
-Rendering reuses the generators' :class:`~anerf.models.pipeline.VolumeRenderer` (stratified samples in the ray's
+Rendering reuses the generators' :class:`~anerf.models.rendering.volume_renderer.VolumeRenderer` (stratified samples in the ray's
 segment inside the box): the field callable sees the rays of whole images in order, so the
 plane batch lines up with the points by a reshape. Inference with ``chunk`` renders whole
 images at a time.
@@ -41,9 +41,9 @@ from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler
 from anerf.geometry.random import randn
-from anerf.models.generator import PosedGenerator
-from anerf.models.pipeline import RenderSettings, conditional_field
-from anerf.models.samplers import Rays
+from anerf.models.gan.generator import PosedGenerator
+from anerf.models.rendering.volume_renderer import RenderSettings, conditional_field
+from anerf.models.rendering.samplers import Rays
 
 __all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "plane_total_variation",
            "EMPTY_BIAS"]
@@ -210,7 +210,7 @@ class TriplaneDecoder(nn.Module):
 
 
 class TriplaneGenerator(PosedGenerator):
-    """Latent code + camera -> image through tri-planes; the interface of :class:`~anerf.models.generator.RadianceGenerator`.
+    """Latent code + camera -> image through tri-planes; the interface of :class:`~anerf.models.gan.generator.RadianceGenerator`.
 
     Args:
         synthesis: :class:`TriplaneSynthesis` (shape code -> planes).

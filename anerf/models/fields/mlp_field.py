@@ -42,7 +42,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from anerf.geometry.random import randn
-from anerf.models.encoding import PositionalEncoding
+from anerf.models.fields.encodings.positional import PositionalEncoding
 
 __all__ = ["RadianceField", "trunc_exp"]
 
@@ -121,7 +121,7 @@ class RadianceField(nn.Module):
 
     Args:
         pos_bands: positional-encoding bands of ``x`` (resolve "auto" with
-            :func:`anerf.models.encoding.auto_num_bands` before building the field).
+            :func:`anerf.models.fields.encodings.positional.auto_num_bands` before building the field).
         dir_bands: encoding bands of ``d`` (unused when ``view_dependent=False``).
         width: trunk width.
         depth: number of trunk layers (>= 1).

@@ -109,7 +109,7 @@ class PositionalEncoding(nn.Module):
             warnings.warn(
                 f"PositionalEncoding: num_bands={self.num_bands} exceeds the {safe} bands that float32 "
                 f"evaluates to 1e-3 for coordinates in [-1, 1] (the error doubles with each further band). "
-                "Use fewer bands, smaller coordinates or float64 (see anerf.models.encoding.max_safe_bands).",
+                "Use fewer bands, smaller coordinates or float64 (see anerf.models.fields.encodings.positional.max_safe_bands).",
                 PrecisionWarning, stacklevel=2,
             )
 

@@ -7,7 +7,7 @@ patch size ``K >= 4`` and ``L = log2(K / 4)``::
       -> L x [Conv2d(4x4, stride 2, padding 1) (+ norm) + LeakyReLU(0.2)]     K -> K/2 -> ... -> 4
          channels base, 2 base, 4 base, ... (each capped at max_channels)
       -> Conv2d(4x4, stride 1, no padding) to 1 channel                         4x4 -> 1x1
-      -> logits (B,)   (raw, no sigmoid: the losses in :mod:`anerf.models.losses` take logits)
+      -> logits (B,)   (raw, no sigmoid: the losses in :mod:`anerf.models.gan.losses` take logits)
 
 With the defaults, ``K = 64`` gives ``3 -> 64 -> 128 -> 256 -> 512 -> 1``, GRAF's 64-pixel
 discriminator (GRAF hard-codes other starting widths for 32 and 128 pixels; here the widths

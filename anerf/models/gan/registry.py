@@ -8,7 +8,7 @@ field of view, box, background, bands, view dependence, pose bank size; see
 :func:`anerf.train.adversarial.derive_settings`). The trainer only calls :func:`build_models`
 and owns the loop, so a new generator plugs in with :func:`register_model` and no edit to it.
 
-Generators follow :class:`~anerf.models.generator.RadianceGenerator`'s interface:
+Generators follow :class:`~anerf.models.gan.generator.RadianceGenerator`'s interface:
 ``sample_latents``, ``sample_poses``, ``render(z_shape, z_app, c2w, grid, ...) -> {rgb, depth,
 opacity, samples_evaluated}`` and ``forward`` (images in ``[-1, 1]``); 2D models return
 ``depth = opacity = None``.
@@ -103,7 +103,7 @@ def _camera(config, derived):
 
 
 def _patch_discriminator(config) -> nn.Module:
-    from anerf.models.discriminator import PatchDiscriminator
+    from anerf.models.gan.discriminator import PatchDiscriminator
 
     in_channels = 4 if getattr(config, "disc_alpha", False) else 3  # RGB, plus the silhouette
     return PatchDiscriminator(discriminator_resolution(config), in_channels=in_channels,
@@ -114,9 +114,9 @@ def _patch_discriminator(config) -> nn.Module:
 
 
 def _build_anerf(config, derived) -> nn.Module:
-    from anerf.models.field import RadianceField
-    from anerf.models.generator import RadianceGenerator
-    from anerf.models.pipeline import RenderSettings
+    from anerf.models.fields.mlp_field import RadianceField
+    from anerf.models.gan.generator import RadianceGenerator
+    from anerf.models.rendering.volume_renderer import RenderSettings
 
     f = config.field
     field = RadianceField(pos_bands=derived["pos_bands"], dir_bands=f.dir_bands, width=f.width, depth=f.depth,
@@ -133,8 +133,8 @@ def _build_anerf(config, derived) -> nn.Module:
 
 
 def _build_triplane(config, derived) -> nn.Module:
-    from anerf.models.pipeline import RenderSettings
-    from anerf.models.triplane import TriplaneDecoder, TriplaneGenerator, TriplaneSynthesis, plane_resolution_for
+    from anerf.models.rendering.volume_renderer import RenderSettings
+    from anerf.models.gan.triplane import TriplaneDecoder, TriplaneGenerator, TriplaneSynthesis, plane_resolution_for
 
     t = config.triplane
     shape_dim = config.shape_dim if config.use_latent else 1  # no latent: one constant code
@@ -154,20 +154,20 @@ def _build_triplane(config, derived) -> nn.Module:
 
 
 def _build_gan2d(config, derived) -> nn.Module:  # noqa: ARG001 - a 2D GAN needs nothing from the data
-    from anerf.models.gan2d import Gan2dGenerator
+    from anerf.models.gan.gan2d import Gan2dGenerator
 
     return Gan2dGenerator(config.shape_dim, config.appearance_dim, config.resolution, config.gan2d_channels)
 
 
 def _gan2d_discriminator(config) -> nn.Module:
-    from anerf.models.gan2d import ResNetDiscriminator
+    from anerf.models.gan.gan2d import ResNetDiscriminator
 
     return ResNetDiscriminator(resolution=config.patch_size, base_channels=config.gan2d_channels)
 
 
 def _build_platonicgan(config, derived) -> nn.Module:
-    from anerf.models.pipeline import RenderSettings
-    from anerf.models.platonicgan import PlatonicGenerator, VoxelSynthesis
+    from anerf.models.rendering.volume_renderer import RenderSettings
+    from anerf.models.gan.platonicgan import PlatonicGenerator, VoxelSynthesis
 
     p = config.platonic
     shape_dim, app_dim = config.shape_dim, config.appearance_dim
@@ -180,7 +180,7 @@ def _build_platonicgan(config, derived) -> nn.Module:
 
 
 def _build_hologan(config, derived) -> nn.Module:
-    from anerf.models.hologan import HoloGenerator, HoloSynthesis
+    from anerf.models.gan.hologan import HoloGenerator, HoloSynthesis
 
     h = config.hologan
     shape_dim, app_dim = config.shape_dim, config.appearance_dim

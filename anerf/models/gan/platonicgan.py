@@ -22,7 +22,7 @@ paper's three image formation models makes the pixel:
 
 * ``emission_absorption`` (the default): ``alpha_i = 1 - exp(-sigma_i delta_i)``, ``T_i`` the
   exclusive product of ``1 - alpha``; ``rgb = sum T_i alpha_i c_i + T_S bg``, opacity ``1 - T_S``,
-  depth ``sum T_i alpha_i t_i`` (the shared compositor, :func:`anerf.models.renderer.composite`).
+  depth ``sum T_i alpha_i t_i`` (the shared compositor, :func:`anerf.models.rendering.compositing.composite`).
   A uniform block of density ``sigma`` crossed over a length ``L`` has opacity ``1 - exp(-sigma L)``.
 * ``absorption_only``: the same opacity, no emission: a black absorber in front of the background,
   ``rgb = (1 - opacity) bg`` (the colour channels are unused).
@@ -32,7 +32,7 @@ paper's three image formation models makes the pixel:
 
 All three return ``opacity`` and camera z-``depth``, so silhouettes and 3D consistency are measured
 for this baseline like for ANeRF. The discriminator is the shared DCGAN-like
-:class:`~anerf.models.discriminator.PatchDiscriminator` (``disc_norm`` of the preset). The recipe
+:class:`~anerf.models.gan.discriminator.PatchDiscriminator` (``disc_norm`` of the preset). The recipe
 (Adam (0.5, 0.9), lr 2.5e-3 / 1e-5, D updated only while its accuracy is at most 0.6) is the
 ``chairs-tiny-platonicgan`` preset; every adaptation to the CPU size is listed there and in
 :class:`anerf.config.PlatonicConfig`.
@@ -48,10 +48,10 @@ from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler
 from anerf.geometry.random import randn
-from anerf.models.generator import PosedGenerator
-from anerf.models.pipeline import RenderSettings
-from anerf.models.renderer import composite
-from anerf.models.samplers import Rays
+from anerf.models.gan.generator import PosedGenerator
+from anerf.models.rendering.volume_renderer import RenderSettings
+from anerf.models.rendering.compositing import composite
+from anerf.models.rendering.samplers import Rays
 
 __all__ = ["VoxelSynthesis", "PlatonicGenerator", "sample_volume", "PROJECTIONS"]
 

@@ -1,6 +1,6 @@
 """What the feature encodings over a box share: the box, coordinates in it, coarse-to-fine progress over levels.
 
-:class:`~anerf.models.grid_field.GridEncoding` (hash grids) and :class:`~anerf.models.vm_encoding.VMEncoding`
+:class:`~anerf.models.fields.grid_field.GridEncoding` (hash grids) and :class:`~anerf.models.fields.encodings.vector_matrix.VMEncoding`
 (vector-matrix factors) both map a world point to box coordinates ``u = (x - aabb_min) / (aabb_max - aabb_min)``
 clamped to ``[0, 1]^3``, and switch their levels (scales) on coarse to fine: at progress ``p`` the first
 ``start + p (L - start)`` levels are on, the next one ramping in linearly. ``p`` is a buffer, so a checkpoint keeps

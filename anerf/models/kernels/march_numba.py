@@ -1,5 +1,5 @@
-"""numba kernel of the packed occupancy march (:func:`anerf.models.packed.march_packed` imports it lazily
-through :func:`anerf.models.grid_cpu.kernel_module`: numba is optional).
+"""numba kernel of the packed occupancy march (:func:`anerf.models.rendering.packed.march_packed` imports it lazily
+through :func:`anerf.models.kernels.grid_cpu.kernel_module`: numba is optional).
 
 The PyTorch path expands every ray's candidate steps into flat tensors (ray ids, steps, ``t``, points,
 cell ids, the occupancy gather and the masks: a dozen passes over ~100k candidates per training batch)

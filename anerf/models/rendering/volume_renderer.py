@@ -4,18 +4,18 @@ compositor turns them into pixels (nerfstudio's sampler / field / renderer split
 
 :class:`VolumeRenderer` composes
 
-* a **sampler** (:mod:`anerf.models.samplers`): :class:`~anerf.models.samplers.StratifiedSampler`,
-  :class:`~anerf.models.samplers.OccupancySampler` (padded, ``skip`` mask) or
-  :class:`~anerf.models.samplers.PackedOccupancySampler` (flat samples + ray indices);
-* optionally an **importance** pass, :class:`~anerf.models.samplers.PDFSampler` (NeRF's fine pass on
+* a **sampler** (:mod:`anerf.models.rendering.samplers`): :class:`~anerf.models.rendering.samplers.StratifiedSampler`,
+  :class:`~anerf.models.rendering.samplers.OccupancySampler` (padded, ``skip`` mask) or
+  :class:`~anerf.models.rendering.samplers.PackedOccupancySampler` (flat samples + ray indices);
+* optionally an **importance** pass, :class:`~anerf.models.rendering.samplers.PDFSampler` (NeRF's fine pass on
   the coarse weights, with an optional separate fine field);
 * the **field** as ``rgb_sigma_fn(points, dirs, ray_indices) -> (sigma, rgb)``: padded samples come
   as ``points (R, S, 3)``, ``dirs (R, 1, 3)``, ``ray_indices (R, 1)``; packed ones as ``(N, 3)``,
   ``(N, 3)``, ``(N,)``; ``ray_indices`` index the rays given to :meth:`VolumeRenderer.render`, so
   per-ray data (latent codes) is looked up by the callback (:func:`conditional_field` builds one for a
   field that takes ``z_shape`` / ``z_app``). Any field (MLP, grids, tri-planes, voxels) plugs in;
-* the **compositor**: :func:`~anerf.models.renderer.composite` (padded) or
-  :func:`~anerf.models.packed.composite_packed` (packed). At inference (``training=False``,
+* the **compositor**: :func:`~anerf.models.rendering.compositing.composite` (padded) or
+  :func:`~anerf.models.rendering.packed.composite_packed` (packed). At inference (``training=False``,
   ``early_stop_eps > 0``) marched samples are evaluated ``segment`` steps at a time and a ray stops
   once its transmittance is below ``early_stop_eps`` (early ray termination).
 
@@ -33,10 +33,10 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.packed import PackedSamples, composite_packed, segment_cumsum
-from anerf.models.renderer import composite
-from anerf.models.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples, Sampler,
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.packed import PackedSamples, composite_packed, segment_cumsum
+from anerf.models.rendering.compositing import composite
+from anerf.models.rendering.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples, Sampler,
                                    StratifiedSampler)
 
 __all__ = ["RenderSettings", "RGBSigmaFn", "VolumeRenderer", "conditional_field", "render_rays",
@@ -60,7 +60,7 @@ class RenderSettings:
         segment: samples per segment between early-termination checks.
         train_stop_eps: while training packed samples, drop those behind a transmittance below this (0: keep
             all), found by a no-grad density prepass whose lookups the gradient pass reuses (fields with
-            ``prepass``, as :class:`~anerf.models.grid_field.GridField`).
+            ``prepass``, as :class:`~anerf.models.fields.grid_field.GridField`).
         last_delta: length of the last interval for unbounded rays (NDC); bounded rays end at far.
         unbounded: treat ``far`` as infinity (NDC, LLFF): the last interval is ``last_delta``.
         packed: occupancy mode only: packed samples (flat + ray indices) instead of padded ``(R, S)``.
@@ -83,7 +83,7 @@ def conditional_field(field, z_shape: Tensor | None = None, z_app: Tensor | None
     """The ``rgb_sigma_fn`` of a field ``(x, d, z_shape=, z_app=) -> (sigma, rgb)`` with per-ray codes
     ``(R, D)`` (or ``None``): each sample gets the codes of its ray. Outputs in float32 at least.
 
-    For a field with ``prepass`` / ``forward_from_prepass`` (:class:`~anerf.models.grid_field.GridField`)
+    For a field with ``prepass`` / ``forward_from_prepass`` (:class:`~anerf.models.fields.grid_field.GridField`)
     the callback has them too (``fn.prepass(points, ray_indices)``, ``fn.finish(cache, keep, dirs,
     ray_indices)``), so a renderer can drop occluded samples before it evaluates with gradients."""
     return _FieldFn(field, z_shape, z_app)
@@ -125,8 +125,8 @@ class VolumeRenderer:
     """``sampler`` (+ ``importance``) -> ``rgb_sigma_fn`` -> compositor; see the module docstring.
 
     Args:
-        sampler: a :class:`~anerf.models.samplers.Sampler`.
-        importance: a :class:`~anerf.models.samplers.PDFSampler` for a fine pass on the weights of
+        sampler: a :class:`~anerf.models.rendering.samplers.Sampler`.
+        importance: a :class:`~anerf.models.rendering.samplers.PDFSampler` for a fine pass on the weights of
             the first (padded samples without ``skip`` only), or ``None``.
         early_stop_eps, segment: early ray termination of marched samples at inference.
         train_stop_eps: early ray termination of packed samples while training (:class:`RenderSettings`).
@@ -165,7 +165,7 @@ class VolumeRenderer:
         """Render ``rays``.
 
         Args:
-            rays: :class:`~anerf.models.samplers.Rays` (unit directions for metric depth; NDC ones are not).
+            rays: :class:`~anerf.models.rendering.samplers.Rays` (unit directions for metric depth; NDC ones are not).
             rgb_sigma_fn: the field, see the module docstring.
             background: ``(3,)`` or ``(R, 3)`` composited behind, or ``None``.
             generator: randomness of sample jitter.

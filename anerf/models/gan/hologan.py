@@ -28,7 +28,7 @@ centres onto voxel centres, so the resampling there is an exact permutation of t
 Only the angles are used: HoloGAN has no camera distance or intrinsics, and its images have no depth
 or opacity (``render`` returns ``None`` for both; silhouettes and 3D consistency are reported as null).
 
-The discriminator is the shared :class:`~anerf.models.discriminator.PatchDiscriminator` with spectral
+The discriminator is the shared :class:`~anerf.models.gan.discriminator.PatchDiscriminator` with spectral
 and instance norm; the recipe (Adam 1e-4, (0.5, 0.999), two G steps per D step, poses from the
 collection's prior) is the ``chairs-tiny-hologan`` preset. Left out: the style discriminator and the
 latent-reconstruction (identity) loss of the paper. Sizes: :class:`anerf.config.HologanConfig`.
@@ -43,8 +43,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler, look_at, pose_angles, sample_image_patches, spherical_to_cartesian
-from anerf.models.generator import PosedGenerator
-from anerf.models.pipeline import RenderSettings
+from anerf.models.gan.generator import PosedGenerator
+from anerf.models.rendering.volume_renderer import RenderSettings
 
 __all__ = ["AdaIN", "HoloSynthesis", "HoloGenerator", "rotation_from_angles", "rotate_volume"]
 

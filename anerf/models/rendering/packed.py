@@ -11,14 +11,14 @@ Only samples in occupied cells reach the field, and nothing is padded to the lon
 march's temporary candidates follow each ray's own stretch through the box, the field and the
 compositing only the ``N`` kept samples (not ``R`` times the longest ray).
 
-Compositing (the rules of :mod:`anerf.models.renderer`): ``alpha = -expm1(-sigma delta)``;
+Compositing (the rules of :mod:`anerf.models.rendering.compositing`): ``alpha = -expm1(-sigma delta)``;
 ``T_i = exp(-sum_{j<i in ray} sigma_j delta_j)`` from a **segmented exclusive** cumulative sum,
 computed by a Hillis-Steele scan over the flat tensor (``ceil(log2 S_max)`` shifted adds masked to
 stay inside each ray) -- never a global cumsum minus the ray's start (``cumsum - x``), which loses
 every digit once earlier rays have piled up optical depth and gives ``inf - inf`` at huge sigma.
 All sums are of non-negative terms, so values and gradients stay finite at ``sigma = 0`` and
 ``sigma -> 1e10``. Accumulation is float32 at least (autocast off, like :func:`composite`). Float32
-samples on the CPU are composited by numba kernels instead (:mod:`anerf.models.composite_numba_kernels`:
+samples on the CPU are composited by numba kernels instead (:mod:`anerf.models.kernels.composite_numba`:
 one pass per ray forward and one backward, sums in float64; the tests hold them to the tensor ops).
 
 Marching reproduces :meth:`OccupancyGrid.march` sample for sample (same ``t``, same random offset
@@ -35,8 +35,8 @@ from torch import Tensor
 from torch.autograd.function import once_differentiable
 
 from anerf.geometry.bounds import intersect_aabb
-from anerf.models.occupancy import OccupancyGrid
-from anerf.models.renderer import OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
+from anerf.models.rendering.occupancy import OccupancyGrid
+from anerf.models.rendering.compositing import OPACITY_EPS  # opacity at or below: "nothing hit", depths 0
 
 __all__ = ["PackedSamples", "composite_packed", "distortion_loss_packed", "march_packed", "segment_cumsum"]
 
@@ -122,7 +122,7 @@ def march_packed(
     cand = (k_hi - k_lo).clamp_min(0)
     total = int(cand.sum().item())
     kernel = _march_kernel(o, d, t0, u)
-    if kernel is not None:  # the same samples, one pass over the candidates (march_numba_kernels)
+    if kernel is not None:  # the same samples, one pass over the candidates (march_numba)
         lo, hi = occupancy.aabb_min, occupancy.aabb_max
         ray_idx, t, k = (torch.empty(total, dtype=dt) for dt in (torch.int64, o.dtype, torch.int64))
         kept = kernel.march_kept(o.contiguous().numpy(), d.contiguous().numpy(), t0.contiguous().numpy(),
@@ -144,12 +144,12 @@ def march_packed(
 
 
 def _march_kernel(o: Tensor, d: Tensor, t0: Tensor, u: Tensor):
-    # the numba march for float32 CPU rays (anerf.models.grid_cpu.kernel_module decides whether it can run)
+    # the numba march for float32 CPU rays (anerf.models.kernels.grid_cpu.kernel_module decides whether it can run)
     if o.device.type != "cpu" or any(x.dtype != torch.float32 for x in (o, d, t0, u)):
         return None
-    from anerf.models.grid_cpu import kernel_module
+    from anerf.models.kernels.grid_cpu import kernel_module
 
-    return kernel_module("march_numba_kernels")
+    return kernel_module("march_numba")
 
 
 def _positions(ray_indices: Tensor, num_rays: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -208,7 +208,7 @@ def composite_packed(
     num_rays: int,
     background: Tensor | None = None,
 ) -> dict[str, Tensor]:
-    """Alpha-composite packed samples (the equations of :func:`~anerf.models.renderer.composite`).
+    """Alpha-composite packed samples (the equations of :func:`~anerf.models.rendering.compositing.composite`).
 
     Args:
         sigma: ``(N,)`` densities ``>= 0``.
@@ -289,13 +289,13 @@ def _packed_kernels(t: Tensor, deltas: Tensor):
     # have cast every input to t's dtype)
     if t.device.type != "cpu" or t.dtype != torch.float32 or t.requires_grad or deltas.requires_grad:
         return None
-    from anerf.models.grid_cpu import kernel_module
+    from anerf.models.kernels.grid_cpu import kernel_module
 
-    return kernel_module("composite_numba_kernels")
+    return kernel_module("composite_numba")
 
 
 class _FusedComposite(torch.autograd.Function):
-    # composite_packed's sums in one pass per ray forward and one backward (composite_numba_kernels);
+    # composite_packed's sums in one pass per ray forward and one backward (composite_numba);
     # gradients reach sigma and rgb (t and deltas are sample positions, not parameters)
     @staticmethod
     def forward(ctx, kernels, sigma, rgb, t, deltas, ray_indices, num_rays):
@@ -378,7 +378,7 @@ def distortion_loss_packed(weights: Tensor, t: Tensor, deltas: Tensor, ray_indic
 
 
 class _FusedDistortion(torch.autograd.Function):
-    # distortion_loss_packed in one pass per ray forward and one backward (composite_numba_kernels); the
+    # distortion_loss_packed in one pass per ray forward and one backward (composite_numba); the
     # gradient reaches the weights (t and deltas are sample positions, not parameters)
     @staticmethod
     def forward(ctx, kernels, w, s, dl, ray_indices, num_rays):

@@ -2,7 +2,7 @@
 
 "Which training methods for GANs do actually converge?" (ICML 2018), the GAN_stability
 architecture, unconditional. Trained with the non-saturating loss and the R1 penalty
-(:mod:`anerf.models.losses`), it is the image-space baseline the 3D-aware generator is
+(:mod:`anerf.models.gan.losses`), it is the image-space baseline the 3D-aware generator is
 compared against (GRAF's 2D GAN baseline).
 
 Residual block ``ResBlock(c_in, c_out)``, hidden width ``min(c_in, c_out)``::
@@ -52,7 +52,7 @@ from torch import Tensor, nn
 
 from anerf.geometry import sample_image_patches
 from anerf.geometry.random import randn
-from anerf.models.discriminator import check_positive_int, check_power_of_two
+from anerf.models.gan.discriminator import check_positive_int, check_power_of_two
 
 __all__ = ["ResNetGenerator", "ResNetDiscriminator", "ResBlock", "Gan2dGenerator"]
 

@@ -1,5 +1,5 @@
-"""numba kernels of :mod:`anerf.models.vm_encoding` (imported lazily through
-:func:`anerf.models.grid_cpu.kernel_module`: numba is optional).
+"""numba kernels of :mod:`anerf.models.fields.encodings.vector_matrix` (imported lazily through
+:func:`anerf.models.kernels.grid_cpu.kernel_module`: numba is optional).
 
 One scale of the encoding is a plane tensor ``(3, S, S, R)`` indexed ``[p, b, a, r]`` and a line tensor
 ``(3, S, R)`` indexed ``[p, c, r]``: plane ``p`` spans the box axes ``(a, b) = (x, y), (x, z), (y, z)`` and

@@ -1,9 +1,9 @@
 """The ANeRF generator ``G = R o F``: latent code + camera -> image (GRAF, Schwarz et al. 2020).
 
-``F`` is a latent-conditioned :class:`~anerf.models.field.RadianceField`: the shape code
+``F`` is a latent-conditioned :class:`~anerf.models.fields.mlp_field.RadianceField`: the shape code
 ``z_shape`` enters the density trunk, the appearance code ``z_app`` only the colour head, so a
 new ``z_app`` repaints an object without moving a single density value. ``R`` is the volume
-renderer of :mod:`anerf.models.pipeline`, run on rays of pinhole cameras whose poses come from
+renderer of :mod:`anerf.models.rendering.volume_renderer`, run on rays of pinhole cameras whose poses come from
 the dataset's pose prior (an :class:`anerf.geometry.PoseSampler`).
 
 Images are rendered either whole (every pixel centre) or as GRAF's sparse ``K x K`` patches: a
@@ -25,8 +25,8 @@ from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
 from anerf.geometry.random import randint, randn
-from anerf.models.pipeline import RenderSettings, VolumeRenderer, conditional_field
-from anerf.models.samplers import PDFSampler, Rays, StratifiedSampler
+from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field
+from anerf.models.rendering.samplers import PDFSampler, Rays, StratifiedSampler
 
 __all__ = ["PosedGenerator", "RadianceGenerator", "ema_update", "copy_for_ema"]
 
@@ -147,7 +147,7 @@ class RadianceGenerator(PosedGenerator):
     """Latent-conditioned radiance field plus its cameras and renderer.
 
     Args:
-        field: a :class:`~anerf.models.field.RadianceField` with ``shape_dim`` / ``appearance_dim`` set.
+        field: a :class:`~anerf.models.fields.mlp_field.RadianceField` with ``shape_dim`` / ``appearance_dim`` set.
         intrinsics, pose_sampler, aabb, background, pose_bank_size: see :class:`PosedGenerator`.
         settings: sampling along the rays (stratified / hierarchical; no occupancy grid: it
             would differ per latent code).

@@ -29,7 +29,7 @@ Initialisation: features ``U(-init_scale, init_scale)`` (1e-4, as instant-NGP), 
 starts as its decoder on ~0 features: density ``act(density_bias + decoder(~0))``, about the
 same everywhere.
 
-On the CPU the lookup runs as fused numba kernels (:mod:`anerf.models.grid_cpu`, ~2x faster
+On the CPU the lookup runs as fused numba kernels (:mod:`anerf.models.kernels.grid_cpu`, ~2x faster
 forward + backward) unless the positions need gradients; ``ANERF_GRID_BACKEND=torch`` or
 ``GridEncoding.backend = "torch"`` selects the PyTorch path everywhere.
 
@@ -61,11 +61,11 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from anerf.geometry.random import randint
-from anerf.models import grid_cpu
-from anerf.models.box_encoding import BoxEncoding
-from anerf.models.encoding import PositionalEncoding
-from anerf.models.field import check_broadcast, SplitLinear, trunc_exp
-from anerf.models.vm_encoding import VMEncoding
+from anerf.models.kernels import grid_cpu
+from anerf.models.fields.encodings.box import BoxEncoding
+from anerf.models.fields.encodings.positional import PositionalEncoding
+from anerf.models.fields.mlp_field import check_broadcast, SplitLinear, trunc_exp
+from anerf.models.fields.encodings.vector_matrix import VMEncoding
 
 __all__ = ["GridEncoding", "GridField", "HASH_PRIMES", "level_resolutions", "spatial_hash"]
 
@@ -266,7 +266,7 @@ class GridEncoding(BoxEncoding):
 
 
 class GridField(nn.Module):
-    """Grid-backed radiance field with :class:`~anerf.models.field.RadianceField`'s call interface.
+    """Grid-backed radiance field with :class:`~anerf.models.fields.mlp_field.RadianceField`'s call interface.
 
     Args:
         aabb_min, aabb_max: scene box (world units); points outside read the border features.
@@ -282,7 +282,7 @@ class GridField(nn.Module):
         density_bias: constant added to the raw density before the activation.
         decoder_precision: ``"fp32"`` or ``"bf16"`` (autocast of the two MLPs only).
         generator: randomness of the grid initialisation (the MLPs use the global RNG, as nn.Linear).
-        encoding: ``"hash"`` (:class:`GridEncoding`) or ``"vm"`` (:class:`~anerf.models.vm_encoding.VMEncoding`:
+        encoding: ``"hash"`` (:class:`GridEncoding`) or ``"vm"`` (:class:`~anerf.models.fields.encodings.vector_matrix.VMEncoding`:
             ``num_levels`` scales of ``vm_components`` plane-line pairs, factors ``N(0, init_scale^2)``;
             ``features_per_level``, ``log2_table_size`` and ``base_resolution`` unused).
     """

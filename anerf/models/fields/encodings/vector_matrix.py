@@ -13,16 +13,16 @@ small network), so a point's encoding is::
 Storage: per scale a plane tensor ``(3, S, S, R)`` indexed ``[p, b, a, r]`` and a line tensor ``(3, S, R)``
 (``S = N + 1`` texels for ``N`` cells; texel ``i`` at ``u = i / N``). Components last: the ``R`` values of a
 texel share cache lines, so a point reads 12 plane texels and 6 line texels per scale, against the
-8 random rows per level of the hashed grid (:mod:`anerf.models.grid_field`). A scale costs ``3 S^2 R + 3 S R``
+8 random rows per level of the hashed grid (:mod:`anerf.models.fields.grid_field`). A scale costs ``3 S^2 R + 3 S R``
 numbers (lego's 291 cells, R = 16: 4.1 M).
 
 Initialisation: planes and lines ``N(0, init_scale^2)`` (TensoRF's 0.1): a product of two factors has no
 gradient while both are 0.
 
 Scales run coarse to fine, the finest has ``finest_resolution`` cells, each coarser half as many; coarse-to-
-fine progress switches scales on as :class:`~anerf.models.grid_field.GridEncoding` switches levels.
+fine progress switches scales on as :class:`~anerf.models.fields.grid_field.GridEncoding` switches levels.
 
-On the CPU the lookup runs as numba kernels (:mod:`anerf.models.vm_numba_kernels`) unless the positions
+On the CPU the lookup runs as numba kernels (:mod:`anerf.models.kernels.vm_numba`) unless the positions
 need gradients; ``ANERF_GRID_BACKEND=torch`` or ``VMEncoding.backend = "torch"`` selects the PyTorch path
 (:func:`torch.nn.functional.grid_sample`), which the tests compare with the kernels.
 """
@@ -39,8 +39,8 @@ from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
 from anerf.geometry.random import randint
-from anerf.models import grid_cpu
-from anerf.models.box_encoding import BoxEncoding
+from anerf.models.kernels import grid_cpu
+from anerf.models.fields.encodings.box import BoxEncoding
 
 __all__ = ["PLANE_AXES", "VMEncoding", "vm_resolutions"]
 
@@ -59,7 +59,7 @@ def vm_resolutions(num_scales: int, finest_resolution: int, min_resolution: int 
 
 
 def _kernels():
-    return grid_cpu.kernel_module("vm_numba_kernels")
+    return grid_cpu.kernel_module("vm_numba")
 
 
 def _component_blocks(threads: int, components: int) -> int:

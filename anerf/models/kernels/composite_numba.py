@@ -1,5 +1,5 @@
-"""numba kernels of packed alpha compositing (:func:`anerf.models.packed.composite_packed` imports them lazily
-through :func:`anerf.models.grid_cpu.kernel_module`: numba is optional).
+"""numba kernels of packed alpha compositing (:func:`anerf.models.rendering.packed.composite_packed` imports them lazily
+through :func:`anerf.models.kernels.grid_cpu.kernel_module`: numba is optional).
 
 The PyTorch path builds the in-ray exclusive scan of the optical depth out of ``ceil(log2 S)`` rounds of
 shifted copies, then scatters weights, colours and depths into the rays with ``index_add``, and autograd

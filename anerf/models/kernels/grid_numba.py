@@ -1,7 +1,7 @@
-"""numba kernels of :mod:`anerf.models.grid_cpu` (which imports this module lazily: numba is optional).
+"""numba kernels of :mod:`anerf.models.kernels.grid_cpu` (which imports this module lazily: numba is optional).
 
 Tables arrive as ``(rows, F)`` float32 arrays (a dense level's rows are ``(k * S + j) * S + i``, S =
-N + 1; a hashed level's rows are the spatial hash of :func:`anerf.models.grid_field.spatial_hash`).
+N + 1; a hashed level's rows are the spatial hash of :func:`anerf.models.fields.grid_field.spatial_hash`).
 Each kernel comes twice: ``*_parallel`` (numba's thread pool) and ``*_serial`` (the calling thread
 only; with one thread the pool would still hand the work to a worker while the caller spins).
 """

@@ -1,4 +1,4 @@
-"""Fused CPU kernels (numba) for the multi-resolution grid lookup of :class:`~anerf.models.grid_field.GridEncoding`.
+"""Fused CPU kernels (numba) for the multi-resolution grid lookup of :class:`~anerf.models.fields.grid_field.GridEncoding`.
 
 The PyTorch path builds the encoding out of tensor ops: per level an ``(N, 8)`` index tensor, an
 ``(N, 8)`` weight tensor, a gather and a weighted sum, and autograd's backward adds one scatter
@@ -6,7 +6,7 @@ per level. On a CPU those intermediates cost more than the arithmetic. These ker
 sample's cell, weights and rows in registers and touch only the tables: on one lego training batch
 (~36k samples, 8 levels) forward + backward is 1.9x faster on one thread and 2.0x on two, a
 whole training step 1.3-1.4x (``bench/results/grid_backend.md``). Same layout, hash and
-trilinear weights as the module docstring of :mod:`anerf.models.grid_field`; the tests compare
+trilinear weights as the module docstring of :mod:`anerf.models.fields.grid_field`; the tests compare
 both paths.
 
 * forward: parallel over chunks of samples (samples of one ray are neighbours in memory, so
@@ -46,18 +46,18 @@ _modules: dict[str, object] = {}
 
 
 def kernel_module(name: str):
-    """The numba kernel module ``anerf.models.<name>``, imported once, or ``None`` when the kernels cannot
+    """The numba kernel module ``anerf.models.kernels.<name>``, imported once, or ``None`` when the kernels cannot
     run: numba is missing, it cannot build them (e.g. no writable cache; a RuntimeWarning says so), or
     ``ANERF_GRID_BACKEND=torch``. Shared by the grid lookups and the packed march."""
     if os.environ.get("ANERF_GRID_BACKEND", "auto").lower() == "torch":
         return None
     if name not in _modules:
         try:
-            _modules[name] = importlib.import_module(f"anerf.models.{name}")
+            _modules[name] = importlib.import_module(f"anerf.models.kernels.{name}")
         except ImportError:  # numba is optional
             _modules[name] = None
         except Exception as err:  # e.g. no writable cache directory: fall back, but say so
-            warnings.warn(f"anerf.models.{name}: numba kernels unavailable ({err}); using the PyTorch path",
+            warnings.warn(f"anerf.models.kernels.{name}: numba kernels unavailable ({err}); using the PyTorch path",
                           RuntimeWarning, stacklevel=2)
             _modules[name] = None
     return _modules[name]
@@ -66,7 +66,7 @@ def kernel_module(name: str):
 def _load():
     global _kernels
     if _kernels is None:
-        module = kernel_module("grid_numba_kernels")
+        module = kernel_module("grid_numba")
         if module is None:
             return False  # decided again next time (the environment variable may change)
         import numba

@@ -39,7 +39,7 @@ def deltas_from_t(t: torch.Tensor, far: torch.Tensor | None = None, last: float 
     The default ``last = 1e10`` (nerf-pytorch's) makes the last sample opaque wherever its
     density is positive, i.e. a wall at the end of the ray; pass ``far`` to stop the ray there
     (``far - t_{S-1}``, clamped at 0). For samples that stand for bins (e.g. the midpoints of
-    :func:`~anerf.models.sampling.stratified_samples`) the bin widths
+    :func:`~anerf.models.rendering.sampling.stratified_samples`) the bin widths
     ``sample_edges(t, near, far).diff(dim=-1)`` are the better deltas.
 
     Args:

@@ -60,9 +60,9 @@ from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
 from anerf.models.nerf_model import NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
 from anerf.models.rendering.packed import distortion_loss_packed
-from anerf.progress import progress_bar
 from anerf.train.fitted import render_views, scene_of_run
-from anerf.train.run_folder import RunFolder, progress_total, stop_on_signals
+from anerf.train.loop import TrainingLoop
+from anerf.train.run_folder import RunFolder
 
 __all__ = ["fit", "derive_settings", "ndc_parallax_step", "scene_box_from_silhouettes"]
 
@@ -250,6 +250,182 @@ def _save_progress_render(out: Path, step: int, rgb: torch.Tensor) -> None:
     atomic_save_image(out / "progress" / f"step_{step:07d}.png", image)
 
 
+class _FitRun:
+    """One fit's state between its steps: data, model, optimiser, the training rays, the random generator."""
+
+    def __init__(self, config: FitConfig, data_path, folder: RunFolder, info, device) -> None:
+        from anerf.train import distributed as dd
+
+        self.config, self.folder, self.info, self.device = config, folder, info, device
+        self.mine = dd.rank_slice(config.rays_per_batch, info)
+        torch.manual_seed(config.seed)
+        self.gen = torch.Generator().manual_seed(config.seed)
+        data, self.background = load_scene_data(data_path, config.downscale, config.background,
+                                                max_test_views=config.eval_views, train_views=config.train_views,
+                                                alpha_background=config.alpha_background)
+        fingerprint = data.fingerprint()
+        folder.check_data(fingerprint)
+        self.derived = derive_settings(config, data)
+        self.data = data = scene_of_run(data, self.derived)
+        folder.start({"config": config.to_dict(), "derived": self.derived, "data": str(Path(data_path).resolve()),
+                      "background": self.background}, fingerprint)
+        self.model = model = NeRFModel.from_derived(config, self.derived, data).to(device)
+        dd.broadcast_module(model, info)
+        if config.compile:
+            compile_fields(model)
+        # grids: fused Adam, one kernel over the (large) feature tables instead of several passes
+        self.optim = torch.optim.Adam(model.param_groups(config), lr=config.lr, eps=config.adam_eps,
+                                      betas=tuple(config.adam_betas), fused=True if model.kind == "grid" else None)
+        # all training rays, once
+        self.rays = tuple(t.to(device) for t in data.rays(data.train))
+        channels = data.train_rgb.shape[-1] if self.background == "random" and data.has_alpha else 3
+        self.targets = composite_targets(data.train_rgb, self.background).reshape(-1, channels).to(device)
+        self.adversary = None
+        if config.adversarial_weight > 0 and info.enabled:
+            raise ValueError("--adversarial-weight is single-process for now (its discriminator is not synchronised)")
+        if config.adversarial_weight > 0:
+            from anerf.train.patch_adversary import PatchAdversary
+
+            real = composite_targets(data.train_rgb, eval_background(self.background))[..., :3]
+            self.adversary = PatchAdversary(config.adversarial_weight, real, data.train, data.rays,
+                                            patch_size=config.adversarial_patch, batch=config.adversarial_batch,
+                                            device=device)
+        self.step, self.elapsed, self.best = 0, 0.0, -math.inf
+        self.clock = 0.0  # rank 0's training time, for lr_decay "budget"
+
+    def restore(self, state: dict[str, Any] | None) -> None:
+        """Continue from a checkpoint, or start the occupancy grid from the visual hull (a new run)."""
+        model, config, data = self.model, self.config, self.data
+        if state is not None:
+            model.load_state_dict(state["model"])
+            self.optim.load_state_dict(state["optim"])
+            if self.adversary is not None:
+                self.adversary.load_state_dict(state["adversary"])
+            self.gen.set_state(state["generator"])
+            torch.set_rng_state(state["torch_rng"])
+            self.step, self.elapsed, self.best = state["step"], state["elapsed"], state["best_psnr"]
+        elif model.occupancy is not None and config.occupancy.prior == "hull" and (masks := data.train_masks) is not None:
+            # empty space that no silhouette explains stays empty from the first step on (a resumed run's
+            # checkpoint holds the prior; every rank carves the same hull, so nothing is broadcast)
+            from anerf.geometry.visual_hull import visual_hull
+
+            occ = model.occupancy
+            occ.restrict(visual_hull(data.train, masks, torch.stack([occ.aabb_min, occ.aabb_max]).cpu(), occ.resolution))
+        # the training rays that can see something (ray_region "prior"); region_share of all of them
+        self.region, self.region_share = training_ray_region(config, model, data)
+
+    def lr_at(self, s: int, base: float | None = None) -> float:
+        config = self.config
+        exponent = s / config.lr_decay_steps
+        if config.lr_decay == "budget":
+            # a longer run stretches the decay over its length (rank 0's clock: the same lr on every rank)
+            done = [s / config.iters] if config.iters is not None else []
+            done += [self.clock / (config.minutes * 60.0)] if config.minutes is not None else []
+            exponent = min(exponent, 1.0, max(done))
+        return (config.lr if base is None else base) * config.lr_decay_rate ** exponent
+
+    def checkpoint(self, is_best: bool) -> None:
+        self.folder.save({"model": self.model.state_dict(), "optim": self.optim.state_dict(),
+                          "generator": self.gen.get_state(), "torch_rng": torch.get_rng_state(),
+                          "step": self.step, "elapsed": self.elapsed, "best_psnr": self.best,
+                          "config": self.config.to_dict(), "derived": self.derived,
+                          "adversary": None if self.adversary is None else self.adversary.state_dict()}, best=is_best)
+
+    def _batch(self):
+        """This rank's slice of the global batch of training rays, drawn on the CPU generator:
+        ``(indices, target, (origins, directions, near, far), background)``."""
+        config, gen, mine, device = self.config, self.gen, self.mine, self.device
+        o, d, n, f = self.rays
+        region = self.region
+        idx = torch.randint(0, o.shape[0] if region is None else len(region), (config.rays_per_batch,), generator=gen)
+        if region is not None:
+            idx = region[idx]
+        if config.pixel_jitter:  # through a random point of each pixel (drawn for the whole batch)
+            offset = torch.rand(config.rays_per_batch, 2, generator=gen)[mine] - 0.5
+        idx = idx[mine].to(device)
+        target = self.targets[idx]
+        if config.pixel_jitter:
+            rays = tuple(t.to(device=device, dtype=o.dtype) for t in self.data.train_rays_at(idx.cpu(), offset))
+        else:
+            rays = o[idx], d[idx], n[idx], f[idx]
+        bg = None
+        if self.background == "white":
+            bg = torch.ones(3, device=device)
+        elif self.background == "black":
+            bg = torch.zeros(3, device=device)
+        elif self.background == "random":
+            bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine].to(device)
+            if target.shape[-1] == 4:  # premultiplied + alpha
+                target = target[:, :3] + (1 - target[:, 3:]) * bg
+        return idx, target, rays, bg
+
+    def train_step(self, step: int) -> tuple[dict[str, Any], torch.Tensor, int]:
+        """One optimisation step; returns the render, the photometric loss and the number of rays."""
+        from anerf.train import distributed as dd
+
+        config, model, gen, device, optim = self.config, self.model, self.gen, self.device, self.optim
+        idx, target, rays, bg = self._batch()
+        if model.occupancy is not None:
+            scale = self.derived["step_size"]
+            fld = model.field
+            model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
+                                   update_every=config.occupancy.update_every)
+        if config.lr_decay == "budget":
+            self.clock = self.folder.from_rank0(self.elapsed)
+        for g in optim.param_groups:
+            g["lr"] = self.lr_at(step, g.get("base_lr"))
+        if model.kind == "grid" and config.grid.c2f_steps > 0:
+            model.field.set_progress(min(1.0, step / config.grid.c2f_steps))
+        res = model.render(*rays, bg, generator=gen, training=True)
+        loss = torch.mean((res["rgb"] - target[:, :3]) ** 2)
+        if "rgb_coarse" in res:
+            loss = loss + torch.mean((res["rgb_coarse"] - target[:, :3]) ** 2)
+        if self.region is not None:  # the mean over all pixels: the others' error is exactly zero
+            loss = loss * self.region_share
+        photometric = loss
+        reg = model.regularization(config, gen)
+        if reg is not None:
+            loss = loss + reg
+        if self.derived["distortion_weight"] > 0:  # each ray's weight gathered into one stretch
+            loss = loss + self.derived["distortion_weight"] * distortion_loss_packed(
+                res["weights"], res["t"], res["deltas"], res["ray_indices"], len(idx))
+        adversary = self.adversary
+        if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
+            patch = adversary.sample(gen)
+            bg_patch = (None if self.background == "none" else bg if bg is not None and bg.dim() == 1
+                        else torch.ones(3, device=device))
+            patch_rgb = model.render(patch["origins"], patch["directions"], patch["near"], patch["far"], bg_patch,
+                                     generator=gen, training=True)["rgb"]
+            loss = loss + adversary.generator_loss(patch_rgb)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        model.densify_sparse_gradients()
+        dd.average_gradients(model, self.info)
+        optim.step()
+        if adversary is not None:
+            adversary.discriminator_step(patch["real"], patch_rgb)
+        return res, photometric, len(idx)
+
+
+class _Rates:
+    """What a log record averages over the steps since the last one."""
+
+    def __init__(self) -> None:
+        self.rays, self.seconds, self.samples, self.loss, self.steps = 0, 0.0, 0.0, 0.0, 0
+
+    def add(self, rays: int, seconds: float, samples: float, loss: float) -> None:
+        self.rays += rays
+        self.seconds += seconds
+        self.samples += samples
+        self.loss += loss
+        self.steps += 1
+
+    def record(self) -> dict[str, float]:
+        loss = self.loss / max(self.steps, 1)
+        return {"train_loss": loss, "train_psnr": float(-10 * math.log10(max(loss, 1e-12))),
+                "rays_per_s": self.rays / max(self.seconds, 1e-9), "samples_per_ray": self.samples / max(self.rays, 1)}
+
+
 def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: bool = True,
         on_log: Callable[[dict], None] | None = None, dist_info=None,
         device: str | torch.device = "cpu", tensorboard: bool | None = None) -> dict[str, Any]:
@@ -269,221 +445,72 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
     from anerf.train import distributed as dd
 
     info = dist_info if dist_info is not None else dd.init_distributed(device)
-    device = info.device
     main = info.is_main
-    mine = dd.rank_slice(config.rays_per_batch, info)
+    dd.rank_slice(config.rays_per_batch, info)  # the global batch must split evenly
     out = Path(out)
     config.validate()
     folder = RunFolder(out, "fit", config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
-
-    torch.manual_seed(config.seed)
-    gen = torch.Generator().manual_seed(config.seed)
-    data, background = load_scene_data(data_path, config.downscale, config.background,
-                                       max_test_views=config.eval_views, train_views=config.train_views,
-                                       alpha_background=config.alpha_background)
-    fingerprint = data.fingerprint()
-    folder.check_data(fingerprint)
-    derived = derive_settings(config, data)
-    data = scene_of_run(data, derived)
-    folder.start({"config": config.to_dict(), "derived": derived, "data": str(Path(data_path).resolve()),
-                  "background": background}, fingerprint)
-    model = NeRFModel.from_derived(config, derived, data).to(device)
-    dd.broadcast_module(model, info)
-    if config.compile:
-        compile_fields(model)
-    groups = model.param_groups(config)
-    # grids: fused Adam, one kernel over the (large) feature tables instead of several passes
-    optim = torch.optim.Adam(groups, lr=config.lr, eps=config.adam_eps, betas=tuple(config.adam_betas),
-                             fused=True if model.kind == "grid" else None)
-
-    # all training rays, once
-    o, d, n, f = (t.to(device) for t in data.rays(data.train))
-    targets = composite_targets(data.train_rgb, background).reshape(-1, data.train_rgb.shape[-1] if background == "random"
-                                                           and data.has_alpha else 3).to(device)
-    adversary = None
-    if config.adversarial_weight > 0 and info.enabled:
-        raise ValueError("--adversarial-weight is single-process for now (its discriminator is not synchronised)")
-    if config.adversarial_weight > 0:
-        from anerf.train.patch_adversary import PatchAdversary
-
-        adversary = PatchAdversary(config.adversarial_weight, composite_targets(data.train_rgb, eval_background(background))[..., :3],
-                                   data.train, data.rays,
-                                   patch_size=config.adversarial_patch, batch=config.adversarial_batch, device=device)
-    step, elapsed, best = 0, 0.0, -math.inf
-    clock = 0.0  # rank 0's training time, for lr_decay "budget"
-    state = folder.resume()  # metrics.jsonl cut back to the checkpoint's step
-    if state is not None:
-        model.load_state_dict(state["model"])
-        optim.load_state_dict(state["optim"])
-        if adversary is not None:
-            adversary.load_state_dict(state["adversary"])
-        gen.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
-        step, elapsed, best = state["step"], state["elapsed"], state["best_psnr"]
-    elif model.occupancy is not None and config.occupancy.prior == "hull" and (masks := data.train_masks) is not None:
-        # empty space that no silhouette explains stays empty from the first step on (a resumed run's
-        # checkpoint holds the prior; every rank carves the same hull, so nothing is broadcast)
-        from anerf.geometry.visual_hull import visual_hull
-
-        occ = model.occupancy
-        occ.restrict(visual_hull(data.train, masks, torch.stack([occ.aabb_min, occ.aabb_max]).cpu(), occ.resolution))
-
-    # the training rays that can see something (ray_region "prior"); region_share of all of them
-    region, region_share = training_ray_region(config, model, data)
-
-    def lr_at(s: int, base: float | None = None) -> float:
-        exponent = s / config.lr_decay_steps
-        if config.lr_decay == "budget":
-            # a longer run stretches the decay over its length (rank 0's clock: the same lr on every rank)
-            done = [s / config.iters] if config.iters is not None else []
-            done += [clock / (config.minutes * 60.0)] if config.minutes is not None else []
-            exponent = min(exponent, 1.0, max(done))
-        return (config.lr if base is None else base) * config.lr_decay_rate ** exponent
-
-    def checkpoint(is_best: bool) -> None:
-        folder.save({"model": model.state_dict(), "optim": optim.state_dict(),
-                                              "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
-                                              "step": step, "elapsed": elapsed, "best_psnr": best,
-                                              "config": config.to_dict(), "derived": derived,
-                    "adversary": None if adversary is None else adversary.state_dict()}, best=is_best)
-
+    run = _FitRun(config, data_path, folder, info, info.device)
+    run.restore(folder.resume())  # metrics.jsonl cut back to the checkpoint's step
+    loop = TrainingLoop(folder, config, step=run.step, elapsed=run.elapsed, desc="fit",
+                        show_progress=progress and main)
     last: dict[str, Any] = {}
     last_renders: dict[str, Any] = {}  # the test renders of the latest evaluation
-    budget = config.minutes * 60.0 if config.minutes is not None else math.inf
-    bar = progress_bar(total=progress_total(config), initial=step, desc="fit", unit="it", disable=not (progress and main))
-
-    def keep_going() -> bool:  # rank 0's clock and signals decide, so every rank stops at the same step
-        return folder.keep_going(not iters_done() and elapsed < budget and not stop.requested)
-
-    def iters_done() -> bool:
-        return config.iters is not None and step >= config.iters
-
-    rays_since, time_since, samples_since = 0, 0.0, 0.0
-    loss_acc, loss_n = 0.0, 0
-    pending_evals = sorted(s for s in config.eval_at_seconds if s > elapsed)
-    with stop_on_signals() as stop:  # SIGINT / SIGTERM: checkpoint and stop
-        while keep_going():
-            t0 = time.perf_counter()
-            # this rank's slice of the global batch, drawn on the CPU generator
-            idx = torch.randint(0, o.shape[0] if region is None else len(region), (config.rays_per_batch,),
-                                generator=gen)
-            if region is not None:
-                idx = region[idx]
-            if config.pixel_jitter:  # through a random point of each pixel (drawn for the whole batch)
-                offset = torch.rand(config.rays_per_batch, 2, generator=gen)[mine] - 0.5
-            idx = idx[mine].to(device)
-            target = targets[idx]
-            if config.pixel_jitter:
-                ray_o, ray_d, ray_n, ray_f = (t.to(device=device, dtype=o.dtype)
-                                              for t in data.train_rays_at(idx.cpu(), offset))
-            else:
-                ray_o, ray_d, ray_n, ray_f = o[idx], d[idx], n[idx], f[idx]
-            bg = None
-            if background == "white":
-                bg = torch.ones(3, device=device)
-            elif background == "black":
-                bg = torch.zeros(3, device=device)
-            elif background == "random":
-                bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine].to(device)
-                if target.shape[-1] == 4:  # premultiplied + alpha
-                    target = target[:, :3] + (1 - target[:, 3:]) * bg
-            if model.occupancy is not None:
-                scale = derived["step_size"]
-                fld = model.field
-                model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
-                                       update_every=config.occupancy.update_every)
-            if config.lr_decay == "budget":
-                clock = folder.from_rank0(elapsed)
-            for g in optim.param_groups:
-                g["lr"] = lr_at(step, g.get("base_lr"))
-            if model.kind == "grid" and config.grid.c2f_steps > 0:
-                model.field.set_progress(min(1.0, step / config.grid.c2f_steps))
-            res = model.render(ray_o, ray_d, ray_n, ray_f, bg, generator=gen, training=True)
-            loss = torch.mean((res["rgb"] - target[:, :3]) ** 2)
-            if "rgb_coarse" in res:
-                loss = loss + torch.mean((res["rgb_coarse"] - target[:, :3]) ** 2)
-            if region is not None:  # the mean over all pixels: the others' error is exactly zero
-                loss = loss * region_share
-            photometric = loss
-            reg = model.regularization(config, gen)
-            if reg is not None:
-                loss = loss + reg
-            if derived["distortion_weight"] > 0:  # each ray's weight gathered into one stretch
-                loss = loss + derived["distortion_weight"] * distortion_loss_packed(
-                    res["weights"], res["t"], res["deltas"], res["ray_indices"], len(idx))
-            if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
-                patch = adversary.sample(gen)
-                bg_patch = (None if background == "none" else bg if bg is not None and bg.dim() == 1
-                            else torch.ones(3, device=device))
-                patch_rgb = model.render(patch["origins"], patch["directions"], patch["near"], patch["far"], bg_patch,
-                                         generator=gen, training=True)["rgb"]
-                loss = loss + adversary.generator_loss(patch_rgb)
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            model.densify_sparse_gradients()
-            dd.average_gradients(model, info)
-            optim.step()
-            if adversary is not None:
-                adversary.discriminator_step(patch["real"], patch_rgb)
-            step += 1
-            dt = time.perf_counter() - t0
-            elapsed += dt
-            rays_since += len(idx)
-            time_since += dt
-            samples_since += float(res["samples_evaluated"])
-            loss_acc += float(photometric.detach())
-            loss_n += 1
-            bar.update(1)
-            log_now = step % config.log_every == 0 or iters_done() or elapsed >= budget or stop.requested
-            crossed = [s for s in pending_evals if elapsed >= s]
-            pending_evals = [s for s in pending_evals if elapsed < s]
-            # an interrupted run checkpoints at once (a scheduler's grace period is short); no evaluation
-            eval_now = (step % config.eval_every == 0 or iters_done() or elapsed >= budget
-                        or bool(crossed)) and not stop.requested
-            if log_now or eval_now:
-                rec = {"step": step, "seconds": round(elapsed, 3), "train_loss": loss_acc / max(loss_n, 1),
-                       "train_psnr": float(-10 * math.log10(max(loss_acc / max(loss_n, 1), 1e-12))),
-                       "rays_per_s": rays_since / max(time_since, 1e-9),
-                       "samples_per_ray": samples_since / max(rays_since, 1), "lr": lr_at(step)}
-                if model.occupancy is not None:
-                    rec["occupied_fraction"] = model.occupancy.fraction_occupied()
-                rec["world_size"] = info.world_size
-                if region is not None:
-                    rec["ray_region_share"] = region_share
-                pictures: list = []
-                if eval_now and main:
-                    last_renders = {"step": step}
-                    rec.update(_evaluate(model, data, background, config.render_chunk, pictures, last_renders,
-                                          config.eval_supersample))
-                    if config.progress_renders:  # a picture of the run's progress (Figure 4 of the seed)
-                        _save_progress_render(out, step, last_renders["rgb"][0])
-                folder.log(rec)
-                for picture in pictures:
-                    folder.log_image("test_renders", picture, step)
-                bar.set_postfix(psnr=f"{rec.get('test_psnr', rec['train_psnr']):.2f}", rays_s=f"{rec['rays_per_s']:.0f}")
-                last = rec
-                if on_log:
-                    on_log(rec)
-                rays_since, time_since, samples_since, loss_acc, loss_n = 0, 0.0, 0.0, 0.0, 0
-                if eval_now and main:
-                    is_best = rec["test_psnr"] > best
-                    best = max(best, rec["test_psnr"])
-                    checkpoint(is_best)
-            elif step % config.checkpoint_every == 0:
-                checkpoint(False)
-    bar.close()
-    if stop.requested or step == 0 or not last:
-        checkpoint(False)
+    rates = _Rates()
+    pending_evals = sorted(s for s in config.eval_at_seconds if s > run.elapsed)
+    for step in loop:
+        res, photometric, rays = run.train_step(step)
+        dt = loop.step_done()
+        run.step, run.elapsed = loop.step, loop.elapsed
+        rates.add(rays, dt, float(res["samples_evaluated"]), float(photometric.detach()))
+        ends = loop.iters_done or loop.elapsed >= loop.budget
+        log_now = loop.due(config.log_every) or ends or loop.stop_requested
+        crossed = [s for s in pending_evals if loop.elapsed >= s]
+        pending_evals = [s for s in pending_evals if loop.elapsed < s]
+        # an interrupted run checkpoints at once (a scheduler's grace period is short); no evaluation
+        eval_now = (loop.due(config.eval_every) or ends or bool(crossed)) and not loop.stop_requested
+        if log_now or eval_now:
+            rec = {"step": loop.step, "seconds": round(loop.elapsed, 3), **rates.record(), "lr": run.lr_at(loop.step)}
+            if run.model.occupancy is not None:
+                rec["occupied_fraction"] = run.model.occupancy.fraction_occupied()
+            rec["world_size"] = info.world_size
+            if run.region is not None:
+                rec["ray_region_share"] = run.region_share
+            pictures: list = []
+            if eval_now and main:
+                last_renders = {"step": loop.step}
+                rec.update(_evaluate(run.model, run.data, run.background, config.render_chunk, pictures, last_renders,
+                                     config.eval_supersample))
+                if config.progress_renders:  # a picture of the run's progress (Figure 4 of the seed)
+                    _save_progress_render(out, loop.step, last_renders["rgb"][0])
+            folder.log(rec)
+            for picture in pictures:
+                folder.log_image("test_renders", picture, loop.step)
+            loop.bar.set_postfix(psnr=f"{rec.get('test_psnr', rec['train_psnr']):.2f}",
+                                 rays_s=f"{rec['rays_per_s']:.0f}")
+            last = rec
+            if on_log:
+                on_log(rec)
+            rates = _Rates()
+            if eval_now and main:
+                is_best = rec["test_psnr"] > run.best
+                run.best = max(run.best, rec["test_psnr"])
+                run.checkpoint(is_best)
+        elif loop.due(config.checkpoint_every):
+            run.checkpoint(False)
+    loop.close()
+    if loop.stop_requested or loop.step == 0 or not last:
+        run.checkpoint(False)
     folder.close()
-    if config.final_renders and main and not stop.requested:
+    if config.final_renders and main and not loop.stop_requested:
         # the evaluation of the last step rendered the test views already
-        _write_renders(model, data, background, config, out,
-                       test_renders=last_renders if last_renders.get("step") == step else None)
+        _write_renders(run.model, run.data, run.background, config, out,
+                       test_renders=last_renders if last_renders.get("step") == loop.step else None)
     if dist_info is None:  # the group this call joined: every rank leaves it together
         dd.shutdown_distributed(info)
-    return {**last, "step": step, "derived": derived, "best_test_psnr": best, "interrupted": stop.requested,
-            "signal": stop.name}
+    return {**last, "step": loop.step, "derived": run.derived, "best_test_psnr": run.best,
+            "interrupted": loop.stop_requested, "signal": loop.signal_name}
 
 
 def _write_renders(model, data, background, config, out: Path, max_views: int = 4,

@@ -12,7 +12,7 @@ from typing import Any
 from anerf.config import GanConfig, gan_config_from_dict
 from anerf.models.gan import registry
 from anerf.models.gan.generator import copy_for_ema
-from anerf.train.adversarial import pe_progress_at, set_pe_progress
+from anerf.train.gan_schedules import pe_progress_at, set_pe_progress
 from anerf.train.checkpoints import load_checkpoint
 
 __all__ = ["GanRun", "load_run"]

@@ -10,7 +10,8 @@ import torch
 from PIL import Image
 
 from anerf.config import FieldConfig, GanConfig, gan_preset
-from anerf.train.adversarial import density_noise_at, patch_scale_bounds, train
+from anerf.train.adversarial import train
+from anerf.train.gan_schedules import density_noise_at, patch_scale_bounds
 from anerf.train.gan_run import load_run
 
 

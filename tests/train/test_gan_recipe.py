@@ -12,8 +12,9 @@ import pytest
 import torch
 
 from anerf.config import GanConfig, TriplaneConfig, apply_overrides, gan_preset
-from anerf.train.adversarial import (blur_sigma_at, density_noise_at, ema_decay_at, opacity_prior_at, pe_progress_at,
-                                     planned_images, train)
+from anerf.train.adversarial import train
+from anerf.train.gan_schedules import (blur_sigma_at, density_noise_at, ema_decay_at, opacity_prior_at, pe_progress_at,
+                                       planned_images)
 from anerf.train.gan_run import load_run
 
 

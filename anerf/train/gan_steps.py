@@ -1,0 +1,216 @@
+"""One iteration of adversarial training as phases: a D step, G steps, or the reconstruction ablation.
+
+The paper's Algorithm 1 (GRAF's loop): :meth:`GanSteps.discriminator_phase` scores ``B`` real patches
+(random images, random patch scale / shift) against ``B`` fakes rendered without gradients into ``G``,
+``L_D = softplus(-D(real)) + softplus(D(fake))`` plus the R1 penalty every ``r1_every`` steps (its weight
+times ``r1_every``); :meth:`GanSteps.generator_phase` renders new latents and poses and takes
+``L_G = softplus(-D(G(z, pose)))`` plus the generator's :class:`LossTerm` list (priors whose weights follow
+the schedules, the generator's own regulariser, mode seeking). Every random draw comes from the
+trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a fixed order, so a
+resumed run repeats the losses of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import torch
+from torch import Tensor, nn
+
+from anerf.config import GanConfig
+from anerf.geometry import sample_image_patches, sample_patch_grid
+from anerf.models.gan.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
+                                     mode_seeking_loss, opacity_binary_prior, r1_penalty)
+from anerf.train import distributed as dd
+from anerf.train.gan_schedules import Schedules
+
+__all__ = ["LossTerm", "generator_loss_terms", "StepLosses", "GanSteps"]
+
+
+@dataclass(frozen=True)
+class LossTerm:
+    """A term added to G's loss: ``weight(schedules) * value(render, (z_shape, z_app))``.
+
+    ``weight`` ``None``: added as it is (the generator's own regulariser); a term whose weight is not
+    positive, or whose value is ``None`` (e.g. an opacity prior for a generator without opacity), is skipped.
+    """
+
+    name: str
+    weight: Callable[[Schedules], float] | None
+    value: Callable[[dict[str, Any], tuple[Tensor, Tensor]], Tensor | None]
+
+
+def _opacity(out: dict[str, Any]) -> Tensor | None:
+    return out.get("opacity")
+
+
+def generator_loss_terms(config: GanConfig, coverage_target: float | None) -> list[LossTerm]:
+    """G's terms beside the adversarial loss, in the order they are added.
+
+    ``coverage_target``: the real images' foreground fraction when the coverage prior is on, else ``None``.
+    """
+    terms = [LossTerm("opacity_prior", lambda s: s.opacity_prior,
+                      lambda out, codes: None if _opacity(out) is None else opacity_binary_prior(out["opacity"]))]
+    if coverage_target is not None:
+        terms.append(LossTerm("coverage_prior", lambda s: config.coverage_prior,
+                              lambda out, codes: None if _opacity(out) is None
+                              else (out["opacity"].mean() - coverage_target) ** 2))
+    terms.append(LossTerm("generator_regularizer", None, lambda out, codes: out.get("regularizer")))
+    if config.mode_seeking > 0:
+        def mode_seeking(out, codes):
+            shown = out["rgb"] if _opacity(out) is None else torch.cat([out["rgb"], out["opacity"][:, None]], 1)
+            return mode_seeking_loss(shown.float(), torch.cat(codes, 1))
+
+        terms.append(LossTerm("mode_seeking", lambda s: config.mode_seeking, mode_seeking))
+    return terms
+
+
+@dataclass
+class StepLosses:
+    """What one iteration reports (this rank's values; D's are zeros when D did not step)."""
+
+    g_loss: Tensor
+    d_loss: Tensor
+    r1: Tensor
+    d_real: Tensor
+    d_fake: Tensor
+
+
+class GanSteps:
+    """The phases of one iteration over models, optimisers and the data, for one rank's slice of the batch."""
+
+    def __init__(self, config: GanConfig, G: nn.Module, D: nn.Module, opt_g, opt_d, collection, *,
+                 gen: torch.Generator, render_gen: torch.Generator, info, device: torch.device,
+                 coverage_target: float | None) -> None:
+        self.config, self.G, self.D, self.opt_g, self.opt_d = config, G, D, opt_g, opt_d
+        self.collection, self.gen, self.render_gen, self.info, self.device = collection, gen, render_gen, info, device
+        self.mine = dd.rank_slice(config.batch_size, info)
+        self.terms = generator_loss_terms(config, coverage_target)
+        self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if config.precision == "bf16"
+                         else contextlib.nullcontext())
+        self.fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
+        self.d_gate: dict[str, float] = {}  # D's accuracy and whether it stepped, last step (d_accuracy_gate only)
+
+    # ------------------------------------------------------------------ batches
+    def fake_batch(self, s: Schedules):
+        """Latents, poses and (patches) the sampling grid of this rank's fakes."""
+        config, G, gen, mine = self.config, self.G, self.gen, self.mine
+        zs, za = G.sample_latents(config.batch_size, gen)
+        poses = G.sample_poses(config.batch_size, gen)
+        if config.full_frames:
+            return zs[mine], za[mine], poses[mine], None
+        grid = sample_patch_grid(config.batch_size, config.patch_size, s.s_min, s.s_max, generator=gen).to(self.device)
+        return zs[mine], za[mine], poses[mine], grid[mine]
+
+    def real_batch(self, s: Schedules):
+        """This rank's real images (or patches), their poses, indices and patch grid."""
+        config, collection, device = self.config, self.collection, self.device
+        idx = torch.randint(0, len(collection), (config.batch_size,), generator=self.gen)[self.mine]
+        images = collection.batch(idx, alpha=config.disc_alpha).to(device)
+        poses = collection.poses[idx].to(device) if collection.poses is not None else None
+        if config.full_frames:
+            return images, poses, idx, None
+        grid = sample_patch_grid(config.batch_size, config.patch_size, s.s_min, s.s_max,
+                                 generator=self.gen).to(device)[self.mine]
+        return sample_image_patches(images, grid), poses, idx, grid
+
+    def d_input(self, out: dict) -> Tensor:
+        """What D sees of a render: colour in [-1, 1], plus the opacity as a 4th channel with disc_alpha."""
+        rgb = out["rgb"].float()
+        if self.config.disc_alpha and "opacity" not in out:
+            raise ValueError(f"disc_alpha: the {self.config.model} generator renders no opacity for D's silhouette "
+                             "channel (use --set disc_alpha=false, or a preset without it such as chairs-tiny-rgb)")
+        if self.config.disc_alpha:
+            rgb = torch.cat([rgb, out["opacity"].float()[:, None]], 1)
+        return rgb * 2.0 - 1.0
+
+    def d_call(self, x: Tensor, poses, blur: float) -> Tensor:
+        x = gaussian_blur(x, blur)
+        return self.D(x, poses) if self.config.d_pose_conditioned else self.D(x)
+
+    # ------------------------------------------------------------------ phases
+    def discriminator_phase(self, step: int, s: Schedules) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """One D step (skipped while D's accuracy exceeds ``d_accuracy_gate``): ``(loss, r1, d_real, d_fake)``."""
+        config, D, device = self.config, self.D, self.device
+        r1 = torch.zeros((), device=device)
+        real, real_poses, _, _ = self.real_batch(s)
+        zs, za, poses, grid_fake = self.fake_batch(s)
+        with torch.no_grad(), self.autocast:
+            fake = self.d_input(self.G.render(zs, za, poses, grid_fake, raw_noise_std=s.density_noise,
+                                              generator=self.render_gen))
+        do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
+        real.requires_grad_(do_r1)
+        D.requires_grad_(True)
+        d_real = self.d_call(real, real_poses, s.blur_sigma)
+        d_fake = self.d_call(fake, poses, s.blur_sigma)
+        loss_d = d_loss_nonsaturating(d_real, d_fake)
+        if do_r1:
+            r1 = r1_penalty(d_real, real)
+            loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
+        update_d = True
+        if config.d_accuracy_gate is not None:  # Platonic GAN: D learns only while it is not winning
+            accuracy = torch.tensor([logit_stats(d_real.detach(), d_fake.detach())["accuracy"]],
+                                    dtype=torch.float64, device=device)
+            accuracy = float(dd.all_reduce_mean(accuracy, self.info).item())  # one decision for every rank
+            update_d = accuracy <= config.d_accuracy_gate
+            self.d_gate.update(d_accuracy=accuracy, d_updated=float(update_d))
+        if update_d:
+            self.opt_d.zero_grad(set_to_none=True)
+            loss_d.backward()
+            dd.average_gradients(D, self.info)
+            self.opt_d.step()
+        return loss_d, r1, d_real, d_fake
+
+    def generator_phase(self, s: Schedules) -> Tensor:
+        """One G step against the frozen D; returns G's loss."""
+        G = self.G
+        zs, za, poses, grid_fake = self.fake_batch(s)
+        self.D.requires_grad_(False)
+        with self.autocast:
+            out = G.render(zs, za, poses, grid_fake, raw_noise_std=s.density_noise, generator=self.render_gen)
+        loss_g = g_loss_nonsaturating(self.d_call(self.d_input(out), poses, s.blur_sigma))
+        opacity = out.get("opacity")
+        if opacity is not None:
+            o = opacity.detach()
+            self.fake_opacity["mean"] = float(o.mean())
+            self.fake_opacity["semi"] = float(((o > 0.05) & (o < 0.95)).float().mean())
+        codes = (zs, za)
+        for term in self.terms:
+            weight = None if term.weight is None else term.weight(s)
+            if weight is not None and not weight > 0:
+                continue
+            value = term.value(out, codes)
+            if value is not None:
+                loss_g = loss_g + (value if weight is None else weight * value)
+        self.opt_g.zero_grad(set_to_none=True)
+        loss_g.backward()
+        dd.average_gradients(G, self.info)
+        self.opt_g.step()
+        return loss_g
+
+    def reconstruction_phase(self, s: Schedules) -> Tensor:
+        """Ablation without a discriminator: random codes at real views' poses, MSE to those views."""
+        real, _, idx, grid = self.real_batch(s)
+        zs, za, _, _ = self.fake_batch(s)
+        with self.autocast:
+            fake = self.G(zs, za, self.collection.poses[idx].to(self.device), grid, raw_noise_std=s.density_noise,
+                          generator=self.render_gen).float()
+        loss = torch.mean((fake - real) ** 2)
+        self.opt_g.zero_grad(set_to_none=True)
+        loss.backward()
+        dd.average_gradients(self.G, self.info)
+        self.opt_g.step()
+        return loss
+
+    def iteration(self, step: int, s: Schedules) -> StepLosses:
+        """The phases of one iteration: D then ``g_steps`` G steps, or the reconstruction ablation."""
+        zero, zeros = torch.zeros((), device=self.device), torch.zeros(1, device=self.device)
+        if not self.config.adversarial:
+            return StepLosses(self.reconstruction_phase(s), zero, zero, zeros, zeros)
+        loss_d, r1, d_real, d_fake = self.discriminator_phase(step, s)
+        loss_g = self.generator_phase(s)
+        for _ in range(max(1, self.config.g_steps) - 1):  # HoloGAN: more G steps per D step
+            loss_g = self.generator_phase(s)
+        return StepLosses(loss_g, loss_d, r1, d_real, d_fake)

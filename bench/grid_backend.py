@@ -42,7 +42,7 @@ def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: i
     cfg = fit_preset("grid")
     apply_overrides(cfg, overrides or [])
     derived = derive_settings(cfg, data)
-    model = NeRFModel.from_derived(cfg, derived, data)
+    model = NeRFModel.from_settings(cfg, derived, data)
     origins, dirs, near, far = data.rays(data.train)
     target = composite_targets(data.train_rgb, background).reshape(-1, 3)
     gen = torch.Generator().manual_seed(0)
@@ -54,7 +54,7 @@ def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: i
         backend = BACKENDS[(i // block) % 2]
         enc.backend = backend
         t0 = time.perf_counter()
-        model.occupancy.update(lambda x: model.field.density(x) * derived["step_size"], i, generator=gen,
+        model.occupancy.update(lambda x: model.field.density(x) * derived.step_size, i, generator=gen,
                                update_every=cfg.occupancy.update_every)
         idx = torch.randint(0, origins.shape[0], (cfg.rays_per_batch,), generator=gen)
         out = model.render(origins[idx], dirs[idx], near[idx], far[idx], white, generator=gen, training=True)

@@ -1,6 +1,6 @@
 """Camera-axis conventions and rigid-pose algebra.
 
-Conventions used everywhere inside anerf (see shared/DESIGN.md):
+Conventions used everywhere inside anerf (see docs/architecture.md):
 
 * **Camera axes: OpenCV** -- x right, y down, z forward (the viewing direction), as in
   OpenCV and Kornia. Blender / NeRF-Synthetic / LLFF / pyrender use **OpenGL** axes --

@@ -1,13 +1,16 @@
 """The model of a supervised fit: field(s), occupancy grid and the per-scene ray settings.
 
-:class:`NeRFModel` is built from a :class:`~anerf.config.FitConfig` and the values a fit derived
-from its data (``config.json``'s ``derived``; see :mod:`anerf.train.fit`); it renders rays through
-:class:`anerf.models.rendering.volume_renderer.VolumeRenderer` (composed by :meth:`NeRFModel.renderer`).
+:class:`NeRFModel` is built from a :class:`~anerf.config.FitConfig` and the :class:`FitSettings` a fit
+derived from its data (``config.json``'s ``derived``; see :func:`anerf.train.fit.derive_settings`); it
+renders rays through :class:`anerf.models.rendering.volume_renderer.VolumeRenderer` (composed by
+:meth:`NeRFModel.renderer`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -18,7 +21,7 @@ from anerf.models.rendering.samplers import OccupancySampler, PackedOccupancySam
 if TYPE_CHECKING:
     from anerf.config import FitConfig
 
-__all__ = ["NeRFModel", "compile_fields", "grid_encoding_kind", "grid_features_per_level"]
+__all__ = ["FitSettings", "NeRFModel", "compile_fields", "grid_encoding_kind", "grid_features_per_level"]
 
 
 def grid_features_per_level(config: FitConfig, ndc: bool) -> int:
@@ -45,15 +48,77 @@ def grid_encoding_kind(config: FitConfig, ndc: bool) -> str:
     return str(e)
 
 
+@dataclass(frozen=True)
+class FitSettings:
+    """What a fit derived from its data, every "auto" of its config resolved; saved with the run
+    (``config.json``'s ``derived``, every checkpoint) as :meth:`to_dict`.
+
+    Runs saved before a setting existed lack its key: :meth:`from_dict` leaves it ``None`` and
+    :meth:`resolved` takes the value those runs used (the config's own), so old runs load as they were.
+    """
+
+    pos_bands: int
+    view_dependent: bool
+    coord_scale: float  # positions scaled into [-1, 1] for the MLP's encoding
+    step_size: float  # marching step (world units; NDC: in t)
+    pixel_footprint: float | None = None  # at the nearest object distance, in the field's coordinates
+    num_samples: int | None = None
+    num_importance: int | None = None
+    occupancy_resolution: int | str | None = None  # str: an old run's config "auto" (refused)
+    distortion_weight: float = 0.0
+    sparsity_weight: float | None = None
+    # grid runs: the finest resolution, features per level and the encoding ("hash" / "vm")
+    grid_resolution: int | None = None
+    grid_features: int | None = None
+    grid_encoding: str | None = None
+    scene_box: list | None = None  # (2, 3): the visual hull's box (scene_box "auto"), else the file's box
+    ndc_aabb: list | None = None  # (2, 3): the NDC box of the training rays (grid runs on LLFF data)
+
+    #: keys written only when set, in the order config.json has them
+    _ORDER = ("pos_bands", "view_dependent", "coord_scale", "pixel_footprint", "step_size", "num_samples",
+              "num_importance", "occupancy_resolution", "distortion_weight", "sparsity_weight")
+    _WHEN_SET = ("grid_resolution", "grid_features", "grid_encoding", "scene_box", "ndc_aabb")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: getattr(self, k) for k in self._ORDER}
+        return d | {k: getattr(self, k) for k in self._WHEN_SET if getattr(self, k) is not None}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "FitSettings":
+        """From :meth:`to_dict` output, or a ``derived`` of an earlier release (``ValueError`` naming
+        unknown or missing keys)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"derived settings have unknown keys: {sorted(unknown)}")
+        missing = {"pos_bands", "view_dependent", "coord_scale", "step_size"} - set(d)
+        if missing:
+            raise ValueError(f"derived settings lack {sorted(missing)}")
+        return cls(**d)
+
+    def resolved(self, config: FitConfig, unbounded: bool) -> "FitSettings":
+        """Every ``None`` a run of an earlier release left, as that release took it from ``config``."""
+        occupancy = self.occupancy_resolution
+        if occupancy is None and config.occupancy.enabled:
+            occupancy = config.occupancy.resolution  # "auto" here is refused when the grid is built
+        sparsity = self.sparsity_weight
+        if sparsity is None and config.field.kind == "grid":
+            sparsity = config.grid.sparsity_weight  # "auto" here is refused when the term is computed
+        grid = config.field.kind == "grid"
+        return dataclasses.replace(
+            self, num_samples=config.num_samples if self.num_samples is None else self.num_samples,
+            num_importance=config.num_importance if self.num_importance is None else self.num_importance,
+            occupancy_resolution=occupancy, sparsity_weight=sparsity,
+            grid_features=(grid_features_per_level(config, unbounded) if grid and self.grid_features is None
+                           else self.grid_features),
+            grid_encoding=(grid_encoding_kind(config, unbounded) if grid and self.grid_encoding is None
+                           else self.grid_encoding))
+
+
 class NeRFModel(torch.nn.Module):
     """Field(s), occupancy grid and the per-scene ray settings of a supervised fit."""
 
-    def __init__(self, config: FitConfig, pos_bands: int, view_dependent: bool, coord_scale: float,
-                 aabb: torch.Tensor | None, step_size: float, unbounded: bool,
-                 num_samples: int | None = None, num_importance: int | None = None,
-                 grid_resolution: int | None = None, occupancy_resolution: int | None = None,
-                 grid_features: int | None = None, sparsity_weight: float | None = None,
-                 grid_encoding: str | None = None):
+    def __init__(self, config: FitConfig, settings: FitSettings, aabb: torch.Tensor | None, unbounded: bool):
         super().__init__()
         from anerf.models.fields.mlp_field import RadianceField
 
@@ -64,69 +129,64 @@ class NeRFModel(torch.nn.Module):
         if f.kind == "grid" and (aabb is None or not config.occupancy.enabled):
             raise ValueError("field.kind 'grid' needs a box (the scene box, or for LLFF / NDC data the NDC box of "
                              "its rays: derived 'ndc_aabb') and occupancy.enabled")
+        settings = settings.resolved(config, unbounded)
 
         def make_field():
             if f.kind == "grid":
                 from anerf.models.fields.grid_field import GridField
 
                 g = config.grid
-                encoding = grid_encoding or grid_encoding_kind(config, unbounded)
+                encoding = settings.grid_encoding
                 levels = g.vm_scales if encoding == "vm" else g.num_levels
                 return GridField(aabb[0].tolist(), aabb[1].tolist(), num_levels=levels,
-                                 features_per_level=grid_features or grid_features_per_level(config, unbounded),
+                                 features_per_level=settings.grid_features,
                                  log2_table_size=g.log2_table_size,
-                                 base_resolution=min(g.base_resolution, grid_resolution),
-                                 finest_resolution=grid_resolution, hidden_width=g.hidden_width,
+                                 base_resolution=min(g.base_resolution, settings.grid_resolution),
+                                 finest_resolution=settings.grid_resolution, hidden_width=g.hidden_width,
                                  geo_feat_dim=g.geo_feat_dim, color_width=g.color_width, dir_bands=f.dir_bands,
-                                 view_dependent=view_dependent, density_activation=f.density_activation,
+                                 view_dependent=settings.view_dependent, density_activation=f.density_activation,
                                  decoder_precision=config.precision,
                                  start_levels=min(g.c2f_start_levels, levels) if g.c2f_steps > 0 else None,
                                  encoding=encoding, vm_components=g.vm_components,
                                  **({"init_scale": g.vm_init_scale} if encoding == "vm" else {}))
-            return RadianceField(pos_bands=pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
-                                 skips=tuple(f.skips), color_width=f.color_width, view_dependent=view_dependent,
-                                 density_activation=f.density_activation, coord_scale=coord_scale)
+            return RadianceField(pos_bands=settings.pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
+                                 skips=tuple(f.skips), color_width=f.color_width,
+                                 view_dependent=settings.view_dependent, density_activation=f.density_activation,
+                                 coord_scale=settings.coord_scale)
 
         self.field = make_field()
-        num_samples = config.num_samples if num_samples is None else num_samples
-        num_importance = config.num_importance if num_importance is None else num_importance
-        self.fine_field = make_field() if (config.separate_fine_field and num_importance > 0) else None
+        self.fine_field = make_field() if (config.separate_fine_field and settings.num_importance > 0) else None
         self.occupancy = None
         if config.occupancy.enabled and aabb is not None:
             from anerf.models.rendering.occupancy import OccupancyGrid
 
             o = config.occupancy
-            resolution = o.resolution if occupancy_resolution is None else occupancy_resolution
-            if resolution == "auto":
-                raise ValueError("occupancy.resolution 'auto' is resolved from the data: pass occupancy_resolution "
-                                 "(derive_settings' 'occupancy_resolution')")
-            self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=int(resolution),
+            if settings.occupancy_resolution == "auto":
+                raise ValueError("occupancy.resolution 'auto' is resolved from the data: the run's derived settings "
+                                 "need 'occupancy_resolution'")
+            self.occupancy = OccupancyGrid(aabb[0].tolist(), aabb[1].tolist(), resolution=int(settings.occupancy_resolution),
                                            ema_decay=o.ema_decay, threshold=o.threshold, warmup_steps=o.warmup_steps)
-        self.settings = RenderSettings(num_samples=num_samples, num_importance=num_importance,
-                                       perturb=config.perturb, occupancy=self.occupancy is not None, step_size=step_size, unbounded=unbounded,
-                                       packed=f.kind == "grid",
+        self.settings = RenderSettings(num_samples=settings.num_samples, num_importance=settings.num_importance,
+                                       perturb=config.perturb, occupancy=self.occupancy is not None,
+                                       step_size=settings.step_size, unbounded=unbounded, packed=f.kind == "grid",
                                        train_stop_eps=config.grid.train_stop_eps if f.kind == "grid" else 0.0)
-        # the sparsity term's weight as derived from the data (None: config.grid.sparsity_weight, a number)
-        self.sparsity_weight = sparsity_weight
+        # the sparsity term's weight as derived from the data
+        self.sparsity_weight = settings.sparsity_weight
         # the grid field casts its decoder itself (grid lookups and compositing stay fp32)
         self.precision = config.precision if f.kind == "mlp" else "fp32"
 
     @classmethod
-    def from_derived(cls, config: FitConfig, derived: dict[str, Any], scene) -> "NeRFModel":
-        """The model of a run from its config and the values derived from the data (``config.json``).
+    def from_settings(cls, config: FitConfig, settings: FitSettings, scene) -> "NeRFModel":
+        """The model of a run from its config and the settings derived from the data (``config.json``).
 
         ``scene``: what the model needs of the data, its ``aabb`` (``(2, 3)`` or ``None``) and
         ``unbounded`` (NDC rays), as a :class:`anerf.data.scene_data.SceneData` has them. Without a
-        scene box, ``derived["ndc_aabb"]`` (the NDC box of the training rays, grid runs on LLFF data)
+        scene box, ``settings.ndc_aabb`` (the NDC box of the training rays, grid runs on LLFF data)
         holds the grids and the occupancy grid; the rays march in NDC as in a box."""
         aabb = scene.aabb
-        if aabb is None and derived.get("ndc_aabb") is not None:
-            aabb = torch.tensor(derived["ndc_aabb"], dtype=torch.float32)
-        return cls(config, derived["pos_bands"], derived["view_dependent"], derived["coord_scale"], aabb,
-                   derived["step_size"], unbounded=scene.unbounded, num_samples=derived.get("num_samples"),
-                   num_importance=derived.get("num_importance"), grid_resolution=derived.get("grid_resolution"),
-                   occupancy_resolution=derived.get("occupancy_resolution"), grid_features=derived.get("grid_features"),
-                   sparsity_weight=derived.get("sparsity_weight"), grid_encoding=derived.get("grid_encoding"))
+        if aabb is None and settings.ndc_aabb is not None:
+            aabb = torch.tensor(settings.ndc_aabb, dtype=torch.float32)
+        return cls(config, settings, aabb, unbounded=scene.unbounded)
 
     def param_groups(self, config: FitConfig) -> list[dict[str, Any]]:
         """Adam parameter groups: one group for an MLP run (at ``config.lr``); for a grid run the
@@ -150,8 +210,8 @@ class NeRFModel(torch.nn.Module):
             terms.append(g.tv_weight * self.field.encoding.total_variation(g.tv_vertices, generator=generator))
         weight = g.sparsity_weight if self.sparsity_weight is None else self.sparsity_weight
         if weight == "auto":
-            raise ValueError("grid.sparsity_weight 'auto' is resolved from the data: pass sparsity_weight "
-                             "(derive_settings' 'sparsity_weight')")
+            raise ValueError("grid.sparsity_weight 'auto' is resolved from the data: the run's derived settings "
+                             "need 'sparsity_weight'")
         if weight > 0:
             occ = self.occupancy
             frac = occ.prior_fraction() if (g.sparsity_region == "prior" and occ is not None) else 1.0

@@ -11,7 +11,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   nerfstudio); per-ray near / far from the box; rays that miss it get background only;
   LLFF: NDC, ``[0, 1]``; with ``scene_box = "auto"`` (an option; it coarsens the grids) and alpha in the
   images, the box of the visual hull of the training silhouettes inside the file's box
-  (:func:`scene_box_from_silhouettes`; lego: 1.5 x 2.5 x 1.8 instead of 3^3, ``derived["scene_box"]``);
+  (:func:`scene_box_from_silhouettes`; lego: 1.5 x 2.5 x 1.8 instead of 3^3, ``derived.scene_box``);
 * occupancy prior (``occupancy.prior = "hull"``, the ``grid`` preset): on data with alpha the occupancy
   grid never evaluates nor marks a cell outside the visual hull of the training silhouettes, so it starts
   from the hull instead of the whole box (64 px chair: 35.3 instead of 28.4 dB after 10 s, the same 38.2 after 3 min);
@@ -28,9 +28,9 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
 * distortion loss (``grid.distortion_weight = "auto"``, the ``grid`` preset): 0.01 in NDC, 0 in a box;
 * sparsity term (``grid.sparsity_weight = "auto"``, the ``grid`` preset): 1e-3 in a box, 0 in NDC;
 * features per grid level (``grid.features_per_level = "auto"``, the ``grid`` preset): 4 in NDC, 2 in a box
-  (:func:`anerf.models.nerf_model.grid_features_per_level`, ``derived["grid_features"]``);
+  (:func:`anerf.models.nerf_model.grid_features_per_level`, ``derived.grid_features``);
 * grid encoding (``grid.encoding = "auto"``): TensoRF's vector-matrix factors in a box, the hash grids in NDC
-  (:func:`anerf.models.nerf_model.grid_encoding_kind`, ``derived["grid_encoding"]``);
+  (:func:`anerf.models.nerf_model.grid_encoding_kind`, ``derived.grid_encoding``);
 * sampling without a scene box (NDC) for an MLP field: the occupancy preset switches to
   hierarchical sampling (2/3 of the stratified budget coarse, 4/3 fine);
 * grid field (``field.kind = "grid"``, the ``grid`` preset): the finest grid resolution makes
@@ -38,7 +38,7 @@ What the data decides ("auto" in :class:`~anerf.config.FitConfig`):
   ``grid.step_cells`` finest cells; samples are packed (:mod:`anerf.models.rendering.packed`). On LLFF
   data the grids, the occupancy grid and the marching live in NDC, where the frustum is a box
   (DVGO v2, Plenoxels): the box of the training rays over ``t in [0, 1]``
-  (:func:`anerf.geometry.ndc_box`, ``derived["ndc_aabb"]``), the footprint ``2 / max(W, H)``;
+  (:func:`anerf.geometry.ndc_box`, ``derived.ndc_aabb``), the footprint ``2 / max(W, H)``;
   depth needs less resolution than the image plane, so the step in ``t`` moves a point
   ``grid.ndc_parallax_px`` pixels between neighbouring training views (:func:`ndc_parallax_step`),
   at least one finest cell along NDC z.
@@ -58,7 +58,7 @@ from anerf.config import FitConfig, config_from_dict
 from anerf.data.scene_data import SceneData, composite_targets, eval_background, load_scene_data
 from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
-from anerf.models.nerf_model import NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
+from anerf.models.nerf_model import FitSettings, NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
 from anerf.models.rendering.packed import distortion_loss_packed
 from anerf.train.fitted import render_views, scene_of_run
 from anerf.train.loop import TrainingLoop
@@ -117,7 +117,7 @@ def scene_box_from_silhouettes(config: FitConfig, data: SceneData) -> torch.Tens
     return None if box is None else torch.stack(box).float()
 
 
-def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
+def derive_settings(config: FitConfig, data: SceneData) -> FitSettings:
     """Resolve the "auto" values from the data."""
     from anerf.models.fields.encodings.positional import auto_num_bands, pixel_footprint
 
@@ -194,15 +194,15 @@ def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
         # no box to hold a grid (NDC, forward-facing): put the samples where the coarse pass found
         # density instead -- hierarchical sampling with the same budget of evaluations
         num_samples, num_importance = max(8, num_samples * 2 // 3), num_samples * 4 // 3
-    return {"pos_bands": int(pos_bands), "view_dependent": bool(view_dep), "coord_scale": coord_scale,
-            "pixel_footprint": footprint, "step_size": step, "num_samples": num_samples,
-            "num_importance": num_importance, "occupancy_resolution": int(occupancy_resolution),
-            "distortion_weight": float(distortion), "sparsity_weight": float(sparsity),
-            **({"grid_resolution": grid_resolution,
-                "grid_features": grid_features_per_level(config, ndc_aabb is not None),
-                "grid_encoding": grid_encoding_kind(config, ndc_aabb is not None)} if grid_resolution else {}),
-            **({"scene_box": hull_box.tolist()} if hull_box is not None else {}),
-            **({"ndc_aabb": ndc_aabb} if ndc_aabb is not None else {})}
+    return FitSettings(
+        pos_bands=int(pos_bands), view_dependent=bool(view_dep), coord_scale=coord_scale, pixel_footprint=footprint,
+        step_size=step, num_samples=num_samples, num_importance=num_importance,
+        occupancy_resolution=int(occupancy_resolution), distortion_weight=float(distortion),
+        sparsity_weight=float(sparsity),
+        **({"grid_resolution": grid_resolution,
+            "grid_features": grid_features_per_level(config, ndc_aabb is not None),
+            "grid_encoding": grid_encoding_kind(config, ndc_aabb is not None)} if grid_resolution else {}),
+        scene_box=None if hull_box is None else hull_box.tolist(), ndc_aabb=ndc_aabb)
 
 
 def _evaluate(model, data, background, chunk, pictures: list | None = None,
@@ -267,9 +267,9 @@ class _FitRun:
         folder.check_data(fingerprint)
         self.derived = derive_settings(config, data)
         self.data = data = scene_of_run(data, self.derived)
-        folder.start({"config": config.to_dict(), "derived": self.derived, "data": str(Path(data_path).resolve()),
+        folder.start({"config": config.to_dict(), "derived": self.derived.to_dict(), "data": str(Path(data_path).resolve()),
                       "background": self.background}, fingerprint)
-        self.model = model = NeRFModel.from_derived(config, self.derived, data).to(device)
+        self.model = model = NeRFModel.from_settings(config, self.derived, data).to(device)
         dd.broadcast_module(model, info)
         if config.compile:
             compile_fields(model)
@@ -328,7 +328,7 @@ class _FitRun:
         self.folder.save({"model": self.model.state_dict(), "optim": self.optim.state_dict(),
                           "generator": self.gen.get_state(), "torch_rng": torch.get_rng_state(),
                           "step": self.step, "elapsed": self.elapsed, "best_psnr": self.best,
-                          "config": self.config.to_dict(), "derived": self.derived,
+                          "config": self.config.to_dict(), "derived": self.derived.to_dict(),
                           "adversary": None if self.adversary is None else self.adversary.state_dict()}, best=is_best)
 
     def _batch(self):
@@ -366,7 +366,7 @@ class _FitRun:
         config, model, gen, device, optim = self.config, self.model, self.gen, self.device, self.optim
         idx, target, rays, bg = self._batch()
         if model.occupancy is not None:
-            scale = self.derived["step_size"]
+            scale = self.derived.step_size
             fld = model.field
             model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
                                    update_every=config.occupancy.update_every)
@@ -386,8 +386,8 @@ class _FitRun:
         reg = model.regularization(config, gen)
         if reg is not None:
             loss = loss + reg
-        if self.derived["distortion_weight"] > 0:  # each ray's weight gathered into one stretch
-            loss = loss + self.derived["distortion_weight"] * distortion_loss_packed(
+        if self.derived.distortion_weight > 0:  # each ray's weight gathered into one stretch
+            loss = loss + self.derived.distortion_weight * distortion_loss_packed(
                 res["weights"], res["t"], res["deltas"], res["ray_indices"], len(idx))
         adversary = self.adversary
         if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
@@ -509,7 +509,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                        test_renders=last_renders if last_renders.get("step") == loop.step else None)
     if dist_info is None:  # the group this call joined: every rank leaves it together
         dd.shutdown_distributed(info)
-    return {**last, "step": loop.step, "derived": run.derived, "best_test_psnr": run.best,
+    return {**last, "step": loop.step, "derived": run.derived.to_dict(), "best_test_psnr": run.best,
             "interrupted": loop.stop_requested, "signal": loop.signal_name}
 
 

@@ -14,7 +14,7 @@ import torch
 
 from anerf.data.scene_data import SceneData, background_color, eval_background, load_scene_data
 from anerf.geometry import Cameras
-from anerf.models.nerf_model import NeRFModel
+from anerf.models.nerf_model import FitSettings, NeRFModel
 
 __all__ = ["FittedRun", "load_fitted_run", "render_views", "scene_of_run"]
 
@@ -27,14 +27,14 @@ class FittedRun:
     data: SceneData
     background: str  # the resolved training background ("white", "black", "random", "none")
     config: Any  # FitConfig
-    derived: dict[str, Any]
+    derived: FitSettings
     step: int
     checkpoint: Path
 
 
-def scene_of_run(data: SceneData, derived: dict[str, Any]) -> SceneData:
-    """``data`` in the scene box the run derived (``derived["scene_box"]``, when there is one)."""
-    box = derived.get("scene_box")
+def scene_of_run(data: SceneData, derived: FitSettings) -> SceneData:
+    """``data`` in the scene box the run derived (``derived.scene_box``, when there is one)."""
+    box = derived.scene_box
     return data if box is None else data.with_box(torch.tensor(box, dtype=torch.float32))
 
 
@@ -56,12 +56,12 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
     if not cfg_path.is_file() or not ckpt.is_file():
         raise FileNotFoundError(f"{run} has no config.json / checkpoints (run anerf fit first)")
     meta = json.loads(cfg_path.read_text())
-    config, derived = config_from_dict(meta["config"]), meta["derived"]
+    config, derived = config_from_dict(meta["config"]), FitSettings.from_dict(meta["derived"])
     data, background = load_scene_data(meta["data"], config.downscale, config.background,
                                        max_test_views=max_test_views, train_views=config.train_views,
                                        alpha_background=config.alpha_background)
     data = scene_of_run(data, derived)
-    model = NeRFModel.from_derived(config, derived, data)
+    model = NeRFModel.from_settings(config, derived, data)
     state = load_checkpoint(ckpt)
     model.load_state_dict(state["model"])
     model.eval()

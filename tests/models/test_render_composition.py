@@ -172,7 +172,7 @@ def test_samplers_compose_by_hand():
 
 def test_nerf_model_and_generator_render_as_before():
     from anerf.config import fit_preset
-    from anerf.models.nerf_model import NeRFModel
+    from anerf.models.nerf_model import FitSettings, NeRFModel
 
     o, d, n, f = _rays(40)
     zs, za, bg = _codes(40)
@@ -180,8 +180,8 @@ def test_nerf_model_and_generator_render_as_before():
         cfg = fit_preset(name)
         cfg.field.width, cfg.field.depth, cfg.field.skips, cfg.num_samples, cfg.num_importance = 16, 2, (), 12, 12
         torch.manual_seed(0)
-        model = NeRFModel(cfg, pos_bands=3, view_dependent=True, coord_scale=1.0,
-                          aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]), step_size=0.03, unbounded=False)
+        model = NeRFModel(cfg, FitSettings(pos_bands=3, view_dependent=True, coord_scale=1.0, step_size=0.03),
+                          aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]), unbounded=False)
         if model.occupancy is not None:
             model.occupancy.update(lambda x: Blobs().density(x) * 0.03, 0, generator=_gen(0))
             model.occupancy.update(lambda x: Blobs().density(x) * 0.03, 16, generator=_gen(1))
@@ -216,12 +216,13 @@ def test_sparsity_term_inside_the_prior_estimates_the_box_term(region):
     """The sparsity term drawn in the prior's cells only has the expectation of the term drawn in the whole
     box when the field is empty outside the prior: weight * opacity * (sphere volume / box volume)."""
     from anerf.config import fit_preset
-    from anerf.models.nerf_model import NeRFModel
+    from anerf.models.nerf_model import FitSettings, NeRFModel
 
     cfg = fit_preset("grid")
     cfg.grid.sparsity_weight, cfg.grid.sparsity_points, cfg.grid.sparsity_region = 0.5, 200_000, region
-    model = NeRFModel(cfg, pos_bands=3, view_dependent=False, coord_scale=1.0, aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]),
-                      step_size=0.01, unbounded=False, grid_resolution=16, occupancy_resolution=16)
+    model = NeRFModel(cfg, FitSettings(pos_bands=3, view_dependent=False, coord_scale=1.0, step_size=0.01,
+                                       grid_resolution=16, occupancy_resolution=16),
+                      aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]), unbounded=False)
     prior = torch.zeros(16, 16, 16, dtype=torch.bool)
     prior[4:12, 4:12, 4:12] = True  # the cube [-0.5, 0.5]^3, 1/8 of the box
     model.occupancy.restrict(prior)
@@ -244,14 +245,15 @@ def test_sparsity_gradients_alone_are_densified_for_the_optimizer():
     ones, densify_sparse_gradients makes them the dense gradients of the PyTorch path."""
     pytest.importorskip("numba", reason="numba is not installed: the PyTorch path gives dense gradients")
     from anerf.config import fit_preset
-    from anerf.models.nerf_model import NeRFModel
+    from anerf.models.nerf_model import FitSettings, NeRFModel
 
     cfg = fit_preset("grid")
     cfg.grid.encoding = "hash"  # the VM factors' gradients are dense
     cfg.grid.sparsity_weight, cfg.grid.sparsity_points = 1e-3, 500
     torch.manual_seed(0)
-    model = NeRFModel(cfg, pos_bands=3, view_dependent=False, coord_scale=1.0, aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]),
-                      step_size=0.01, unbounded=False, grid_resolution=64, occupancy_resolution=16)
+    model = NeRFModel(cfg, FitSettings(pos_bands=3, view_dependent=False, coord_scale=1.0, step_size=0.01,
+                                       grid_resolution=64, occupancy_resolution=16),
+                      aabb=torch.tensor([[-1.0] * 3, [1.0] * 3]), unbounded=False)
     with torch.no_grad():
         for t in model.field.grid_parameters():
             t.normal_(0.0, 0.5, generator=_gen(1))

@@ -14,7 +14,7 @@ from anerf.data.prepare import MeshSource, PrepareOptions, prepare_object
 from anerf.models.fields.grid_field import GridEncoding, GridField
 from anerf.models.fields.encodings.vector_matrix import VMEncoding, vm_resolutions
 from anerf.data.scene_data import load_scene_data
-from anerf.models.nerf_model import NeRFModel
+from anerf.models.nerf_model import FitSettings, NeRFModel
 from anerf.train.fit import derive_settings, fit
 from anerf.train.fitted import load_fitted_run, scene_of_run
 
@@ -48,17 +48,17 @@ def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
     derived = derive_settings(cfg, data)
     data = scene_of_run(data, derived)  # the box of the silhouettes' hull (scene_box "auto")
     extent = float((data.aabb[1] - data.aabb[0]).max())
-    footprint = derived["pixel_footprint"] / derived["coord_scale"]
-    res = derived["grid_resolution"]
+    footprint = derived.pixel_footprint / derived.coord_scale
+    res = derived.grid_resolution
     # the finest cell spans finest_cell_px footprints (rounded up to whole cells)
     assert extent / res <= cfg.grid.finest_cell_px * footprint < extent / (res - 1)
-    assert derived["step_size"] == pytest.approx(cfg.grid.step_cells * extent / res)
-    model = NeRFModel.from_derived(cfg, derived, data)
+    assert derived.step_size == pytest.approx(cfg.grid.step_cells * extent / res)
+    model = NeRFModel.from_settings(cfg, derived, data)
     assert isinstance(model.field, GridField) and model.settings.packed and model.occupancy is not None
     assert model.field.encoding.resolutions[-1] == res
-    assert derived["grid_features"] == 2 == model.field.encoding.features_per_level  # "auto" in a box
-    old = {k: v for k, v in derived.items() if k != "grid_features"}  # a run from before "auto": its config's 2
-    assert NeRFModel.from_derived(config_from_dict({**cfg.to_dict(), "grid": {**cfg.to_dict()["grid"],
+    assert derived.grid_features == 2 == model.field.encoding.features_per_level  # "auto" in a box
+    old = FitSettings.from_dict({k: v for k, v in derived.to_dict().items() if k != "grid_features"})  # a run from before "auto": its config's 2
+    assert NeRFModel.from_settings(config_from_dict({**cfg.to_dict(), "grid": {**cfg.to_dict()["grid"],
                                   "features_per_level": 2}}), old, data).field.encoding.features_per_level == 2
     groups = model.param_groups(cfg)
     assert groups[0]["lr"] == cfg.grid.grid_lr and groups[0]["weight_decay"] == 0.0
@@ -66,7 +66,7 @@ def test_grid_preset_derives_resolution_and_step_from_the_data(tiny_dataset):
     assert n_grid == sum(t.numel() for t in model.field.encoding.tables)
     cfg.field.kind = "tree"
     with pytest.raises(ValueError, match="field.kind"):
-        NeRFModel.from_derived(cfg, derived, data)
+        NeRFModel.from_settings(cfg, derived, data)
 
 
 def test_grid_preset_fits_vm_factors_in_a_box_and_earlier_runs_keep_their_hash_grids(tiny_dataset):
@@ -74,16 +74,16 @@ def test_grid_preset_fits_vm_factors_in_a_box_and_earlier_runs_keep_their_hash_g
     data, _ = load_scene_data(tiny_dataset, max_test_views=1)
     derived = derive_settings(cfg, data)
     data = scene_of_run(data, derived)
-    assert cfg.grid.encoding == "auto" and derived["grid_encoding"] == "vm"
-    enc = NeRFModel.from_derived(cfg, derived, data).field.encoding
+    assert cfg.grid.encoding == "auto" and derived.grid_encoding == "vm"
+    enc = NeRFModel.from_settings(cfg, derived, data).field.encoding
     assert isinstance(enc, VMEncoding) and enc.resolutions == vm_resolutions(cfg.grid.vm_scales,
-                                                                            derived["grid_resolution"])
+                                                                            derived.grid_resolution)
     assert enc.out_dim == cfg.grid.vm_scales * 3 * cfg.grid.vm_components
     # a run from before "auto": no derived encoding, its config's (the dataclass default) "hash"
-    old = {k: v for k, v in derived.items() if k != "grid_encoding"}
+    old = FitSettings.from_dict({k: v for k, v in derived.to_dict().items() if k != "grid_encoding"})
     old_cfg = config_from_dict({**cfg.to_dict(), "grid": {k: v for k, v in cfg.to_dict()["grid"].items()
                                                           if k != "encoding"}})
-    assert isinstance(NeRFModel.from_derived(old_cfg, old, data).field.encoding, GridEncoding)
+    assert isinstance(NeRFModel.from_settings(old_cfg, old, data).field.encoding, GridEncoding)
 
 
 def test_auto_occupancy_resolution_spans_cell_px_footprints(tiny_dataset):
@@ -96,19 +96,19 @@ def test_auto_occupancy_resolution_spans_cell_px_footprints(tiny_dataset):
     derived = derive_settings(cfg, data)
     data = scene_of_run(data, derived)
     extent = float((data.aabb[1] - data.aabb[0]).max())
-    footprint = derived["pixel_footprint"] / derived["coord_scale"]
-    res = derived["occupancy_resolution"]
+    footprint = derived.pixel_footprint / derived.coord_scale
+    res = derived.occupancy_resolution
     assert extent / res <= footprint < extent / (res - 1)
-    assert NeRFModel.from_derived(cfg, derived, data).occupancy.resolution == res
+    assert NeRFModel.from_settings(cfg, derived, data).occupancy.resolution == res
     cfg.occupancy.auto_max_resolution = res - 3
-    assert derive_settings(cfg, data)["occupancy_resolution"] == res - 3
+    assert derive_settings(cfg, data).occupancy_resolution == res - 3
     cfg.occupancy.cell_px, cfg.occupancy.auto_min_resolution, cfg.occupancy.auto_max_resolution = 8.0, 32, 96
-    assert derive_settings(cfg, data)["occupancy_resolution"] == 32  # 16 px: 2 cells, clamped up
+    assert derive_settings(cfg, data).occupancy_resolution == 32  # 16 px: 2 cells, clamped up
     cfg.occupancy.resolution = 20  # a number is taken as it is
     derived = derive_settings(cfg, data)
-    assert derived["occupancy_resolution"] == 20 and NeRFModel.from_derived(cfg, derived, data).occupancy.resolution == 20
+    assert derived.occupancy_resolution == 20 and NeRFModel.from_settings(cfg, derived, data).occupancy.resolution == 20
     preset = derive_settings(fit_preset("grid"), data)
-    assert preset["distortion_weight"] == 0.0 and preset["sparsity_weight"] == 1e-3  # "auto" in a box
+    assert preset.distortion_weight == 0.0 and preset.sparsity_weight == 1e-3  # "auto" in a box
     cfg.occupancy.resolution = "fine"
     with pytest.raises(ValueError, match="occupancy.resolution"):
         cfg.validate()
@@ -174,10 +174,10 @@ def test_auto_scene_box_is_the_silhouettes_hull_box(tiny_dataset):
     data, _ = load_scene_data(tiny_dataset, max_test_views=1)
     cfg = _tiny_config()
     assert fit_preset("grid").scene_box == "file"
-    assert "scene_box" not in derive_settings(cfg, data)
+    assert derive_settings(cfg, data).scene_box is None
     cfg.scene_box = "auto"
     derived = derive_settings(cfg, data)
-    box = torch.tensor(derived["scene_box"])
+    box = torch.tensor(derived.scene_box)
     assert (box[0] >= data.aabb[0]).all() and (box[1] <= data.aabb[1]).all()
     assert (box[1] - box[0]).prod() < (data.aabb[1] - data.aabb[0]).prod()  # 16 px: pixels carve coarsely
     o, d, _, _ = data.rays(data.train)
@@ -185,7 +185,7 @@ def test_auto_scene_box_is_the_silhouettes_hull_box(tiny_dataset):
     assert hit[data.train_masks.reshape(-1)].all()
     scene = scene_of_run(data, derived)
     assert torch.equal(scene.aabb, box) and torch.allclose(scene.scene_center, box.mean(0))
-    model = NeRFModel.from_derived(cfg, derived, scene)
+    model = NeRFModel.from_settings(cfg, derived, scene)
     assert torch.equal(model.occupancy.aabb_min, box[0]) and torch.equal(model.field.encoding.aabb_max, box[1])
     cfg.scene_box = "tight"
     with pytest.raises(ValueError, match="scene_box"):

@@ -70,37 +70,37 @@ def test_grid_preset_in_ndc_derives_box_resolution_and_step(llff_scene):
     data, _ = load_scene_data(llff_scene)
     cfg = fit_preset("grid")
     derived = derive_settings(cfg, data)
-    box = torch.tensor(derived["ndc_aabb"])
+    box = torch.tensor(derived.ndc_aabb)
     assert box[0, 2] == -1.0 and box[1, 2] == 1.0
     o, d, near, far = data.rays(data.train)
     ends = torch.cat([o, o + d])
     assert (ends >= box[0] - 1e-6).all() and (ends <= box[1] + 1e-6).all()
     footprint = 2.0 / max(data.train.width, data.train.height)
     extent = float((box[1] - box[0]).max())
-    assert derived["grid_resolution"] == max(math.ceil(extent / (cfg.grid.finest_cell_px * footprint) - 1e-6),
+    assert derived.grid_resolution == max(math.ceil(extent / (cfg.grid.finest_cell_px * footprint) - 1e-6),
                                              cfg.grid.base_resolution)
     # parallax step: cameras 0.2 apart along x and 0.1 along y -> nearest neighbour 0.1 (bd_factor scaled)
     scale = 1.0 / (2.0 * 0.75)
     f = 10.0
     b = 0.1 * scale
     parallax = cfg.grid.ndc_parallax_px * 2.0 / (f * b) / 2.0
-    cell = 2.0 / derived["grid_resolution"] / 2.0
-    assert derived["step_size"] == pytest.approx(max(parallax, cell), rel=1e-6)
-    model = NeRFModel.from_derived(cfg, derived, data)
+    cell = 2.0 / derived.grid_resolution / 2.0
+    assert derived.step_size == pytest.approx(max(parallax, cell), rel=1e-6)
+    model = NeRFModel.from_settings(cfg, derived, data)
     assert model.settings.occupancy and model.settings.packed
     # NDC: the scene fills its box, so "auto" keeps the coarsest occupancy grid allowed
-    assert derived["occupancy_resolution"] == cfg.occupancy.auto_min_resolution == model.occupancy.resolution
-    assert cfg.grid.distortion_weight == "auto" and derived["distortion_weight"] == 0.01  # NDC: on
-    assert cfg.grid.sparsity_weight == "auto" and derived["sparsity_weight"] == 0.0  # NDC: off
+    assert derived.occupancy_resolution == cfg.occupancy.auto_min_resolution == model.occupancy.resolution
+    assert cfg.grid.distortion_weight == "auto" and derived.distortion_weight == 0.01  # NDC: on
+    assert cfg.grid.sparsity_weight == "auto" and derived.sparsity_weight == 0.0  # NDC: off
     assert model.sparsity_weight == 0.0 and model.regularization(cfg, torch.Generator()) is None
-    assert cfg.grid.features_per_level == "auto" and derived["grid_features"] == 4  # NDC: wider table rows
+    assert cfg.grid.features_per_level == "auto" and derived.grid_features == 4  # NDC: wider table rows
     assert model.field.encoding.features_per_level == 4 and model.field.encoding.tables[-1].shape[-1] == 4
-    assert cfg.grid.encoding == "auto" and derived["grid_encoding"] == "hash"  # NDC: the hash grids
+    assert cfg.grid.encoding == "auto" and derived.grid_encoding == "hash"  # NDC: the hash grids
     torch.testing.assert_close(model.occupancy.aabb_min, box[0])
     torch.testing.assert_close(model.field.encoding.aabb_max, box[1])
     # the MLP presets keep hierarchical sampling in NDC (no box)
     fast = derive_settings(fit_preset("fast"), data)
-    assert "ndc_aabb" not in fast and fast["num_importance"] > 0
+    assert fast.ndc_aabb is None and fast.num_importance > 0
 
 
 def test_evaluation_renders_exactly_the_views_asked_for(llff_scene, tmp_path, monkeypatch):
@@ -149,7 +149,7 @@ def test_ndc_grid_run_reloads_and_renders_as_it_was_evaluated(llff_scene, tmp_pa
     cfg.iters, cfg.eval_every, cfg.log_every, cfg.rays_per_batch, cfg.eval_views = 3, 3, 3, 64, 1
     fit(llff_scene, tmp_path / "run", cfg, progress=False, tensorboard=False)
     run = load_fitted_run(tmp_path / "run", checkpoint="latest", max_test_views=1)
-    assert run.derived["ndc_aabb"] is not None and run.model.occupancy is not None
+    assert run.derived.ndc_aabb is not None and run.model.occupancy is not None
     rgb, _, _ = render_views(run.model, run.data.test, run.data, run.background, run.config.render_chunk)
     written = torch.from_numpy(iio.imread(tmp_path / "run" / "renders" / "test_000.png").astype(np.float32) / 255)
     torch.testing.assert_close(rgb[0], written, rtol=0, atol=0.5 / 255 + 1e-6)

@@ -43,14 +43,15 @@ class RayBundle:
     Attributes:
         origins: ``(..., 3)`` ray origins (world).
         directions: ``(..., 3)`` unit directions (world).
-        z_scale: ``(...,)`` ``direction . optical_axis``; camera z-depth = ``t * z_scale``.
+        z_scale: ``(...,)`` ``direction . optical_axis``; camera z-depth = ``t * z_scale``; ``None`` for rays
+            that no camera made (a renderer's batch needs origins, directions and bounds only).
         pixels: ``(..., 2)`` pixel coordinates ``(u, v)`` the rays pass through, or ``None``.
         near, far: ``(...,)`` ray-parameter bounds, or ``None`` until set.
     """
 
     origins: torch.Tensor
     directions: torch.Tensor
-    z_scale: torch.Tensor
+    z_scale: torch.Tensor | None = None
     pixels: torch.Tensor | None = None
     near: torch.Tensor | None = None
     far: torch.Tensor | None = None

@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from anerf.geometry.rays import RayBundle
 from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field
-from anerf.models.rendering.samplers import OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, StratifiedSampler
+from anerf.models.rendering.samplers import OccupancySampler, PackedOccupancySampler, PDFSampler, StratifiedSampler
 
 if TYPE_CHECKING:
     from anerf.config import FitConfig
@@ -244,7 +245,7 @@ class NeRFModel(torch.nn.Module):
             background = background.to(dev)
         ctx = (torch.autocast(dev.type, dtype=torch.bfloat16) if self.precision == "bf16"
                else contextlib.nullcontext())
-        renderer, rays = self.renderer(training), Rays(origins, directions, near, far)
+        renderer, rays = self.renderer(training), RayBundle(origins, directions, near=near, far=far)
         kw = dict(background=background, generator=generator, training=training,
                   fine_rgb_sigma_fn=None if self.fine_field is None else conditional_field(self.fine_field))
         with ctx:

@@ -8,11 +8,12 @@ import pytest
 import torch
 
 from anerf.geometry import intersect_aabb
+from anerf.geometry.rays import RayBundle
 from anerf.models.fields.grid_field import GridField
 from anerf.models.rendering.occupancy import OccupancyGrid
 from anerf.models.rendering.packed import composite_packed, march_packed, segment_cumsum
 from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field, render_rays, render_rays_chunked
-from anerf.models.rendering.samplers import PackedOccupancySampler, Rays
+from anerf.models.rendering.samplers import PackedOccupancySampler
 from anerf.models.rendering.compositing import composite
 
 KEYS = ("rgb", "depth", "depth_sum", "depth_median", "opacity")
@@ -235,7 +236,7 @@ def test_chunked_and_empty_batches():
     gf = GridField(num_levels=2, base_resolution=4, finest_resolution=8, log2_table_size=10, hidden_width=8,
                    color_width=8)
     renderer = VolumeRenderer(PackedOccupancySampler(grid, step, perturb=False))
-    out = renderer.render(Rays(o, d, n, f), conditional_field(gf), background=torch.ones(3), training=True)
+    out = renderer.render(RayBundle(o, d, near=n, far=f), conditional_field(gf), background=torch.ones(3), training=True)
     assert float(out["samples_evaluated"]) == 0.0 and torch.equal(out["rgb"], torch.ones(64, 3))
     with pytest.raises(ValueError, match="OccupancyGrid"):
         render_rays(field, o, d, n, f, s, occupancy=None)

@@ -14,12 +14,13 @@ import pytest
 import torch
 
 from anerf.geometry import Intrinsics, intersect_aabb, make_pose_sampler
+from anerf.geometry.rays import RayBundle
 from anerf.models.fields.mlp_field import RadianceField
 from anerf.models.gan.generator import RadianceGenerator
 from anerf.models.fields.grid_field import GridField
 from anerf.models.rendering.occupancy import OccupancyGrid
 from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field, render_rays, render_rays_chunked
-from anerf.models.rendering.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples,
+from anerf.models.rendering.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, RaySamples,
                                    StratifiedSampler)
 from legacy_render import legacy_render_rays, legacy_render_rays_chunked  # tests/models/legacy_render.py
 
@@ -138,7 +139,7 @@ def test_same_gradients_through_a_learned_field(mode):
 def test_samplers_compose_by_hand():
     """The pieces on their own: a sampler's samples, the callback's ray indices, the compositor."""
     o, d, n, f = _rays(32)
-    rays = Rays(o, d, n, f)
+    rays = RayBundle(o, d, near=n, far=f)
     s = StratifiedSampler(8, perturb=False).sample(rays)
     assert isinstance(s, RaySamples) and s.t.shape == (32, 8) and s.skip is None
     # bin midpoints: t_i = near + (i + 1/2) (far - near) / 8, each standing for one bin (the last ends at far)

@@ -25,8 +25,9 @@ from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler, intersect_aabb, patch_grid_to_pixels, rays_from_intrinsics
 from anerf.geometry.random import randint, randn
+from anerf.geometry.rays import RayBundle
 from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field
-from anerf.models.rendering.samplers import PDFSampler, Rays, StratifiedSampler
+from anerf.models.rendering.samplers import PDFSampler, StratifiedSampler
 
 __all__ = ["PosedGenerator", "RadianceGenerator", "ema_update", "copy_for_ema"]
 
@@ -190,7 +191,7 @@ class RadianceGenerator(PosedGenerator):
         field = self.field
         if raw_noise_std > 0:
             field = functools.partial(self.field, raw_noise_std=raw_noise_std, generator=generator)
-        renderer, batch = self.renderer(training), Rays(origins, directions, near, far)
+        renderer, batch = self.renderer(training), RayBundle(origins, directions, near=near, far=far)
         kw = dict(background=self.background, generator=generator, training=training)
         if chunk is None:
             out = renderer.render(batch, conditional_field(field, zs, za), **kw)

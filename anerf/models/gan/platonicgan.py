@@ -48,10 +48,10 @@ from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler
 from anerf.geometry.random import randn
+from anerf.geometry.rays import RayBundle
 from anerf.models.gan.generator import PosedGenerator
 from anerf.models.rendering.volume_renderer import RenderSettings
 from anerf.models.rendering.compositing import composite
-from anerf.models.rendering.samplers import Rays
 
 __all__ = ["VoxelSynthesis", "PlatonicGenerator", "sample_volume", "PROJECTIONS"]
 
@@ -165,7 +165,7 @@ class PlatonicGenerator(PosedGenerator):
         b = c2w.shape[0]
         origins, directions, near, far, rays, size = self.box_rays(c2w, grid)
         # the generators' stratified sampler; the projections below are this model's own compositors
-        t = self.renderer(training).sampler.sample(Rays(origins, directions, near, far), generator).t
+        t = self.renderer(training).sampler.sample(RayBundle(origins, directions, near=near, far=far), generator).t
         x = self.box_coordinates(origins[:, None, :] + t[..., None] * directions[:, None, :])  # (R, S, 3)
         r, s = t.shape
         raw_pts = sample_volume(raw, x.reshape(b, -1, 3)).permute(0, 2, 1).reshape(r, s, raw.shape[1])

@@ -41,9 +41,9 @@ from torch import Tensor, nn
 
 from anerf.geometry import Intrinsics, PoseSampler
 from anerf.geometry.random import randn
+from anerf.geometry.rays import RayBundle
 from anerf.models.gan.generator import PosedGenerator
 from anerf.models.rendering.volume_renderer import RenderSettings, conditional_field
-from anerf.models.rendering.samplers import Rays
 
 __all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "plane_total_variation",
            "EMPTY_BIAS"]
@@ -261,7 +261,7 @@ class TriplaneGenerator(PosedGenerator):
     def _render_images(self, z_shape, z_app, origins, directions, near, far, training, generator, noise):
         planes = self.synthesis(z_shape)
         field = self._field(planes, z_app if self.appearance_dim else None, noise if training else 0.0, generator)
-        out = self.renderer(training).render(Rays(origins, directions, near, far), conditional_field(field),
+        out = self.renderer(training).render(RayBundle(origins, directions, near=near, far=far), conditional_field(field),
                                              background=self.background, generator=generator, training=training)
         if training and self.plane_tv > 0:
             out["regularizer"] = self.plane_tv * plane_total_variation(planes) * planes.shape[0]  # summed over images

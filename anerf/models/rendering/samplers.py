@@ -43,11 +43,13 @@ import torch
 from torch import Tensor
 
 from anerf.geometry.random import rand
+from anerf.geometry.rays import RayBundle
 from anerf.models.rendering.occupancy import OccupancyGrid
 from anerf.models.rendering.packed import PackedSamples, march_packed
 from anerf.models.rendering.compositing import deltas_from_t
 
-__all__ = ["sample_edges", "sample_pdf", "stratified_samples", "Rays", "RaySamples", "PackedSamples", "Sampler", "StratifiedSampler", "PDFSampler", "OccupancySampler",
+__all__ = ["sample_edges", "sample_pdf", "stratified_samples", "RaySamples", "PackedSamples", "Sampler", "StratifiedSampler",
+           "PDFSampler", "OccupancySampler",
            "PackedOccupancySampler"]
 
 
@@ -184,23 +186,6 @@ def sample_pdf(
 
 
 @dataclass
-class Rays:
-    """A batch of ``R`` rays ``x(t) = o + t d`` with their bounds: ``origins, directions (R, 3)``,
-    ``near, far (R,)``."""
-
-    origins: Tensor
-    directions: Tensor
-    near: Tensor
-    far: Tensor
-
-    def __len__(self) -> int:
-        return int(self.origins.shape[0])
-
-    def __getitem__(self, rows: slice) -> "Rays":
-        return Rays(self.origins[rows], self.directions[rows], self.near[rows], self.far[rows])
-
-
-@dataclass
 class RaySamples:
     """Padded samples: ``t (R, S)`` sorted along each ray, ``deltas (R, S)`` the interval each stands
     for, ``skip (R, S)`` bool where a slot holds no sample (occupancy marching) or ``None``."""
@@ -216,7 +201,7 @@ class Sampler:
 
     packed: bool = False
 
-    def sample(self, rays: Rays, generator: torch.Generator | None = None) -> RaySamples | PackedSamples:
+    def sample(self, rays: RayBundle, generator: torch.Generator | None = None) -> RaySamples | PackedSamples:
         raise NotImplementedError
 
 
@@ -229,7 +214,7 @@ class StratifiedSampler(Sampler):
         self.num_samples, self.perturb = int(num_samples), bool(perturb)
         self.unbounded, self.last_delta = bool(unbounded), float(last_delta)
 
-    def sample(self, rays: Rays, generator: torch.Generator | None = None) -> RaySamples:
+    def sample(self, rays: RayBundle, generator: torch.Generator | None = None) -> RaySamples:
         t = stratified_samples(rays.near, rays.far, self.num_samples, perturb=self.perturb, generator=generator)
         return RaySamples(t, deltas_from_t(t, None if self.unbounded else rays.far, last=self.last_delta))
 
@@ -244,7 +229,7 @@ class PDFSampler:
         self.num_importance, self.perturb = int(num_importance), bool(perturb)
         self.unbounded, self.last_delta = bool(unbounded), float(last_delta)
 
-    def resample(self, rays: Rays, previous: RaySamples, weights: Tensor,
+    def resample(self, rays: RayBundle, previous: RaySamples, weights: Tensor,
                  generator: torch.Generator | None = None) -> RaySamples:
         """The samples of ``previous`` plus the new ones, sorted along each ray; ``weights (R, S)``."""
         t = previous.t
@@ -263,7 +248,7 @@ class OccupancySampler(Sampler):
     def __init__(self, grid: OccupancyGrid, step_size: float, perturb: bool = True) -> None:
         self.grid, self.step_size, self.perturb = grid, float(step_size), bool(perturb)
 
-    def sample(self, rays: Rays, generator: torch.Generator | None = None) -> RaySamples:
+    def sample(self, rays: RayBundle, generator: torch.Generator | None = None) -> RaySamples:
         t, skip = self.grid.march(rays.origins, rays.directions, rays.near, rays.far, self.step_size,
                                   stratified=self.perturb, generator=generator)
         return RaySamples(t, torch.full_like(t, self.step_size), skip)
@@ -274,6 +259,6 @@ class PackedOccupancySampler(OccupancySampler):
 
     packed = True
 
-    def sample(self, rays: Rays, generator: torch.Generator | None = None) -> PackedSamples:
+    def sample(self, rays: RayBundle, generator: torch.Generator | None = None) -> PackedSamples:
         return march_packed(self.grid, rays.origins, rays.directions, rays.near, rays.far, self.step_size,
                             stratified=self.perturb, generator=generator)

@@ -33,10 +33,11 @@ from typing import Callable
 import torch
 from torch import Tensor
 
+from anerf.geometry.rays import RayBundle
 from anerf.models.rendering.occupancy import OccupancyGrid
 from anerf.models.rendering.packed import PackedSamples, composite_packed, segment_cumsum
 from anerf.models.rendering.compositing import composite
-from anerf.models.rendering.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, Rays, RaySamples, Sampler,
+from anerf.models.rendering.samplers import (OccupancySampler, PackedOccupancySampler, PDFSampler, RaySamples, Sampler,
                                    StratifiedSampler)
 
 __all__ = ["RenderSettings", "RGBSigmaFn", "VolumeRenderer", "conditional_field", "render_rays",
@@ -159,13 +160,13 @@ class VolumeRenderer:
         return cls(sampler, importance, **stop)
 
     # ------------------------------------------------------------------ one batch
-    def render(self, rays: Rays, rgb_sigma_fn: RGBSigmaFn, *, background: Tensor | None = None,
+    def render(self, rays: RayBundle, rgb_sigma_fn: RGBSigmaFn, *, background: Tensor | None = None,
                generator: torch.Generator | None = None, training: bool = True,
                fine_rgb_sigma_fn: RGBSigmaFn | None = None) -> dict[str, Tensor]:
         """Render ``rays``.
 
         Args:
-            rays: :class:`~anerf.models.rendering.samplers.Rays` (unit directions for metric depth; NDC ones are not).
+            rays: :class:`~anerf.geometry.rays.RayBundle` (unit directions for metric depth; NDC ones are not).
             rgb_sigma_fn: the field, see the module docstring.
             background: ``(3,)`` or ``(R, 3)`` composited behind, or ``None``.
             generator: randomness of sample jitter.
@@ -191,7 +192,7 @@ class VolumeRenderer:
         fine["samples_evaluated"] = fine["samples_evaluated"] + coarse["samples_evaluated"]
         return fine
 
-    def render_chunked(self, rays: Rays, rgb_sigma_fn: RGBSigmaFn, chunk: int = 8192, *,
+    def render_chunked(self, rays: RayBundle, rgb_sigma_fn: RGBSigmaFn, chunk: int = 8192, *,
                        background: Tensor | None = None, **kwargs) -> dict[str, Tensor]:
         """:meth:`render` over ``chunk`` rays at a time (fixed memory), per-ray outputs (rgb, depth,
         depth_median, opacity) concatenated, ``samples_evaluated`` summed. A per-ray ``background
@@ -218,7 +219,7 @@ class VolumeRenderer:
     def _early_stop(self, training: bool) -> bool:
         return not training and self.early_stop_eps > 0
 
-    def _render_padded(self, rays: Rays, samples: RaySamples, fn: RGBSigmaFn, background, training
+    def _render_padded(self, rays: RayBundle, samples: RaySamples, fn: RGBSigmaFn, background, training
                        ) -> dict[str, Tensor]:
         o, d, t = rays.origins, rays.directions, samples.t
         if samples.skip is None:  # every slot is a sample: one field call
@@ -256,7 +257,7 @@ class VolumeRenderer:
         out["samples_evaluated"] = torch.tensor(float(evaluated), dtype=torch.float64)
         return out
 
-    def _render_packed(self, rays: Rays, samples: PackedSamples, fn: RGBSigmaFn, background, training
+    def _render_packed(self, rays: RayBundle, samples: PackedSamples, fn: RGBSigmaFn, background, training
                        ) -> dict[str, Tensor]:
         o, d = rays.origins, rays.directions
         r = len(rays)
@@ -322,7 +323,7 @@ def render_rays(field, origins: Tensor, directions: Tensor, near: Tensor, far: T
     """The renderer of ``settings`` applied to ``field`` ``(x, d, z_shape=, z_app=) -> (sigma, rgb)``
     with per-ray codes ``z_shape`` / ``z_app`` ``(R, D)``; outputs as :meth:`VolumeRenderer.render`."""
     renderer = VolumeRenderer.from_settings(settings, occupancy)
-    return renderer.render(Rays(origins, directions, near, far), conditional_field(field, z_shape, z_app),
+    return renderer.render(RayBundle(origins, directions, near=near, far=far), conditional_field(field, z_shape, z_app),
                            fine_rgb_sigma_fn=None if fine_field is None else conditional_field(fine_field, z_shape, z_app),
                            background=background, generator=generator, training=training)
 
@@ -333,7 +334,7 @@ def render_rays_chunked(field, origins, directions, near, far, settings: RenderS
                         generator: torch.Generator | None = None, training: bool = True) -> dict[str, Tensor]:
     """:func:`render_rays` over ``chunk`` rays at a time (:meth:`VolumeRenderer.render_chunked`)."""
     renderer = VolumeRenderer.from_settings(settings, occupancy)
-    return renderer.render_chunked(Rays(origins, directions, near, far), conditional_field(field, z_shape, z_app),
+    return renderer.render_chunked(RayBundle(origins, directions, near=near, far=far), conditional_field(field, z_shape, z_app),
                                    chunk, background=background, generator=generator, training=training,
                                    fine_rgb_sigma_fn=None if fine_field is None
                                    else conditional_field(fine_field, z_shape, z_app))

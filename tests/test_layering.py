@@ -10,7 +10,8 @@
 * eval never imports train or the command layer (a run *folder* is loaded above it);
 * train never imports the command layer; viz never imports train;
 * nothing outside the command layer imports it, and nothing imports another module's private
-  (``_name``) names -- in the package, the tests, the benchmarks and the tools.
+  (``_name``) names -- in the package, the tests, the benchmarks and the tools;
+* no import cycle among anerf modules, function-level (lazy) imports included.
 
 Inside models: kernels -> fields / rendering -> nerf_model / gan (fields and rendering never import each
 other: the renderer calls a field through a callback); inside data: parsers, meshes and render below the
@@ -59,16 +60,16 @@ def _layer_of(path: Path) -> str:
     return rel[0] if len(rel) > 1 else rel[0][:-3]
 
 
-def _absolute(path: Path, node: ast.ImportFrom) -> str:
-    """The absolute module of ``from ... import`` (relative imports resolved against ``path``)."""
+def _absolute(path: Path, node: ast.ImportFrom, root: Path = REPO) -> str:
+    """The absolute module of ``from ... import`` (relative imports resolved against ``path`` under ``root``)."""
     if not node.level:
         return node.module or ""
-    package = list(path.relative_to(REPO).with_suffix("").parts)[:-1]  # a module's package, or __init__'s own
+    package = list(path.relative_to(root).with_suffix("").parts)[:-1]  # a module's package, or __init__'s own
     base = package[:len(package) - (node.level - 1)]
     return ".".join(base + ([node.module] if node.module else []))
 
 
-def _anerf_imports(path: Path) -> list[tuple[int, str, list[str]]]:
+def _anerf_imports(path: Path, root: Path = REPO) -> list[tuple[int, str, list[str]]]:
     """``(line, module, imported names)`` of every absolute ``anerf`` import in ``path`` (also inside
     functions and ``TYPE_CHECKING`` blocks); ``import anerf.x.y`` gives no names."""
     found = []
@@ -76,7 +77,7 @@ def _anerf_imports(path: Path) -> list[tuple[int, str, list[str]]]:
         if isinstance(node, ast.Import):
             found += [(node.lineno, a.name, []) for a in node.names if a.name.split(".")[0] == "anerf"]
         elif isinstance(node, ast.ImportFrom):
-            module = _absolute(path, node)
+            module = _absolute(path, node, root)
             if module.split(".")[0] == "anerf":
                 found.append((node.lineno, module, [a.name for a in node.names]))
     return found
@@ -165,6 +166,118 @@ def test_sub_layer_imports_only_what_it_may(layer):
             targets = [parts[2]] if len(parts) > 2 else names
             bad += [f"{path.relative_to(REPO)}:{line} imports {module}" for t in targets if t != mine and t in forbidden]
     assert not bad, f"a sub-layer of anerf.{layer} reaches a sibling it must not:\n" + "\n".join(bad)
+
+
+def _module_name(path: Path, root: Path = REPO) -> str:
+    """``anerf/eval/features.py`` -> ``anerf.eval.features``; a package's ``__init__.py`` -> the package."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _import_graph(package: Path = PACKAGE) -> dict[str, dict[str, int]]:
+    """anerf module -> {anerf module it imports: line of the first such import}, read from the source.
+
+    Every ``import`` and ``from ... import`` counts: at module level, inside functions and methods
+    (the lazy imports of the commands and the viewer), under ``TYPE_CHECKING``. ``from pkg import
+    name`` reaches the module ``pkg.name`` where there is one, else ``pkg`` (its ``__init__``);
+    ``import anerf.x.y`` reaches ``anerf.x.y``. The parent packages Python runs first are not edges.
+    """
+    root = package.parent
+    files = {_module_name(p, root): p for p in package.rglob("*.py")}
+    graph: dict[str, dict[str, int]] = {}
+    for module, path in files.items():
+        edges: dict[str, int] = {}
+        for line, target, names in _anerf_imports(path, root):
+            reached = [f"{target}.{n}" if f"{target}.{n}" in files else target for n in names] or [target]
+            for t in reached:
+                if t != module and (t not in edges or line < edges[t]):
+                    edges[t] = line
+        graph[module] = edges
+    return graph
+
+
+def _cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """One closed path ``[a, b, ..., a]`` for every group of modules that import each other
+    (a strongly connected component of more than one module, Tarjan's algorithm)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    groups: list[set[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, {})):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = set()
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                group.add(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                groups.append(group)
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    cycles = []
+    for group in groups:  # the shortest way from the group's first module back to it (breadth first)
+        start = min(group)
+        parent: dict[str, str] = {}
+        queue, last = [start], None
+        while last is None:
+            v = queue.pop(0)
+            for w in sorted(graph[v]):
+                if w == start:
+                    last = v
+                    break
+                if w in group and w not in parent:
+                    parent[w] = v
+                    queue.append(w)
+        path = [start]
+        while last != start:
+            path.insert(1, last)
+            last = parent[last]
+        cycles.append(path + [start])
+    return sorted(cycles)
+
+
+def _describe_cycle(graph: dict[str, dict[str, int]], cycle: list[str]) -> str:
+    return " -> ".join(f"{a} (line {graph[a][b]})" for a, b in zip(cycle, cycle[1:])) + f" -> {cycle[-1]}"
+
+
+def test_no_import_cycle_among_anerf_modules():
+    """No two anerf modules import each other, directly or round a longer loop -- lazy (function-level)
+    imports included: a cycle that only works because one side imports late is still a cycle."""
+    graph = _import_graph()
+    cycles = _cycles(graph)
+    assert not cycles, "import cycles among anerf modules:\n" + "\n".join(_describe_cycle(graph, c) for c in cycles)
+
+
+def test_cycle_check_sees_lazy_and_relative_imports(tmp_path):
+    """The graph has function-level and relative imports and ``from package import module`` (the check
+    above would pass vacuously otherwise), and every loop is reported."""
+    pkg = tmp_path / "anerf"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("from anerf.sub.c import C\n")
+    (pkg / "a.py").write_text("def f():\n    from anerf import b\n")
+    (pkg / "b.py").write_text("from . import a\n")
+    (pkg / "sub" / "c.py").write_text("import anerf.sub.d\nC = 1\n")
+    (pkg / "sub" / "d.py").write_text("class D:\n    def m(self):\n        from anerf.sub import C\n")
+    graph = _import_graph(pkg)
+    assert graph["anerf.a"] == {"anerf.b": 2} and graph["anerf.b"] == {"anerf.a": 1}
+    assert _cycles(graph) == [["anerf.a", "anerf.b", "anerf.a"], ["anerf.sub", "anerf.sub.c", "anerf.sub.d", "anerf.sub"]]
+    assert _describe_cycle(graph, ["anerf.a", "anerf.b", "anerf.a"]) == "anerf.a (line 2) -> anerf.b (line 1) -> anerf.a"
 
 
 def test_geometry_depends_on_torch_and_kornia_only():

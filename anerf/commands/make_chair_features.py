@@ -10,7 +10,8 @@ Examples::
     anerf make-chair-features --out out/chair_features.pt
     anerf eval runs/chairs --features chairs --feature-weights out/chair_features.pt
 
-The defaults take about 3-5 minutes on 2 CPU cores. See :mod:`anerf.eval.chair_features`.
+The defaults take about 3-5 minutes on 2 CPU cores. See :mod:`anerf.train.chair_features` (the training)
+and :mod:`anerf.eval.chair_features` (the network and its weights file).
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ def print_summary(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from anerf.eval.chair_features import train_chair_features
+    from anerf.train.chair_features import train_chair_features
     from anerf.io import atomic_write_json, check_writable_file
 
     try:

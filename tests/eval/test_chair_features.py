@@ -1,4 +1,5 @@
-"""The 'chairs' feature space: training, the weights file and its errors, chairs vs fog."""
+"""The 'chairs' feature space (anerf.eval.chair_features) and its training (anerf.train.chair_features):
+the weights file and its errors, chairs vs fog."""
 
 from __future__ import annotations
 
@@ -11,18 +12,20 @@ from anerf.eval.chair_features import (
     CATEGORICAL_TARGETS,
     CHAIR_FEATURES_ENV,
     CONTINUOUS_TARGETS,
-    DEFAULT_FIRST_SEED,
     ChairFeatures,
     ChairFeaturesWeightsError,
     ChairNet,
     chair_targets,
-    fit_chair_net,
     load_chair_features,
+)
+from anerf.eval.features import FEATURE_SPACES, make_feature_extractor
+from anerf.train.chair_features import (
+    DEFAULT_FIRST_SEED,
+    fit_chair_net,
     render_chair_views,
     save_chair_features,
     train_chair_features,
 )
-from anerf.eval.features import FEATURE_SPACES, make_feature_extractor
 
 # a few seconds: 48 chairs x 4 views at 32 px, a small network on 32 px inputs
 TINY = dict(chairs=48, views=4, res=32, epochs=10, workers=1, held_out=0.25, seed=0, batch_size=16, lr=3e-3,

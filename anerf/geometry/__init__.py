@@ -16,7 +16,7 @@ Conventions (each tested in ``tests/geometry``):
 
 from anerf.geometry.bounds import intersect_aabb, intersect_sphere, ndc_box, rays_with_aabb_bounds, rays_with_sphere_bounds
 from anerf.geometry.visual_hull import box_of_cells, pixels_seeing_cells, visual_hull
-from anerf.geometry.cameras import Cameras, Intrinsics, focal_from_fov, fov_from_focal
+from anerf.geometry.cameras import Cameras, Intrinsics, focal_from_fov, fov_from_focal, pixel_footprint
 from anerf.geometry.conventions import (
     camera_to_world,
     check_poses,
@@ -78,7 +78,7 @@ from anerf.geometry.rays import (
 
 __all__ = [
     # cameras
-    "Cameras", "Intrinsics", "focal_from_fov", "fov_from_focal",
+    "Cameras", "Intrinsics", "focal_from_fov", "fov_from_focal", "pixel_footprint",
     # conventions
     "camera_to_world", "check_poses", "invert_pose", "opencv_to_opengl", "opengl_to_opencv", "pose_error",
     "pose_from_rotation_translation", "pose_to_se3", "se3_to_pose", "world_to_camera", "look_at",

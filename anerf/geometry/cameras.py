@@ -26,7 +26,7 @@ from kornia.geometry.linalg import transform_points
 
 from anerf.geometry.conventions import invert_pose
 
-__all__ = ["Intrinsics", "Cameras", "focal_from_fov", "fov_from_focal"]
+__all__ = ["Intrinsics", "Cameras", "focal_from_fov", "fov_from_focal", "pixel_footprint"]
 
 
 def focal_from_fov(fov: torch.Tensor | float, size: int | float) -> torch.Tensor | float:
@@ -324,3 +324,37 @@ class Cameras:
             raise ValueError("all cameras of a batch must share one image size")
         intr = Intrinsics.from_matrix(camera.intrinsics[:, :3, :3], int(widths.item()), int(heights.item()))
         return cls(intr, invert_pose(camera.extrinsics))
+
+
+def pixel_footprint(
+    cameras: Cameras,
+    scene_center: torch.Tensor | Sequence[float],
+    scene_radius: float,
+    coord_scale: float = 1.0,
+) -> float:
+    """World size of one pixel at the nearest object distance, in encoding coordinates.
+
+    Per camera: nearest surface depth ``max(|centre - scene_center| - scene_radius, eps)``
+    (``eps = 1e-6 max(scene_radius, 1)``: a camera inside the sphere gives a tiny footprint,
+    so :func:`~anerf.models.fields.encodings.positional.auto_num_bands` saturates at
+    ``max_bands``), footprint ``depth / fx``; the median over cameras (the lower middle value for
+    an even count) times ``coord_scale``, the factor the field multiplies world points by before
+    encoding. Square pixels are assumed (``fx``).
+
+    Args:
+        cameras: ``B`` cameras (``centers (B, 3)``, ``intrinsics.fx (B,)``).
+        scene_center: ``(3,)`` centre of the bounding sphere.
+        scene_radius: radius of the bounding sphere (world units, >= 0).
+        coord_scale: world -> encoding coordinate factor.
+
+    Returns:
+        The footprint ``f`` (a float).
+    """
+    if scene_radius < 0:
+        raise ValueError(f"scene_radius must be >= 0, got {scene_radius}")
+    centers = cameras.centers
+    center = torch.as_tensor(scene_center, dtype=centers.dtype, device=centers.device).reshape(3)
+    eps = 1e-6 * max(float(scene_radius), 1.0)
+    depth = ((centers - center).norm(dim=-1) - scene_radius).clamp_min(eps)  # (B,)
+    footprint = depth / cameras.intrinsics.fx.to(depth)  # (B,)
+    return float(footprint.median()) * float(coord_scale)

@@ -119,7 +119,8 @@ def scene_box_from_silhouettes(config: FitConfig, data: SceneData) -> torch.Tens
 
 def derive_settings(config: FitConfig, data: SceneData) -> dict[str, Any]:
     """Resolve the "auto" values from the data."""
-    from anerf.models.fields.encodings.positional import auto_num_bands, pixel_footprint
+    from anerf.geometry import pixel_footprint
+    from anerf.models.fields.encodings.positional import auto_num_bands
 
     hull_box = scene_box_from_silhouettes(config, data)
     if hull_box is not None:

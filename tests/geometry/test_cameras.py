@@ -1,6 +1,8 @@
-"""Cameras and rays against OpenCV: projection to < 1e-4 px, rays through the points to < 1e-5."""
+"""Cameras and rays against OpenCV: projection to < 1e-4 px, rays through the points to < 1e-5; pixel footprints."""
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 import torch
 from kornia.geometry.camera import PinholeCamera
 
-from anerf.geometry import Cameras, Intrinsics, look_at
+from anerf.geometry import Cameras, Intrinsics, look_at, pixel_footprint
 from anerf.geometry.rays import rays_from_cameras
 
 DT = torch.float64
@@ -135,3 +137,20 @@ def test_bad_intrinsics_raise():
         Intrinsics.from_fov(1.0, 0, 10)
     with pytest.raises(ValueError, match="c2w"):
         Cameras(Intrinsics.from_fov(1.0, 4, 4), torch.eye(3))
+
+
+def _cameras_at(distances, fov_deg=50.0, size=64):
+    """Cameras at the given distances from the origin (different azimuths), looking at it."""
+    eyes = torch.tensor([[d * math.cos(i), d * math.sin(i), 0.0] for i, d in enumerate(distances)])
+    return Cameras(Intrinsics.from_fov(math.radians(fov_deg), size, size), look_at(eyes))
+
+
+def test_pixel_footprint_median_and_clamp():
+    cams = _cameras_at([2.5, 4.0, 11.0])
+    fx = 32.0 / math.tan(math.radians(25.0))
+    assert pixel_footprint(cams, torch.zeros(3), 1.0) == pytest.approx(3.0 / fx, rel=1e-5)
+    # A camera inside the sphere: depth clamped to a tiny positive value (the bands it gives saturate:
+    # tests/models/test_encoding.py).
+    inside = _cameras_at([0.5])
+    f = pixel_footprint(inside, (0, 0, 0), 1.0)
+    assert 0 < f < 1e-6

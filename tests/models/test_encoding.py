@@ -9,13 +9,12 @@ import warnings
 import pytest
 import torch
 
-from anerf.geometry import Cameras, Intrinsics, look_at
+from anerf.geometry import Cameras, Intrinsics, look_at, pixel_footprint
 from anerf.models.fields.encodings.positional import (
     PositionalEncoding,
     PrecisionWarning,
     auto_num_bands,
     max_safe_bands,
-    pixel_footprint,
 )
 
 
@@ -121,14 +120,10 @@ def test_auto_bands_by_hand():
     assert auto_num_bands(pixel_footprint(_cameras([6.5]), (0, 0, 0), 1.0)) == 4
 
 
-def test_pixel_footprint_median_and_clamp():
-    cams = _cameras([2.5, 4.0, 11.0])
-    fx = 32.0 / math.tan(math.radians(25.0))
-    assert pixel_footprint(cams, torch.zeros(3), 1.0) == pytest.approx(3.0 / fx, rel=1e-5)
-    # A camera inside the sphere: depth clamped to a tiny positive value, bands saturate.
-    inside = _cameras([0.5])
-    f = pixel_footprint(inside, (0, 0, 0), 1.0)
-    assert 0 < f < 1e-6
+def test_auto_bands_saturate_for_a_camera_inside_the_sphere():
+    # A camera inside the sphere: depth clamped to a tiny positive value (tests/geometry/test_cameras.py),
+    # bands saturate.
+    f = pixel_footprint(_cameras([0.5]), (0, 0, 0), 1.0)
     assert auto_num_bands(f, max_bands=12) == 12
 
 

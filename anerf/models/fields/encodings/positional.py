@@ -7,7 +7,7 @@ applied to every coordinate of ``p``. Layout of the last axis (``D = in_dim``)::
 
 so ``out_dim = D * (include_input + 2 L)``, the band-major order of the NeRF paper.
 
-Choosing ``L`` (see :func:`auto_num_bands`, :func:`pixel_footprint`)
+Choosing ``L`` (see :func:`auto_num_bands`, :func:`anerf.geometry.pixel_footprint`)
     Band ``k`` has period ``2 / 2^k`` in encoding coordinates. Images whose pixels cover a
     footprint ``f`` (in the same units) at the nearest surface can only resolve periods
     ``>= 2 f`` (Nyquist), so higher bands only let the field fit aliasing / noise:
@@ -39,19 +39,15 @@ from __future__ import annotations
 import functools
 import math
 import warnings
-from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
-
-from anerf.geometry.cameras import Cameras
 
 __all__ = [
     "PositionalEncoding",
     "PrecisionWarning",
     "auto_num_bands",
     "max_safe_bands",
-    "pixel_footprint",
 ]
 
 # Bands searched by max_safe_bands: 2^31 pi |x| is far past any float32 precision anyway.
@@ -155,7 +151,7 @@ def auto_num_bands(pixel_footprint: float, max_bands: int = 16) -> int:
 
     Args:
         pixel_footprint: ``f > 0``, the size of one pixel at the nearest surface in encoding
-            coordinates (:func:`pixel_footprint`).
+            coordinates (:func:`anerf.geometry.pixel_footprint`).
         max_bands: upper limit on the result.
 
     Returns:
@@ -169,39 +165,6 @@ def auto_num_bands(pixel_footprint: float, max_bands: int = 16) -> int:
     # The tiny slack keeps an exact power of two (period == 2 footprints) on the kept side.
     highest = math.floor(math.log2(1.0 / f) + 1e-9)
     return int(min(max(highest + 1, 0), max_bands))
-
-
-def pixel_footprint(
-    cameras: Cameras,
-    scene_center: Tensor | Sequence[float],
-    scene_radius: float,
-    coord_scale: float = 1.0,
-) -> float:
-    """World size of one pixel at the nearest object distance, in encoding coordinates.
-
-    Per camera: nearest surface depth ``max(|centre - scene_center| - scene_radius, eps)``
-    (``eps = 1e-6 max(scene_radius, 1)``: a camera inside the sphere gives a tiny footprint,
-    so :func:`auto_num_bands` saturates at ``max_bands``), footprint ``depth / fx``; the median
-    over cameras (the lower middle value for an even count) times ``coord_scale``, the factor
-    the field multiplies world points by before encoding. Square pixels are assumed (``fx``).
-
-    Args:
-        cameras: ``B`` cameras (``centers (B, 3)``, ``intrinsics.fx (B,)``).
-        scene_center: ``(3,)`` centre of the bounding sphere.
-        scene_radius: radius of the bounding sphere (world units, >= 0).
-        coord_scale: world -> encoding coordinate factor.
-
-    Returns:
-        The footprint ``f`` (a float).
-    """
-    if scene_radius < 0:
-        raise ValueError(f"scene_radius must be >= 0, got {scene_radius}")
-    centers = cameras.centers
-    center = torch.as_tensor(scene_center, dtype=centers.dtype, device=centers.device).reshape(3)
-    eps = 1e-6 * max(float(scene_radius), 1.0)
-    depth = ((centers - center).norm(dim=-1) - scene_radius).clamp_min(eps)  # (B,)
-    footprint = depth / cameras.intrinsics.fx.to(depth)  # (B,)
-    return float(footprint.median()) * float(coord_scale)
 
 
 @functools.lru_cache(maxsize=64)

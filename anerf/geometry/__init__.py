@@ -1,4 +1,4 @@
-"""Camera geometry: pinhole cameras, conventions, look-at, pose samplers, rays, bounds.
+"""Camera geometry: pinhole cameras, conventions, look-at, pose samplers, camera paths, rays, bounds.
 
 Depends on torch and kornia only; never imports :mod:`anerf.data` or :mod:`anerf.models`.
 
@@ -37,6 +37,7 @@ from anerf.geometry.chairs3d_poses import (
     chairs3d_pose,
 )
 from anerf.geometry.look_at import look_at
+from anerf.geometry.camera_paths import average_pose, llff_spiral_path, optical_axes_focus, orbit_poses, spiral_poses
 from anerf.geometry.poses import (
     GaussianSampler,
     GRAFPriorSampler,
@@ -45,13 +46,8 @@ from anerf.geometry.poses import (
     RangeSampler,
     SphereSampler,
     available_pose_samplers,
-    average_pose,
-    llff_spiral_path,
+    canonical_view,
     make_pose_sampler,
-    optical_axes_focus,
-    orbit_poses,
-    pose_angles,
-    poses_looking_at,
     register_pose_sampler,
     unregister_pose_sampler,
     sample_gaussian,
@@ -60,9 +56,8 @@ from anerf.geometry.poses import (
     sample_radius,
     sample_ranges,
     sample_sphere,
-    spherical_to_cartesian,
-    spiral_poses,
 )
+from anerf.geometry.spherical import pose_angles, poses_looking_at, spherical_to_cartesian
 from anerf.geometry.rays import (
     RayBundle,
     ndc_rays,
@@ -82,11 +77,15 @@ __all__ = [
     # conventions
     "camera_to_world", "check_poses", "invert_pose", "opencv_to_opengl", "opengl_to_opencv", "pose_error",
     "pose_from_rotation_translation", "pose_to_se3", "se3_to_pose", "world_to_camera", "look_at",
-    # poses
+    # pose samplers
     "PoseSampler", "SphereSampler", "HemisphereSampler", "RangeSampler", "GaussianSampler", "GRAFPriorSampler",
-    "available_pose_samplers", "make_pose_sampler", "register_pose_sampler", "unregister_pose_sampler", "average_pose", "optical_axes_focus", "llff_spiral_path",
-    "orbit_poses", "spiral_poses", "pose_angles", "poses_looking_at", "sample_gaussian", "sample_graf_prior",
-    "sample_hemisphere", "sample_radius", "sample_ranges", "sample_sphere", "spherical_to_cartesian",
+    "available_pose_samplers", "make_pose_sampler", "register_pose_sampler", "unregister_pose_sampler",
+    "canonical_view", "sample_gaussian", "sample_graf_prior", "sample_hemisphere", "sample_radius", "sample_ranges",
+    "sample_sphere",
+    # spherical coordinates
+    "pose_angles", "poses_looking_at", "spherical_to_cartesian",
+    # camera paths
+    "average_pose", "optical_axes_focus", "llff_spiral_path", "orbit_poses", "spiral_poses",
     # the 3D Chairs camera prior
     "CHAIRS3D_DISTANCE", "Chairs3DCameraPrior", "Chairs3DPriorSampler", "chairs3d_camera_prior", "chairs3d_pose",
     # rays

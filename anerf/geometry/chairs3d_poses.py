@@ -18,7 +18,8 @@ from typing import Any, Literal, Sequence
 import torch
 
 from anerf.geometry.look_at import look_at
-from anerf.geometry.poses import PoseSampler, spherical_to_cartesian
+from anerf.geometry.poses import PoseSampler
+from anerf.geometry.spherical import spherical_to_cartesian
 from anerf.geometry.random import rand
 
 __all__ = ["CHAIRS3D_DISTANCE", "chairs3d_pose", "Chairs3DCameraPrior", "chairs3d_camera_prior",

@@ -1,6 +1,8 @@
-"""Camera-pose samplers, orbit / spiral video paths and the LLFF spiral render path.
+"""Camera-pose samplers: random camera positions about a target, the poses looking at it, and the
+registry that builds a sampler by name.
 
-Conventions (see shared/DESIGN.md and :mod:`anerf.geometry.conventions`):
+Conventions (see shared/DESIGN.md and :mod:`anerf.geometry.conventions`; shared by
+:mod:`anerf.geometry.spherical` and :mod:`anerf.geometry.camera_paths`):
 
 * **World**: right-handed, **z up**. Directions are parametrised by
   ``azimuth`` -- the angle in the xy-plane measured from **+x towards +y** (counter-clockwise
@@ -12,7 +14,7 @@ Conventions (see shared/DESIGN.md and :mod:`anerf.geometry.conventions`):
   The GRAF prior's polar angle ``phi`` is measured from +z, so ``elevation = pi/2 - phi`` and
   its ``theta`` is our azimuth.
 * **Poses**: camera-to-world ``(N, 4, 4)`` with OpenCV camera axes (x right, y down,
-  z forward); every sampled camera looks at its ``target`` through :func:`look_at`, which is
+  z forward); every sampled camera looks at its ``target`` through :func:`~anerf.geometry.look_at`, which is
   finite at the poles. The samplers always sample positions in the z-up frame above; ``up``
   only sets the cameras' roll.
 * **Randomness**: every sampler draws only from the ``torch.Generator`` it is given
@@ -32,19 +34,29 @@ from typing import Any, ClassVar, Sequence
 
 import torch
 
-from anerf.geometry.look_at import look_at
+from anerf.geometry.pose_options import (
+    ANGLE_SLACK,
+    HALF_PI,
+    TWO_PI,
+    Radius,
+    Vec3,
+    check_azimuth_range,
+    check_count,
+    check_elevation_range,
+    check_radius,
+    check_range,
+    resolve_placement,
+)
+from anerf.geometry.spherical import pose_angles, poses_looking_at, spherical_to_cartesian
 from .random import rand, randn
 
 __all__ = [
-    "spherical_to_cartesian",
-    "pose_angles",
     "sample_radius",
     "sample_sphere",
     "sample_hemisphere",
     "sample_ranges",
     "sample_gaussian",
     "sample_graf_prior",
-    "poses_looking_at",
     "PoseSampler",
     "SphereSampler",
     "HemisphereSampler",
@@ -55,107 +67,14 @@ __all__ = [
     "make_pose_sampler",
     "available_pose_samplers",
     "unregister_pose_sampler",
-    "orbit_poses",
-    "spiral_poses",
-    "average_pose",
-    "optical_axes_focus",
-    "llff_spiral_path",
+    "canonical_view",
 ]
 
-Radius = float | Sequence[float]
-Vec3 = torch.Tensor | Sequence[float]
 
-_HALF_PI = math.pi / 2.0
-_TWO_PI = 2.0 * math.pi
-# Slack for user-given angle ranges typed as rounded numbers (e.g. 1.5708 for pi/2).
-_ANGLE_SLACK = 1e-6
-
-
-# ----------------------------------------------------------------------------- validation
-def _range(name: str, value: Sequence[float], lo: float | None = None, hi: float | None = None,
-           where: str = "") -> tuple[float, float]:
-    """Validate a ``(low, high)`` option; ``low == high`` is allowed (a fixed value)."""
-    prefix = f"{where}: " if where else ""
-    try:
-        a, b = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{prefix}option {name!r} must be a pair (low, high), got {value!r}") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise ValueError(f"{prefix}option {name!r} must be finite, got {value!r}")
-    if a > b:
-        raise ValueError(f"{prefix}option {name!r} is an empty range: low {a} > high {b}")
-    if lo is not None and a < lo - _ANGLE_SLACK:
-        raise ValueError(f"{prefix}option {name!r} must lie in [{lo:.6g}, {hi:.6g}], got {value!r}")
-    if hi is not None and b > hi + _ANGLE_SLACK:
-        raise ValueError(f"{prefix}option {name!r} must lie in [{lo:.6g}, {hi:.6g}], got {value!r}")
-    if lo is not None:
-        a = max(a, lo)
-    if hi is not None:
-        b = min(b, hi)
-    return a, b
-
-
-def _radius(radius: Radius, where: str = "") -> tuple[float, float]:
-    """``(r_min, r_max)`` from a float or a pair; both must be positive."""
-    prefix = f"{where}: " if where else ""
-    if isinstance(radius, (int, float)) or (isinstance(radius, torch.Tensor) and radius.numel() == 1):
-        r = float(radius)
-        if not (math.isfinite(r) and r > 0):
-            raise ValueError(f"{prefix}option 'radius' must be positive and finite, got {radius!r}")
-        return r, r
-    r0, r1 = _range("radius", radius, where=where)
-    if r0 <= 0:
-        raise ValueError(f"{prefix}option 'radius' must be positive, got {radius!r}")
-    return r0, r1
-
-
-def _azimuth_range(value: Sequence[float], where: str = "") -> tuple[float, float]:
-    a0, a1 = _range("azimuth_range", value, where=where)
-    if a1 - a0 > _TWO_PI + _ANGLE_SLACK:
-        raise ValueError(f"{where + ': ' if where else ''}option 'azimuth_range' spans more than 2 pi "
-                         f"({a1 - a0:.6g} rad), which would cover some directions twice")
-    return a0, a1
-
-
-def _elevation_range(value: Sequence[float], where: str = "") -> tuple[float, float]:
-    return _range("elevation_range", value, -_HALF_PI, _HALF_PI, where=where)
-
-
-def _count(n: int) -> int:
-    if int(n) != n or n < 0:
-        raise ValueError(f"the number of samples n must be a non-negative integer, got {n!r}")
-    return int(n)
-
-
-def _placement(generator: torch.Generator | None, dtype: torch.dtype | None,
-               device: torch.device | str | None) -> tuple[torch.dtype, torch.device]:
-    dtype = dtype if dtype is not None else torch.get_default_dtype()
-    if device is None:
-        device = generator.device if generator is not None else torch.device("cpu")
-    return dtype, torch.device(device)
-
-
+# ----------------------------------------------------------------------------- radii, directions
 def _uniform(n: int, lo: float, hi: float, generator, dtype, device) -> torch.Tensor:
     """``(N,)`` samples of U(lo, hi)."""
     return lo + (hi - lo) * rand(n, generator, device, dtype)
-
-
-# ----------------------------------------------------------------------------- geometry helpers
-def spherical_to_cartesian(azimuth: torch.Tensor, elevation: torch.Tensor,
-                           radius: torch.Tensor | float = 1.0) -> torch.Tensor:
-    """Points ``radius * (cos el cos az, cos el sin az, sin el)`` (z up).
-
-    Args:
-        azimuth, elevation: ``(...)`` radians (azimuth from +x towards +y, elevation above
-            the xy-plane).
-        radius: ``(...)`` or a float.
-
-    Returns:
-        ``(..., 3)``.
-    """
-    cos_el = torch.cos(elevation)
-    xyz = torch.stack([cos_el * torch.cos(azimuth), cos_el * torch.sin(azimuth), torch.sin(elevation)], -1)
-    return xyz * torch.as_tensor(radius, dtype=xyz.dtype, device=xyz.device).unsqueeze(-1)
 
 
 def _band_directions(n: int, z_lo: float, z_hi: float, az_lo: float, az_hi: float,
@@ -178,9 +97,9 @@ def sample_radius(n: int, radius: Radius = 1.0, *, radius_uniform_volume: bool =
 
     A fixed radius draws no random numbers, so it does not advance ``generator``.
     """
-    n = _count(n)
-    dtype, device = _placement(generator, dtype, device)
-    r0, r1 = _radius(radius)
+    n = check_count(n)
+    dtype, device = resolve_placement(generator, dtype, device)
+    r0, r1 = check_radius(radius)
     if r0 == r1:
         return torch.full((n,), r0, dtype=dtype, device=device)
     u = rand(n, generator, device, dtype)
@@ -206,10 +125,10 @@ def sample_sphere(n: int, radius: Radius = 1.0, *, radius_uniform_volume: bool =
     Returns:
         ``(N, 3)``; unit vectors when ``radius=1``.
     """
-    n = _count(n)
-    _radius(radius)
-    dtype, device = _placement(generator, dtype, device)
-    d = _band_directions(n, -1.0, 1.0, 0.0, _TWO_PI, generator, dtype, device)
+    n = check_count(n)
+    check_radius(radius)
+    dtype, device = resolve_placement(generator, dtype, device)
+    d = _band_directions(n, -1.0, 1.0, 0.0, TWO_PI, generator, dtype, device)
     return _scale(d, radius, radius_uniform_volume, generator, dtype, device)
 
 
@@ -221,15 +140,15 @@ def sample_hemisphere(n: int, radius: Radius = 1.0, *, radius_uniform_volume: bo
     Returns:
         ``(N, 3)`` with ``z >= 0``.
     """
-    n = _count(n)
-    _radius(radius)
-    dtype, device = _placement(generator, dtype, device)
-    d = _band_directions(n, 0.0, 1.0, 0.0, _TWO_PI, generator, dtype, device)
+    n = check_count(n)
+    check_radius(radius)
+    dtype, device = resolve_placement(generator, dtype, device)
+    d = _band_directions(n, 0.0, 1.0, 0.0, TWO_PI, generator, dtype, device)
     return _scale(d, radius, radius_uniform_volume, generator, dtype, device)
 
 
-def sample_ranges(n: int, azimuth_range: Sequence[float] = (0.0, _TWO_PI),
-                  elevation_range: Sequence[float] = (0.0, _HALF_PI), radius: Radius = 1.0, *,
+def sample_ranges(n: int, azimuth_range: Sequence[float] = (0.0, TWO_PI),
+                  elevation_range: Sequence[float] = (0.0, HALF_PI), radius: Radius = 1.0, *,
                   uniform_area: bool = True, radius_uniform_volume: bool = False,
                   generator: torch.Generator | None = None, dtype: torch.dtype | None = None,
                   device: torch.device | str | None = None) -> torch.Tensor:
@@ -245,11 +164,11 @@ def sample_ranges(n: int, azimuth_range: Sequence[float] = (0.0, _TWO_PI),
     Returns:
         ``(N, 3)``.
     """
-    n = _count(n)
-    a0, a1 = _azimuth_range(azimuth_range)
-    e0, e1 = _elevation_range(elevation_range)
-    _radius(radius)
-    dtype, device = _placement(generator, dtype, device)
+    n = check_count(n)
+    a0, a1 = check_azimuth_range(azimuth_range)
+    e0, e1 = check_elevation_range(elevation_range)
+    check_radius(radius)
+    dtype, device = resolve_placement(generator, dtype, device)
     if uniform_area:
         d = _band_directions(n, math.sin(e0), math.sin(e1), a0, a1, generator, dtype, device)
     else:
@@ -294,19 +213,19 @@ def sample_gaussian(n: int, mean_azimuth: float = 0.0, mean_elevation: float = 0
     Returns:
         ``(N, 3)``.
     """
-    n = _count(n)
+    n = check_count(n)
     for name, std in (("std_azimuth", std_azimuth), ("std_elevation", std_elevation)):
         if not (math.isfinite(std) and std >= 0):
             raise ValueError(f"option {name!r} must be non-negative and finite, got {std!r}")
     for name, mean in (("mean_azimuth", mean_azimuth), ("mean_elevation", mean_elevation)):
         if not math.isfinite(mean):
             raise ValueError(f"option {name!r} must be finite, got {mean!r}")
-    if not -_HALF_PI - _ANGLE_SLACK <= mean_elevation <= _HALF_PI + _ANGLE_SLACK:
+    if not -HALF_PI - ANGLE_SLACK <= mean_elevation <= HALF_PI + ANGLE_SLACK:
         raise ValueError(f"option 'mean_elevation' must lie in [-pi/2, pi/2], got {mean_elevation!r}")
-    az_bounds = None if azimuth_range is None else _range("azimuth_range", azimuth_range)
-    el_bounds = (-_HALF_PI, _HALF_PI) if elevation_range is None else _elevation_range(elevation_range)
-    _radius(radius)
-    dtype, device = _placement(generator, dtype, device)
+    az_bounds = None if azimuth_range is None else check_range("azimuth_range", azimuth_range)
+    el_bounds = (-HALF_PI, HALF_PI) if elevation_range is None else check_elevation_range(elevation_range)
+    check_radius(radius)
+    dtype, device = resolve_placement(generator, dtype, device)
     az = _gaussian_1d(n, mean_azimuth, std_azimuth, az_bounds, truncate, generator, dtype, device)
     el = _gaussian_1d(n, mean_elevation, std_elevation, el_bounds, truncate, generator, dtype, device)
     return _scale(spherical_to_cartesian(az, el), radius, radius_uniform_volume, generator, dtype, device)
@@ -325,53 +244,17 @@ def sample_graf_prior(n: int, u_range: Sequence[float] = (0.0, 1.0), v_range: Se
     Returns:
         ``(N, 3)``.
     """
-    n = _count(n)
-    u0, u1 = _range("u_range", u_range, 0.0, 1.0)
-    v0, v1 = _range("v_range", v_range, 0.0, 1.0)
-    _radius(radius)
-    dtype, device = _placement(generator, dtype, device)
+    n = check_count(n)
+    u0, u1 = check_range("u_range", u_range, 0.0, 1.0)
+    v0, v1 = check_range("v_range", v_range, 0.0, 1.0)
+    check_radius(radius)
+    dtype, device = resolve_placement(generator, dtype, device)
     u = _uniform(n, u0, u1, generator, dtype, device)
     v = _uniform(n, v0, v1, generator, dtype, device)
-    theta = _TWO_PI * u
+    theta = TWO_PI * u
     phi = torch.arccos((1.0 - 2.0 * v).clamp(-1.0, 1.0))
     d = torch.stack([torch.sin(phi) * torch.cos(theta), torch.sin(phi) * torch.sin(theta), torch.cos(phi)], -1)
     return _scale(d, radius, radius_uniform_volume, generator, dtype, device)
-
-
-# ----------------------------------------------------------------------------- positions -> poses
-def poses_looking_at(positions: torch.Tensor, target: Vec3 = (0.0, 0.0, 0.0),
-                     up: Vec3 = (0.0, 0.0, 1.0)) -> torch.Tensor:
-    """Camera-to-world OpenCV poses of cameras at ``positions`` looking at ``target``.
-
-    Args:
-        positions: ``(N, 3)`` camera centres (world).
-        target: ``(3,)`` or ``(N, 3)`` points looked at.
-        up: ``(3,)`` or ``(N, 3)`` world up, sets the roll; pole-safe (see :func:`look_at`).
-
-    Returns:
-        ``(N, 4, 4)``.
-    """
-    return look_at(positions, target=target, up=up, convention="opencv")
-
-
-def pose_angles(c2w: torch.Tensor, target: Vec3 = (0.0, 0.0, 0.0)
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Azimuth, elevation and radius of camera centres relative to ``target`` (z up).
-
-    ``azimuth = atan2(y, x)`` in ``(-pi, pi]``, ``elevation = atan2(z, hypot(x, y))`` in
-    ``[-pi/2, pi/2]`` (positive above the target), ``radius = |centre - target|``.
-
-    Args:
-        c2w: ``(..., 4, 4)`` (or ``(..., 3, 4)``) camera-to-world poses.
-        target: ``(3,)`` or ``(..., 3)``.
-
-    Returns:
-        ``(azimuth (...), elevation (...), radius (...))``.
-    """
-    centre = c2w[..., :3, 3]
-    rel = centre - torch.as_tensor(target, dtype=centre.dtype, device=centre.device)
-    x, y, z = rel.unbind(-1)
-    return torch.atan2(y, x), torch.atan2(z, torch.hypot(x, y)), rel.norm(dim=-1)
 
 
 # ----------------------------------------------------------------------------- sampler objects
@@ -408,7 +291,7 @@ class PoseSampler:
     def __init__(self, radius: Radius = 1.0, target: Vec3 = (0.0, 0.0, 0.0), up: Vec3 = (0.0, 0.0, 1.0),
                  radius_uniform_volume: bool = False) -> None:
         where = type(self).__name__
-        r0, r1 = _radius(radius, where)
+        r0, r1 = check_radius(radius, where)
         self.radius: float | tuple[float, float] = r0 if r0 == r1 and not _is_pair(radius) else (r0, r1)
         self.target = _vec3("target", target, where)
         self.up = _vec3("up", up, where)
@@ -430,8 +313,8 @@ class PoseSampler:
                          dtype: torch.dtype | None = None,
                          device: torch.device | str | None = None) -> torch.Tensor:
         """``(N, 3)`` world camera centres (``target`` + sampled offsets)."""
-        n = _count(n)
-        dtype, device = _placement(generator, dtype, device)
+        n = check_count(n)
+        dtype, device = resolve_placement(generator, dtype, device)
         offsets = self._offsets(n, generator, dtype, device)
         return offsets + torch.tensor(self.target, dtype=dtype, device=device)
 
@@ -470,7 +353,7 @@ class SphereSampler(PoseSampler):
     name = "sphere"
 
     def _offsets(self, n, generator, dtype, device):
-        d = _band_directions(n, -1.0, 1.0, 0.0, _TWO_PI, generator, dtype, device)
+        d = _band_directions(n, -1.0, 1.0, 0.0, TWO_PI, generator, dtype, device)
         return self._scaled(d, generator, dtype, device)
 
 
@@ -480,7 +363,7 @@ class HemisphereSampler(PoseSampler):
     name = "hemisphere"
 
     def _offsets(self, n, generator, dtype, device):
-        d = _band_directions(n, 0.0, 1.0, 0.0, _TWO_PI, generator, dtype, device)
+        d = _band_directions(n, 0.0, 1.0, 0.0, TWO_PI, generator, dtype, device)
         return self._scaled(d, generator, dtype, device)
 
 
@@ -495,13 +378,13 @@ class RangeSampler(PoseSampler):
 
     name = "ranges"
 
-    def __init__(self, azimuth_range: Sequence[float] = (0.0, _TWO_PI),
-                 elevation_range: Sequence[float] = (0.0, _HALF_PI), uniform_area: bool = True,
+    def __init__(self, azimuth_range: Sequence[float] = (0.0, TWO_PI),
+                 elevation_range: Sequence[float] = (0.0, HALF_PI), uniform_area: bool = True,
                  **common: Any) -> None:
         super().__init__(**common)
         where = type(self).__name__
-        self.azimuth_range = _azimuth_range(azimuth_range, where)
-        self.elevation_range = _elevation_range(elevation_range, where)
+        self.azimuth_range = check_azimuth_range(azimuth_range, where)
+        self.elevation_range = check_elevation_range(elevation_range, where)
         self.uniform_area = bool(uniform_area)
 
     def _offsets(self, n, generator, dtype, device):
@@ -543,12 +426,12 @@ class GaussianSampler(PoseSampler):
         for key, val in (("std_azimuth", std_azimuth), ("std_elevation", std_elevation)):
             if not isinstance(val, (int, float)) or not math.isfinite(val) or val < 0:
                 raise ValueError(f"{where}: option {key!r} must be non-negative and finite, got {val!r}")
-        if abs(mean_elevation) > _HALF_PI + _ANGLE_SLACK:
+        if abs(mean_elevation) > HALF_PI + ANGLE_SLACK:
             raise ValueError(f"{where}: option 'mean_elevation' must lie in [-pi/2, pi/2], got {mean_elevation!r}")
         self.mean_azimuth, self.mean_elevation = float(mean_azimuth), float(mean_elevation)
         self.std_azimuth, self.std_elevation = float(std_azimuth), float(std_elevation)
-        self.azimuth_range = None if azimuth_range is None else _range("azimuth_range", azimuth_range, where=where)
-        self.elevation_range = None if elevation_range is None else _elevation_range(elevation_range, where)
+        self.azimuth_range = None if azimuth_range is None else check_range("azimuth_range", azimuth_range, where=where)
+        self.elevation_range = None if elevation_range is None else check_elevation_range(elevation_range, where)
         self.truncate = bool(truncate)
 
     def _offsets(self, n, generator, dtype, device):
@@ -574,8 +457,8 @@ class GRAFPriorSampler(PoseSampler):
                  **common: Any) -> None:
         super().__init__(**common)
         where = type(self).__name__
-        self.u_range = _range("u_range", u_range, 0.0, 1.0, where)
-        self.v_range = _range("v_range", v_range, 0.0, 1.0, where)
+        self.u_range = check_range("u_range", u_range, 0.0, 1.0, where)
+        self.v_range = check_range("v_range", v_range, 0.0, 1.0, where)
 
     def _offsets(self, n, generator, dtype, device):
         d = sample_graf_prior(n, self.u_range, self.v_range, 1.0, generator=generator, dtype=dtype, device=device)
@@ -649,177 +532,16 @@ for _cls in (SphereSampler, HemisphereSampler, RangeSampler, GaussianSampler, GR
     register_pose_sampler(_cls.name, _cls)
 
 
-# ----------------------------------------------------------------------------- deterministic paths
-def _path_fraction(n: int, endpoint: bool, dtype, device) -> torch.Tensor:
-    """``(n,)`` fractions ``i / n`` (a closed loop, the first frame not repeated) or ``i / (n - 1)``."""
-    denom = max(n - 1, 1) if endpoint else max(n, 1)
-    return torch.arange(n, dtype=torch.float64, device=device).div(denom).to(dtype)
+# ----------------------------------------------------------------------------- a prior's canonical view
+def canonical_view(sampler: PoseSampler, n_probe: int = 2048) -> tuple[float, float, float, float]:
+    """Median ``(azimuth, elevation, radius)`` of the pose prior and the prior's target z (radians, scene units).
 
-
-def orbit_poses(n: int, radius: float = 4.0, elevation: float = math.radians(30.0), azimuth_start: float = 0.0,
-                target: Vec3 = (0.0, 0.0, 0.0), up: Vec3 = (0.0, 0.0, 1.0), endpoint: bool = False, *,
-                dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
-    """A circle of cameras at fixed elevation and radius about ``target``, azimuth increasing.
-
-    Frame ``i`` has azimuth ``azimuth_start + 2 pi i / n`` (``endpoint=False``: loops without
-    repeating the first frame) or ``2 pi i / (n - 1)`` (``endpoint=True``: last frame = first).
-
-    Returns:
-        ``(n, 4, 4)`` OpenCV camera-to-world poses looking at ``target``.
+    ``n_probe`` poses drawn with seed 0 in float64; the azimuth's median is circular (taken relative
+    to the mean direction). The view ``anerf sample`` and the viewer show a generator from.
     """
-    n = _count(n)
-    r, _ = _radius(radius)
-    if not abs(elevation) <= _HALF_PI + _ANGLE_SLACK:
-        raise ValueError(f"option 'elevation' must lie in [-pi/2, pi/2], got {elevation!r}")
-    dtype, device = _placement(None, dtype, device)
-    t = _path_fraction(n, endpoint, torch.float64, device)
-    az = azimuth_start + _TWO_PI * t
-    el = torch.full_like(az, max(-_HALF_PI, min(_HALF_PI, float(elevation))))
-    pos = spherical_to_cartesian(az, el, r).to(dtype) + torch.as_tensor(target, dtype=dtype, device=device)
-    return poses_looking_at(pos, target, up)
-
-
-def spiral_poses(n: int, radius: float = 4.0, elevation_range: Sequence[float] = (math.radians(10.0),
-                 math.radians(50.0)), turns: float = 2.0, mode: str = "oscillate", azimuth_start: float = 0.0,
-                 target: Vec3 = (0.0, 0.0, 0.0), up: Vec3 = (0.0, 0.0, 1.0), endpoint: bool = False, *,
-                 dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
-    """Cameras sweeping ``turns`` full turns of azimuth while the elevation moves in a range.
-
-    With ``t = i / n`` (or ``i / (n - 1)`` with ``endpoint=True``) the azimuth is
-    ``azimuth_start + 2 pi turns t`` and the elevation
-
-    * ``mode="oscillate"``: ``mid + half * sin(2 pi t)`` -- one full up-and-down cycle over
-      the path, so a whole number of turns loops seamlessly;
-    * ``mode="ramp"``: ``e0 + (e1 - e0) t`` -- a helix from ``e0`` towards ``e1``.
-
-    Returns:
-        ``(n, 4, 4)`` OpenCV camera-to-world poses looking at ``target``.
-    """
-    n = _count(n)
-    r, _ = _radius(radius)
-    e0, e1 = _elevation_range(elevation_range)
-    if mode not in ("oscillate", "ramp"):
-        raise ValueError(f"option 'mode' must be 'oscillate' or 'ramp', got {mode!r}")
-    if not math.isfinite(turns):
-        raise ValueError(f"option 'turns' must be finite, got {turns!r}")
-    dtype, device = _placement(None, dtype, device)
-    t = _path_fraction(n, endpoint, torch.float64, device)
-    az = azimuth_start + _TWO_PI * turns * t
-    if mode == "oscillate":
-        el = 0.5 * (e0 + e1) + 0.5 * (e1 - e0) * torch.sin(_TWO_PI * t)
-    else:
-        el = e0 + (e1 - e0) * t
-    pos = spherical_to_cartesian(az, el, r).to(dtype) + torch.as_tensor(target, dtype=dtype, device=device)
-    return poses_looking_at(pos, target, up)
-
-
-def _normalize(v: torch.Tensor) -> torch.Tensor:
-    return v / v.norm(dim=-1, keepdim=True)
-
-
-def average_pose(c2w: torch.Tensor) -> torch.Tensor:
-    """The NeRF/LLFF "average pose" of OpenCV camera-to-world poses.
-
-    Centre: the mean camera centre; forward (z): the normalised sum of the cameras' z axes;
-    x: ``normalize(sum(y) x z)``; y: ``z x x`` -- the OpenCV-axes form of LLFF's ``poses_avg``
-    (which works in OpenGL axes with the summed up vector ``-sum(y)``).
-
-    Args:
-        c2w: ``(N, 4, 4)`` or ``(N, 3, 4)``.
-
-    Returns:
-        ``(4, 4)``.
-    """
-    centre = c2w[:, :3, 3].mean(0)
-    forward = _normalize(c2w[:, :3, 2].sum(0))
-    down_sum = c2w[:, :3, 1].sum(0)
-    right = _normalize(torch.linalg.cross(down_sum, forward, dim=-1))
-    down = torch.linalg.cross(forward, right, dim=-1)
-    out = torch.eye(4, dtype=c2w.dtype, device=c2w.device)
-    out[:3, 0], out[:3, 1], out[:3, 2], out[:3, 3] = right, down, forward, centre
-    return out
-
-
-def optical_axes_focus(c2w: torch.Tensor) -> torch.Tensor:
-    """The point closest (least squares) to all cameras' optical axes, ``(3,)``.
-
-    Solves ``sum_i (I - d_i d_i^T) (p - o_i) = 0`` for centres ``o_i`` and unit viewing
-    directions ``d_i``: the scene centre a ring of cameras looks at. When the axes are all
-    parallel (a forward-facing rig with no convergence) the system is singular and the mean
-    camera centre is returned.
-
-    Args:
-        c2w: ``(N, 4, 4)`` camera-to-world poses (OpenCV axes).
-    """
-    d = _normalize(c2w[:, :3, 2])
-    o = c2w[:, :3, 3]
-    proj = torch.eye(3, dtype=c2w.dtype, device=c2w.device) - d[:, :, None] * d[:, None, :]
-    a = proj.sum(0)
-    b = (proj @ o[..., None]).sum(0)[:, 0]
-    if torch.linalg.matrix_rank(a) < 3:
-        return o.mean(0)
-    return torch.linalg.solve(a, b)
-
-
-def llff_spiral_path(c2w: torch.Tensor, bounds: torch.Tensor, n_frames: int | None = None,
-                     n_rots: float | None = None, zrate: float = 0.5, path_zflat: bool = False) -> torch.Tensor:
-    """NeRF's LLFF spiral render path (``render_path_spiral``), re-derived in OpenCV camera axes.
-
-    The original works in OpenGL axes (camera looks along -z, y up). With the average pose
-    ``A`` (:func:`average_pose`) and ``t_k = 2 pi n_rots k / n_frames``:
-
-    * focus depth ``f = 1 / ((1 - 0.75) / close + 0.75 / inf)``, ``close = 0.9 min(bounds)``,
-      ``inf = 5 max(bounds)``;
-    * radii ``r`` = 90th percentile (linear interpolation, as ``np.percentile``) of the
-      absolute camera centres expressed in ``A``'s frame (NeRF uses the world centres of
-      recentred poses, where ``A`` is the identity -- the same values; ours is also
-      invariant to a rigid change of world frame);
-    * frame centre ``c_k = A @ [cos(t) r_x, +sin(t) r_y, +sin(t zrate) r_z, 1]`` (OpenGL:
-      ``-sin``, ``-sin``; both y and z flip between the conventions), looking at the focus
-      point ``A @ [0, 0, +f, 1]`` (OpenGL ``-f``), with up vector ``-normalize(sum of the
-      cameras' y axes)`` -- the OpenGL ``up`` exactly, so the roll matches too.
-
-    ``path_zflat=True`` (NeRF's flat variant for forward-facing scenes) moves ``A`` forward
-    by ``0.1 close``, sets ``r_z = 0`` and, unless given, uses one rotation and 60 frames.
-
-    Args:
-        c2w: ``(N, 4, 4)`` or ``(N, 3, 4)`` OpenCV camera-to-world poses (recentred or not).
-        bounds: ``(N, 2)`` per-image near / far depths.
-        n_frames: path length (default 120, or 60 with ``path_zflat``).
-        n_rots: turns around the spiral (default 2, or 1 with ``path_zflat``).
-        zrate: frequency of the z oscillation relative to the turns.
-
-    Returns:
-        ``(n_frames, 4, 4)`` OpenCV camera-to-world poses.
-    """
-    if c2w.ndim != 3 or c2w.shape[-2:] not in ((4, 4), (3, 4)) or c2w.shape[0] < 1:
-        raise ValueError(f"llff_spiral_path: expected c2w of shape (N, 4, 4), got {tuple(c2w.shape)}")
-    bounds = torch.as_tensor(bounds, dtype=c2w.dtype, device=c2w.device)
-    if bounds.numel() == 0 or bounds.min() <= 0:
-        raise ValueError("llff_spiral_path: option 'bounds' must be non-empty and positive")
-    if n_frames is None:
-        n_frames = 60 if path_zflat else 120
-    if n_rots is None:
-        n_rots = 1.0 if path_zflat else 2.0
-    n_frames = _count(n_frames)
-
-    avg = average_pose(c2w)
-    close_depth, inf_depth = 0.9 * bounds.min(), 5.0 * bounds.max()
-    dt = 0.75
-    focal = 1.0 / ((1.0 - dt) / close_depth + dt / inf_depth)
-
-    # Camera centres in the average camera's frame.
-    rel = (c2w[:, :3, 3] - avg[:3, 3]) @ avg[:3, :3]
-    rads = torch.quantile(rel.abs(), 0.9, dim=0)
-    if path_zflat:
-        avg = avg.clone()
-        avg[:3, 3] = avg[:3, 3] + 0.1 * close_depth * avg[:3, 2]  # OpenGL: -0.1 close along its +z (back)
-        rads = rads * torch.tensor([1.0, 1.0, 0.0], dtype=rads.dtype, device=rads.device)
-
-    up = -_normalize(c2w[:, :3, 1].sum(0))
-    theta = _TWO_PI * n_rots * torch.arange(n_frames, dtype=c2w.dtype, device=c2w.device) / max(n_frames, 1)
-    local = torch.stack([torch.cos(theta) * rads[0], torch.sin(theta) * rads[1],
-                         torch.sin(theta * zrate) * rads[2]], -1)
-    centres = local @ avg[:3, :3].T + avg[:3, 3]
-    focus = avg[:3, 3] + focal * avg[:3, 2]
-    return poses_looking_at(centres, focus, up)
+    c2w = sampler.sample(n_probe, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    az, el, r = pose_angles(c2w, target=sampler.target)
+    # circular median of the azimuth: median of the angle relative to the mean direction
+    mean = torch.atan2(torch.sin(az).mean(), torch.cos(az).mean())
+    rel = torch.remainder(az - mean + torch.pi, 2 * torch.pi) - torch.pi
+    return float(mean + rel.median()), float(el.median()), float(r.median()), float(sampler.target[2])

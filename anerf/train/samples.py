@@ -21,20 +21,7 @@ import torch
 
 from anerf.io import atomic_save_image, atomic_write_json
 
-__all__ = ["canonical_view", "render_batch", "write_samples"]
-
-
-def canonical_view(G, n_probe: int = 2048) -> tuple[float, float, float, float]:
-    """Median ``(azimuth, elevation, radius)`` of the pose prior and the prior's target z (radians, scene units)."""
-    from anerf.geometry import pose_angles
-
-    sampler = G.pose_sampler
-    c2w = sampler.sample(n_probe, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    az, el, r = pose_angles(c2w, target=sampler.target)
-    # circular median of the azimuth: median of the angle relative to the mean direction
-    mean = torch.atan2(torch.sin(az).mean(), torch.cos(az).mean())
-    rel = torch.remainder(az - mean + torch.pi, 2 * torch.pi) - torch.pi
-    return float(mean + rel.median()), float(el.median()), float(r.median()), float(sampler.target[2])
+__all__ = ["render_batch", "write_samples"]
 
 
 def _to_uint8(x: np.ndarray) -> np.ndarray:
@@ -76,7 +63,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
     """
     import imageio.v3 as iio
 
-    from anerf.geometry import look_at, orbit_poses
+    from anerf.geometry import canonical_view, look_at, orbit_poses
     from anerf.viz.image_grid import depth_to_gray, image_grid
 
     out = Path(out)
@@ -88,7 +75,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
     written: dict[str, Any] = {"n": n, "seed": seed}
     cols = int(np.ceil(np.sqrt(n)))
     if is_3d:
-        az, el, radius, tz = canonical_view(G)
+        az, el, radius, tz = canonical_view(G.pose_sampler)
         target = torch.tensor(G.pose_sampler.target, dtype=torch.float32)
         from anerf.geometry import spherical_to_cartesian
 

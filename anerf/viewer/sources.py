@@ -446,7 +446,7 @@ class GeneratorSource:
         from anerf.models.gan.generator import PosedGenerator
         from anerf.models.gan.hologan import HoloGenerator
         from anerf.train.gan_run import load_run
-        from anerf.train.samples import canonical_view
+        from anerf.geometry import canonical_view
 
         self.path = Path(run)
         try:
@@ -467,7 +467,7 @@ class GeneratorSource:
         h, w = self.G.resolution
         self.size = (int(w), int(h))
         if self.posed:
-            az, el, radius, _ = canonical_view(self.G)
+            az, el, radius, _ = canonical_view(self.G.pose_sampler)
             target = np.asarray(self.G.pose_sampler.target, dtype=np.float64)
             up = np.asarray(self.G.pose_sampler.up, dtype=np.float64)
             from anerf.geometry import look_at, spherical_to_cartesian

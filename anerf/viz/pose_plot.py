@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from anerf.geometry.cameras import Cameras  # noqa: E402
-from anerf.geometry.poses import pose_angles  # noqa: E402
+from anerf.geometry.spherical import pose_angles  # noqa: E402
 
 __all__ = ["frustum_corners", "frustum_segments", "look_at_error", "plot_poses", "export_poses_glb"]
 

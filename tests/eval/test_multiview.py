@@ -25,7 +25,7 @@ from anerf.eval.dataset_check import check_dataset
 from anerf.eval.multiview import Thresholds, overlapping_pairs, reproject_depth, reproject_pairs
 from anerf.geometry.cameras import Cameras, Intrinsics
 from anerf.geometry.conventions import opencv_to_opengl
-from anerf.geometry.poses import poses_looking_at
+from anerf.geometry.spherical import poses_looking_at
 
 REPO = Path(__file__).resolve().parents[2]
 F64 = torch.float64

@@ -1,4 +1,5 @@
-"""Pose samplers, video paths and the LLFF spiral (anerf.geometry.poses)."""
+"""Pose samplers (anerf.geometry.poses), spherical coordinates (anerf.geometry.spherical), video paths and the
+LLFF spiral (anerf.geometry.camera_paths)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import torch
 from scipy import stats
 
 from anerf.geometry.conventions import check_poses, opencv_to_opengl, opengl_to_opencv
+from anerf.geometry.camera_paths import average_pose, llff_spiral_path, orbit_poses, spiral_poses
 from anerf.geometry.poses import (
     GaussianSampler,
     GRAFPriorSampler,
@@ -19,12 +21,7 @@ from anerf.geometry.poses import (
     RangeSampler,
     SphereSampler,
     available_pose_samplers,
-    average_pose,
-    llff_spiral_path,
     make_pose_sampler,
-    orbit_poses,
-    pose_angles,
-    poses_looking_at,
     register_pose_sampler,
     sample_gaussian,
     sample_graf_prior,
@@ -32,10 +29,9 @@ from anerf.geometry.poses import (
     sample_radius,
     sample_ranges,
     sample_sphere,
-    spherical_to_cartesian,
-    spiral_poses,
     unregister_pose_sampler,
 )
+from anerf.geometry.spherical import pose_angles, poses_looking_at, spherical_to_cartesian
 
 N_BIG = 200_000
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from anerf.geometry import Cameras, Intrinsics, intersect_sphere, rays_from_cameras, sample_sphere
-from anerf.geometry.poses import poses_looking_at
+from anerf.geometry.spherical import poses_looking_at
 from anerf.geometry.visual_hull import box_of_cells, distance_to_mask, visual_hull
 
 CENTER = torch.tensor([0.2, -0.1, 0.15], dtype=torch.float64)

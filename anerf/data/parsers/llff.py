@@ -41,7 +41,7 @@ from anerf.data.parsers.errors import DatasetError
 from anerf.data.parsers.scene import IMAGE_EXTENSIONS, ParsedScene, make_intrinsics, read_image_size
 from anerf.geometry.cameras import Cameras
 from anerf.geometry.conventions import check_poses, invert_pose
-from anerf.geometry.poses import average_pose, optical_axes_focus
+from anerf.geometry.camera_paths import average_pose, optical_axes_focus
 from anerf.io import UnreadableArray, read_npy
 
 __all__ = ["parse_llff", "llff_average_pose", "llff_to_opencv_rotation"]

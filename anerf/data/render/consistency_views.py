@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import torch
 
 from anerf.geometry.cameras import Cameras, Intrinsics
-from anerf.geometry.poses import make_pose_sampler, poses_looking_at, spherical_to_cartesian
+from anerf.geometry.poses import make_pose_sampler
+from anerf.geometry.spherical import poses_looking_at, spherical_to_cartesian
 
 __all__ = ["ConsistencyViews", "consistency_views"]
 

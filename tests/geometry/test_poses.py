@@ -21,6 +21,7 @@ from anerf.geometry.poses import (
     RangeSampler,
     SphereSampler,
     available_pose_samplers,
+    canonical_view,
     make_pose_sampler,
     register_pose_sampler,
     sample_gaussian,
@@ -436,3 +437,12 @@ def test_optical_axes_focus_recovers_the_target():
     eyes = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]], dtype=torch.float64)
     parallel = look_at(eyes, eyes + torch.tensor([0.0, 0, 1.0], dtype=torch.float64), up=(0.0, -1.0, 0.0))
     torch.testing.assert_close(optical_axes_focus(parallel), eyes.mean(0))
+
+
+def test_canonical_view_is_the_priors_median_view_across_the_azimuth_seam():
+    # azimuths 3.0 .. 3.6 rad straddle +-pi, where pose_angles wraps: the median is taken on the circle
+    s = RangeSampler(azimuth_range=(3.0, 3.6), elevation_range=(0.2, 0.4), radius=2.0, target=(0.0, 0.0, 0.5))
+    az, el, radius, tz = canonical_view(s)
+    assert abs(math.remainder(az - 3.3, 2 * math.pi)) < 0.03
+    assert 0.25 < el < 0.35 and radius == pytest.approx(2.0) and tz == 0.5
+    assert canonical_view(s) == (az, el, radius, tz)  # drawn from seed 0: the same view every time

@@ -15,7 +15,8 @@ is centred at the origin and its largest half-extent is 1, so the chair fits [-1
 up, the front stays -y and the floor is the mesh's lowest z (``mesh.bounds[0, 2]``).
 
 Every part is a closed convex prism (a convex polygon extruded, then moved by an affine map:
-boxes, cylinders, tapered / splayed legs, rounded-rectangle and elliptic slabs), so each part is
+boxes, cylinders, tapered / splayed legs, rounded-rectangle and elliptic slabs; the primitives are
+in :mod:`anerf.data.meshes.prisms`), so each part is
 watertight on its own; parts overlap where they join and are concatenated without merging.
 Colours are per-vertex RGBA from the appearance parameters; ``roughness`` / ``metallic`` are in
 ``mesh.metadata["pbr"]`` for the renderer.
@@ -37,6 +38,7 @@ import numpy as np
 import trimesh
 
 from anerf.data.meshes.loading import normalise_mesh
+from anerf.data.meshes.prisms import affine, bar, post, prism, rectangle, regular_polygon, rounded_rectangle
 
 __all__ = [
     "BACK_STYLES",
@@ -291,99 +293,6 @@ def sample_chair_params(seed: int, appearance_seed: int | None = None) -> ChairP
     return ChairParams(**shape, **app)
 
 
-# --------------------------------------------------------------------------- primitives
-
-
-def _regular_polygon(n: int, radius: float, phase: float = 0.0) -> np.ndarray:
-    """``(n, 2)`` counter-clockwise polygon on a circle."""
-    a = phase + 2.0 * np.pi * np.arange(n) / n
-    return radius * np.stack([np.cos(a), np.sin(a)], axis=1)
-
-
-def _rectangle(hw: float, hd: float) -> np.ndarray:
-    return np.array([[-hw, -hd], [hw, -hd], [hw, hd], [-hw, hd]], dtype=np.float64)
-
-
-def _rounded_rectangle(hw: float, hd: float, r: float, n_arc: int = 6) -> np.ndarray:
-    """``(4 n_arc, 2)`` CCW outline; ``r`` strictly below min(hw, hd) keeps straight edges."""
-    r = min(r, 0.98 * min(hw, hd))
-    if r <= 1e-6:
-        return _rectangle(hw, hd)
-    pts = []
-    centres = [(hw - r, -hd + r), (hw - r, hd - r), (-hw + r, hd - r), (-hw + r, -hd + r)]
-    for k, (cx, cy) in enumerate(centres):  # corners in CCW order, starting bottom-right
-        a = -np.pi / 2 + k * np.pi / 2 + np.linspace(0.0, np.pi / 2, n_arc)
-        pts.append(np.stack([cx + r * np.cos(a), cy + r * np.sin(a)], axis=1))
-    return np.concatenate(pts)
-
-
-def _profile(kind: str, size: float, sections: int = 12) -> np.ndarray:
-    """Cross-section of a bar: a square of side ``size`` or a circle of diameter ``size``."""
-    if kind == "square":
-        return _rectangle(size / 2, size / 2)
-    return _regular_polygon(sections, size / 2)
-
-
-def _prism(poly: np.ndarray, z0: float, z1: float) -> tuple[np.ndarray, np.ndarray]:
-    """Extrude a convex CCW polygon ``(N, 2)`` from z0 to z1 (z1 > z0).
-
-    Returns vertices ``(2N, 3)`` (bottom ring, then top ring) and outward-wound faces
-    ``(4N - 4, 3)``: a closed, watertight, convex solid.
-    """
-    n = len(poly)
-    v = np.concatenate([np.column_stack([poly, np.full(n, z0)]),
-                        np.column_stack([poly, np.full(n, z1)])])
-    i = np.arange(n)
-    j = (i + 1) % n
-    sides = np.concatenate([np.stack([i, j, j + n], 1), np.stack([i, j + n, i + n], 1)])
-    fan = np.arange(1, n - 1)
-    top = np.stack([np.full(n - 2, n), fan + n, fan + 1 + n], 1)
-    bottom = np.stack([np.zeros(n - 2, int), fan + 1, fan], 1)
-    return v, np.concatenate([sides, top, bottom])
-
-
-def _affine(v: np.ndarray, m: np.ndarray, t: Sequence[float]) -> np.ndarray:
-    """``v @ m.T + t`` for ``(N, 3)`` points; callers keep det(m) > 0 so winding stays outward."""
-    return v @ np.asarray(m, dtype=np.float64).T + np.asarray(t, dtype=np.float64)
-
-
-def _frame(direction: np.ndarray) -> np.ndarray:
-    """Rotation whose third column is ``direction`` and first column is horizontal, so square
-    bars lie flat (a rung's top face stays horizontal)."""
-    d = direction / np.linalg.norm(direction)
-    u = np.cross([0.0, 0.0, 1.0], d)
-    if np.linalg.norm(u) < 1e-8:  # vertical bar
-        u = np.array([1.0, 0.0, 0.0])
-    u /= np.linalg.norm(u)
-    return np.column_stack([u, np.cross(d, u), d])
-
-
-def _bar(p0: Sequence[float], p1: Sequence[float], profile: str, size: float,
-         height: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """A straight bar between two points; ``height`` (square only) makes a flat slat
-    of ``size`` x ``height`` (horizontal x vertical)."""
-    p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
-    length = float(np.linalg.norm(p1 - p0))
-    poly = _profile(profile, size)
-    if height is not None and profile == "square":
-        poly = _rectangle(size / 2, height / 2)
-    v, f = _prism(poly, 0.0, length)
-    return _affine(v, _frame(p1 - p0), p0), f
-
-
-def _post(bottom: Sequence[float], top: Sequence[float], profile: str, size: float,
-          taper: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """A near-vertical member with horizontal end faces (a sheared prism), so a splayed leg
-    stands flat on the floor and meets the seat flat. ``taper`` scales the bottom section."""
-    b, t = np.asarray(bottom, np.float64), np.asarray(top, np.float64)
-    h = t[2] - b[2]
-    v, f = _prism(_profile(profile, size, sections=14), 0.0, h)
-    v[: len(v) // 2, :2] *= taper  # bottom ring
-    shear = np.array([[1.0, 0.0, (t[0] - b[0]) / h], [0.0, 1.0, (t[1] - b[1]) / h],
-                      [0.0, 0.0, 1.0]])
-    return _affine(v, shear, b), f
-
-
 # --------------------------------------------------------------------------- chair geometry
 
 
@@ -411,9 +320,9 @@ class _Seat:
 
     def outline(self) -> np.ndarray:
         if self.shape == "round":  # an ellipse when width != depth
-            circle = _regular_polygon(40, 1.0)
+            circle = regular_polygon(40, 1.0)
             return circle * np.array([self.hw, self.hd])
-        return _rounded_rectangle(self.hw, self.hd, self.r, n_arc=7)
+        return rounded_rectangle(self.hw, self.hd, self.r, n_arc=7)
 
     def half_depth_at(self, x: float) -> float:
         """y of the rear edge at lateral position x (front edge is its negative)."""
@@ -456,7 +365,7 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
     leg_h = z_bot
     bar_profile = "square" if p.leg_profile == "square" else "round"
     lt = p.leg_thickness
-    add("seat", "seat", _prism(seat.outline(), z_bot, z_top))
+    add("seat", "seat", prism(seat.outline(), z_bot, z_top))
 
     # ---- base
     # legs reach into the seat by half its thickness, so the joint has no gap
@@ -480,7 +389,7 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
         taper = p.leg_taper if p.leg_profile == "tapered" else 1.0
         profile = "round" if p.leg_profile == "tapered" else p.leg_profile
         for k, (b, t) in enumerate(zip(bottoms, tops)):
-            add(f"leg_{k}", "frame", _post([b[0], b[1], 0.0], [t[0], t[1], z_join], profile, lt, taper))
+            add(f"leg_{k}", "frame", post([b[0], b[1], 0.0], [t[0], t[1], z_join], profile, lt, taper))
         if p.base_type == "sled":
             # floor runners join the front and back legs of each side, a little beyond them
             rs = max(lt * 0.8, 0.015)
@@ -488,7 +397,7 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
                 ext = 0.15 * abs(bottoms[j, 1] - bottoms[i, 1])
                 y0, y1 = bottoms[i, 1] - ext, bottoms[j, 1] + ext
                 x = bottoms[i, 0]
-                add(f"runner_{k}", "frame", _bar([x, y0, rs / 2], [x, y1, rs / 2], bar_profile, rs))
+                add(f"runner_{k}", "frame", bar([x, y0, rs / 2], [x, y1, rs / 2], bar_profile, rs))
         if p.stretchers:
             s = p.stretcher_height
             pts = bottoms + (tops - bottoms) * s
@@ -498,12 +407,12 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
             pairs = [(0, 3), (1, 2)] if p.base_type == "sled" else [(i, (i + 1) % n) for i in range(n)]
             for k, (i, j) in enumerate(pairs):
                 add(f"stretcher_{k}", "frame",
-                    _bar([*pts[i], zs], [*pts[j], zs], bar_profile, ss))
+                    bar([*pts[i], zs], [*pts[j], zs], bar_profile, ss))
     else:  # pedestal
         rc = p.pedestal_column_radius
         if p.pedestal_foot == "disc":
             foot_top = p.foot_thickness
-            add("foot", "frame", _prism(_regular_polygon(40, p.foot_radius), 0.0, foot_top))
+            add("foot", "frame", prism(regular_polygon(40, p.foot_radius), 0.0, foot_top))
         else:
             arm = max(1.2 * rc, 0.03)
             caster_h = 0.05
@@ -512,13 +421,13 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
             for k in range(p.star_arms):
                 a = -np.pi / 2 + 2 * np.pi * k / p.star_arms
                 tip = np.array([np.cos(a), np.sin(a)]) * p.foot_radius
-                add(f"star_arm_{k}", "frame", _bar([0, 0, z_arm], [*tip, z_arm], "square", arm, arm * 0.8))
+                add(f"star_arm_{k}", "frame", bar([0, 0, z_arm], [*tip, z_arm], "square", arm, arm * 0.8))
                 add(f"caster_{k}", "frame",
-                    _prism(_regular_polygon(12, 0.022) + tip, 0.0, caster_h + arm * 0.3))
-            add("hub", "frame", _prism(_regular_polygon(20, 1.6 * rc), caster_h, foot_top + 0.02))
-        add("column", "frame", _prism(_regular_polygon(20, rc), foot_top - 0.01, z_join))
+                    prism(regular_polygon(12, 0.022) + tip, 0.0, caster_h + arm * 0.3))
+            add("hub", "frame", prism(regular_polygon(20, 1.6 * rc), caster_h, foot_top + 0.02))
+        add("column", "frame", prism(regular_polygon(20, rc), foot_top - 0.01, z_join))
         plate = min(2.5 * rc, 0.9 * min(seat.hw, seat.hd))
-        add("plate", "frame", _prism(_regular_polygon(20, plate), z_bot - 0.02, z_join))
+        add("plate", "frame", prism(regular_polygon(20, plate), z_bot - 0.02, z_join))
 
     # ---- back: built upright in a local frame (x, y, z above the seat top), then hinged
     # about the x axis at the rear edge of the seat top so its top leans towards +y.
@@ -540,28 +449,28 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
         if p.back_style == "solid":
             z0 = p.back_gap * bh
             rr = p.back_corner_radius * min(bw / 2, (bh - z0) / 2)
-            panel = _rounded_rectangle(bw / 2, (bh - z0) / 2, rr, n_arc=6)
-            v, f = _prism(panel, -depth / 2, depth / 2)
+            panel = rounded_rectangle(bw / 2, (bh - z0) / 2, rr, n_arc=6)
+            v, f = prism(panel, -depth / 2, depth / 2)
             # prism (a, b, c) -> (a, -c, b + mid): a rotation, the panel stands in the xz plane
             rot = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-            add_back("back_panel", "back", (_affine(v, rot, [0.0, 0.0, (bh + z0) / 2]), f))
+            add_back("back_panel", "back", (affine(v, rot, [0.0, 0.0, (bh + z0) / 2]), f))
             if z0 > 0.02:  # a floating panel needs posts down to the seat
                 for k, x in enumerate((-xp, xp)):
                     add_back(f"back_post_{k}", "frame",
-                             _post([x, 0, z_post0], [x, 0, z0 + 0.5 * (bh - z0)], bar_profile, ps))
+                             post([x, 0, z_post0], [x, 0, z0 + 0.5 * (bh - z0)], bar_profile, ps))
         else:
             for k, x in enumerate((-xp, xp)):
-                add_back(f"back_post_{k}", "frame", _post([x, 0, z_post0], [x, 0, bh], bar_profile, ps))
+                add_back(f"back_post_{k}", "frame", post([x, 0, z_post0], [x, 0, bh], bar_profile, ps))
             inner = bw - 2 * ps
             if p.back_style == "slatted":
                 rail = float(np.clip(0.18 * bh, 0.03, 0.09))
-                add_back("back_rail", "back", _bar([-xp, 0, bh - rail / 2], [xp, 0, bh - rail / 2],
+                add_back("back_rail", "back", bar([-xp, 0, bh - rail / 2], [xp, 0, bh - rail / 2],
                                                     "square", 0.8 * depth, rail))
                 n = p.back_slats
                 w = min(inner / (2 * n), 0.08)
                 for k in range(n):
                     x = -inner / 2 + inner * (k + 0.5) / n
-                    v, f = _prism(_rectangle(w / 2, 0.3 * depth), 0.0, bh - rail / 2)
+                    v, f = prism(rectangle(w / 2, 0.3 * depth), 0.0, bh - rail / 2)
                     add_back(f"back_slat_{k}", "back", (v + np.array([x, 0.0, 0.0]), f))
             else:  # ladder
                 n = p.back_rungs
@@ -570,11 +479,11 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
                 for k in range(n):
                     z = bh - rung / 2 - (bh - rung / 2 - z_lo) * k / max(n - 1, 1)
                     add_back(f"back_rung_{k}", "back",
-                             _bar([-xp, 0, z], [xp, 0, z], "square", 0.6 * depth, rung))
+                             bar([-xp, 0, z], [xp, 0, z], "square", 0.6 * depth, rung))
         c, s = math.cos(p.back_tilt), math.sin(p.back_tilt)
         hinge = np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])  # +z tilts to +y
         for name, role, v, f in back:
-            parts.append((name, role, _affine(v, hinge, [0.0, y_back, z_top]), f))
+            parts.append((name, role, affine(v, hinge, [0.0, y_back, z_top]), f))
 
         # ---- arms: a rest on two supports each side, from near the front to the back
         if p.arm_rests:
@@ -587,12 +496,12 @@ def build_chair_parts(params: ChairParams) -> list[ChairPart]:
             for side, sign in (("right", 1.0), ("left", -1.0)):
                 x = sign * (seat.half_width_at(y_front) - ss / 2)
                 add(f"arm_rest_{side}", "frame",
-                    _bar([x, y_front - 0.1 * seat.hd, z_arm - at / 2], [x, y_rear, z_arm - at / 2],
+                    bar([x, y_front - 0.1 * seat.hd, z_arm - at / 2], [x, y_rear, z_arm - at / 2],
                          "square", aw, at))
                 for k, y in enumerate((y_front, 0.5 * (y_front + y_back))):
                     xs = sign * (min(seat.half_width_at(y), abs(x) + ss / 2) - ss / 2)
                     add(f"arm_support_{side}_{k}", "frame",
-                        _post([xs, y, z_join], [x, y, z_arm - at / 2], bar_profile, ss))
+                        post([xs, y, z_join], [x, y, z_arm - at / 2], bar_profile, ss))
 
     colors = {"seat": p.seat_color, "frame": p.frame_color, "back": p.back_color}
     out = []

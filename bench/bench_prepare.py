@@ -21,7 +21,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources  # noqa: E402
+from anerf.data.prepare import PrepareOptions, procedural_sources  # noqa: E402
+from anerf.data.prepare_collection import prepare_collection  # noqa: E402
 
 CHAIRS = 40
 VIEWS = 16

@@ -102,7 +102,8 @@ def _wait(procs: list[tuple[str, subprocess.Popen]]) -> None:
 def _prepare(data: Path) -> None:
     if (data / "index.json").is_file():
         return
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from anerf.data.prepare import PrepareOptions, procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
 
     prepare_collection(procedural_sources(128), data, PrepareOptions(
         views=12, resolution=64, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}, seed=0),

@@ -42,7 +42,8 @@ def shared_data() -> Path:
 @pytest.fixture(scope="session")
 def tiny_chairs(tmp_path_factory) -> Path:
     """Two procedural chairs x 6 views at 16 px (hemisphere cameras): the collection of the CLI tests."""
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from anerf.data.prepare import PrepareOptions, procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
 
     out = tmp_path_factory.mktemp("tiny_chairs") / "chairs"
     prepare_collection(procedural_sources(2), out, PrepareOptions(views=6, resolution=16, sampler="hemisphere",

@@ -15,7 +15,8 @@
 
 Inside models: kernels -> fields / rendering -> nerf_model / gan (fields and rendering never import each
 other: the renderer calls a field through a callback); inside data: parsers, meshes and render below the
-modules that combine them (collections, scene_data, prepare).
+modules that combine them (collections, scene_data, prepare), and prepare_collection (the run over many
+objects) above prepare (one object).
 
 Every layer (a sub-package of ``anerf`` or a top-level module) is named in :data:`RULES`, and every
 sub-layer of a layer with sub-packages in :data:`SUB_RULES`, so a new one fails here until its place is
@@ -130,11 +131,15 @@ SUB_RULES: dict[str, dict[str, set[str]]] = {
         "__init__": {"kernels", "fields", "rendering", "gan", "nerf_model"},
     },
     "data": {
-        "parsers": {"meshes", "render", "collections", "depth_views", "prepare", "scene_data"},
-        "meshes": {"parsers", "render", "collections", "depth_views", "prepare", "scene_data"},
-        "render": {"parsers", "collections", "depth_views", "prepare", "scene_data"},
-        "collections": {"prepare"}, "depth_views": {"prepare"}, "scene_data": {"prepare"}, "prepare": set(),
-        "__init__": {"parsers", "meshes", "render", "collections", "depth_views", "prepare", "scene_data"},
+        "parsers": {"meshes", "render", "collections", "depth_views", "prepare", "prepare_collection", "scene_data"},
+        "meshes": {"parsers", "render", "collections", "depth_views", "prepare", "prepare_collection", "scene_data"},
+        "render": {"parsers", "collections", "depth_views", "prepare", "prepare_collection", "scene_data"},
+        "collections": {"prepare", "prepare_collection"}, "depth_views": {"prepare", "prepare_collection"},
+        "scene_data": {"prepare", "prepare_collection"},
+        "prepare": {"prepare_collection"},  # one object's dataset knows nothing of the collection run
+        "prepare_collection": set(),
+        "__init__": {"parsers", "meshes", "render", "collections", "depth_views", "prepare", "prepare_collection",
+                     "scene_data"},
     },
 }
 

@@ -128,7 +128,8 @@ def _eval_report(run: Path, chairs: Path, args: argparse.Namespace, log: Path, f
 
 
 def gan_experiments(args: argparse.Namespace, work: Path) -> list[dict]:
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from anerf.data.prepare import PrepareOptions, procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
 
     chairs = Path(args.chairs) if args.chairs else work / "chairs"
     if not args.chairs:

@@ -132,7 +132,8 @@ def _chairs(args: argparse.Namespace) -> dict:
     import numpy as np
 
     from anerf.data.parsers import parse_blender
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from anerf.data.prepare import PrepareOptions, procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
     from anerf.data.depth_views import load_depth_views
     from anerf.eval.dataset_check import check_dataset
     from anerf.viz.image_grid import depth_to_gray, image_grid

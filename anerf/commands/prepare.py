@@ -59,7 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from anerf.data.prepare import PrepareOptions, find_mesh_sources, prepare_collection, procedural_sources
+    from anerf.data.prepare import PrepareOptions, find_mesh_sources, procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
 
     options = PrepareOptions(
         views=args.views, resolution=args.res, sampler=args.sampler, sampler_options=sampler_options_from_args(args),

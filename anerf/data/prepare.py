@@ -39,9 +39,9 @@ The readers' rules the files follow (tested in ``tests/data/test_prepare_readers
   nor nerf-pytorch reads masks.
 
 A collection (a folder of meshes, or N procedural chairs) gets one folder per object and an
-``index.json``. Every file is written atomically and views already on disk are not rendered
-again, so a killed run resumes where it stopped; ``prepare.json`` records the options and a
-resumed run with different options is refused.
+``index.json`` (:mod:`anerf.data.prepare_collection`). Every file is written atomically and views
+already on disk are not rendered again, so a killed run resumes where it stopped; ``prepare.json``
+records the options and a resumed run with different options is refused.
 """
 
 from __future__ import annotations
@@ -50,19 +50,17 @@ import hashlib
 import math
 import re
 import time
-import traceback
 import zlib
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 import numpy as np
 import torch
 
 from anerf import __version__
 from anerf.geometry import Cameras, Intrinsics, make_pose_sampler, opencv_to_opengl, pose_angles
-from anerf.io import atomic_save_image, atomic_save_npy, atomic_write_json, remove_stale_temporaries
+from anerf.io import atomic_save_image, atomic_save_npy, atomic_write_json
 
 __all__ = [
     "PrepareOptions",
@@ -70,7 +68,6 @@ __all__ = [
     "find_mesh_sources",
     "procedural_sources",
     "prepare_object",
-    "prepare_collection",
     "auto_fov",
     "TOOL_VERSION",
     "DATASET_FORMAT",
@@ -472,138 +469,3 @@ def prepare_object(
     }
     atomic_write_json(out_dir / "manifest.json", manifest)  # last: marks the object complete
     return {**result, "status": "ok", "seconds": time.perf_counter() - t0}
-
-
-def _check_options(out: Path, options: PrepareOptions, sources: Iterable[MeshSource]) -> None:
-    sources = list(sources)
-    record = {"tool_version": TOOL_VERSION, "options": options.to_dict(),
-              "sources": [s.describe() | {"id": s.id} for s in sources]}
-    path = out / "prepare.json"
-    if path.is_file():
-        import json
-
-        old = json.loads(path.read_text())
-        old_format = str(old.get("tool_version", "")).rpartition("(format ")[2].rstrip(")")
-        # finished objects of an older format stay as they are (skipped, still readable); half-written
-        # ones would mix depth units and file names in one object
-        half = [f for f in [out, *(out / s.id for s in sources)]
-                if any((f / split).is_dir() for split in SPLITS) and not (f / "manifest.json").is_file()]
-        if old_format != str(DATASET_FORMAT) and half:
-            raise ValueError(f"{out} holds unfinished objects of dataset format {old_format or '?'} "
-                             f"({old.get('tool_version')}; first: {half[0]}), this is format {DATASET_FORMAT} "
-                             "(depth units, file names); finish them with that version or use another --out")
-        if old.get("options") != record["options"]:
-            diff = sorted(k for k in set(old.get("options", {})) | set(record["options"])
-                          if old.get("options", {}).get(k) != record["options"].get(k))
-            raise ValueError(f"{out} was prepared with other options (differ: {', '.join(diff)}); "
-                             "use the same options to resume, or another --out")
-    atomic_write_json(path, record)
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Initializer of the worker processes: they end when the parent does, even on ``kill -9``.
-
-    Linux: ``PR_SET_PDEATHSIG`` (SIGKILL when the parent dies); everywhere: a thread that watches
-    the parent's pid (the executor's own watch only notices between tasks, a render takes seconds).
-    """
-    import os
-    import signal
-    import threading
-
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent_pid:  # the parent died before the call above
-        os._exit(1)
-
-    def watch() -> None:
-        while True:
-            time.sleep(0.5)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
-
-
-def _prepare_worker(source: MeshSource, out_dir: str, options: PrepareOptions) -> dict[str, Any]:
-    try:
-        return prepare_object(source, out_dir, options)
-    except Exception as exc:  # noqa: BLE001 - report, the other objects go on
-        return {"id": source.id, "source": source.describe(), "status": "failed",
-                "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-
-
-def prepare_collection(
-    sources: list[MeshSource],
-    out: str | Path,
-    options: PrepareOptions,
-    workers: int = 1,
-    single_object_layout: bool = False,
-    show_progress: bool = True,
-) -> dict[str, Any]:
-    """Prepare every source under ``out``; returns (and writes) the index.
-
-    Args:
-        sources: the objects.
-        out: output folder; each object goes to ``out/<id>`` unless ``single_object_layout``
-            (one source written straight into ``out``).
-        options: dataset options.
-        workers: processes rendering objects in parallel (each has its own GL context).
-        single_object_layout: write a single source directly into ``out`` (no index).
-        show_progress: a progress bar (plain lines in a log file) over views (one object) or objects (a collection).
-
-    Returns:
-        ``{"objects": [...], "failed": [...], "seconds": ...}`` -- also ``out/index.json`` for
-        collections.
-    """
-    from anerf.progress import progress_bar
-
-    from anerf.data.render import ensure_gl_platform
-
-    options.validate()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if single_object_layout and len(sources) != 1:
-        raise ValueError("single_object_layout needs exactly one source")
-    _check_options(out, options, sources)
-    remove_stale_temporaries(out)  # half-written files of a killed run (resuming: nobody else writes here)
-    ensure_gl_platform()  # pick EGL / OSMesa once; worker processes inherit the choice
-    t0 = time.perf_counter()
-    results: list[dict[str, Any]] = []
-    if single_object_layout:
-        with progress_bar(total=options.views, desc=sources[0].id, unit="view", disable=not show_progress) as bar:
-            results.append(prepare_object(sources[0], out, options, progress=bar.update))
-    elif workers <= 1:
-        for source in progress_bar(sources, desc="objects", unit="obj", disable=not show_progress):
-            results.append(_prepare_worker(source, str(out / source.id), options))
-    else:
-        import multiprocessing as mp
-
-        # spawn: a forked child must not inherit the parent's GL state
-        import os
-
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
-            futures = [pool.submit(_prepare_worker, s, str(out / s.id), options) for s in sources]
-            for fut in progress_bar(as_completed(futures), total=len(futures), desc="objects", unit="obj",
-                            disable=not show_progress):
-                results.append(fut.result())
-        order = {s.id: i for i, s in enumerate(sources)}
-        results.sort(key=lambda r: order[r["id"]])
-
-    failed = [{k: r[k] for k in ("id", "source", "error") if k in r} for r in results if r["status"] == "failed"]
-    index = {
-        "tool_version": TOOL_VERSION,
-        "objects": [{"id": r["id"], "path": "." if single_object_layout else r["id"], "status": "ok",
-                     "source": r["source"]} for r in results if r["status"] in ("ok", "skipped")],
-        "failed": failed,
-        "seconds": time.perf_counter() - t0,
-        "views_rendered": int(sum(r.get("views_rendered", 0) for r in results)),
-    }
-    if not single_object_layout:
-        atomic_write_json(out / "index.json", index)
-    return index

@@ -11,7 +11,8 @@ from PIL import Image
 
 from anerf.data.collections import detect_layout, load_collection
 from anerf.data.parsers import DatasetError
-from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+from anerf.data.prepare import PrepareOptions, procedural_sources
+from anerf.data.prepare_collection import prepare_collection
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,9 @@ import torch
 
 from anerf.data.parsers import parse_blender
 from anerf.data.prepare import (
-    MeshSource, PrepareOptions, auto_fov, find_mesh_sources, prepare_collection, prepare_object, procedural_sources,
+    MeshSource, PrepareOptions, auto_fov, find_mesh_sources, prepare_object, procedural_sources,
 )
+from anerf.data.prepare_collection import prepare_collection
 from anerf.geometry import make_pose_sampler
 
 REPO = Path(__file__).resolve().parents[2]

@@ -255,7 +255,8 @@ def test_tiny_datasets_fit_and_view(datasets, views, tmp_path, capsys):
 
 
 def test_older_format_folder_resumes_only_when_no_object_is_half_written(tmp_path):
-    from anerf.data.prepare import prepare_collection, procedural_sources
+    from anerf.data.prepare import procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
 
     opts = PrepareOptions(views=3, resolution=16, sampler="hemisphere", sampler_options={"radius": 2.5})
     sources = procedural_sources(2)

@@ -130,7 +130,8 @@ def prepared(tmp_path_factory) -> Path:
     """Two procedural chairs and an off-centre box mesh file, 4 views each at 32 px."""
     import trimesh
 
-    from anerf.data.prepare import PrepareOptions, find_mesh_sources, prepare_collection, procedural_sources
+    from anerf.data.prepare import PrepareOptions, find_mesh_sources, procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
 
     tmp = tmp_path_factory.mktemp("silhouette")
     (tmp / "meshes").mkdir()

@@ -166,7 +166,8 @@ def test_gan_run_of_one_process_resumes_on_two(tmp_path):
 
 def test_triplane_two_ranks_match_one(tmp_path):
     """The tri-plane recipe (full frames, the data's poses, priors) under torchrun equals one process."""
-    from anerf.data.prepare import PrepareOptions, prepare_collection, procedural_sources
+    from anerf.data.prepare import PrepareOptions, procedural_sources
+    from anerf.data.prepare_collection import prepare_collection
 
     data = tmp_path / "chairs"
     prepare_collection(procedural_sources(2), data, PrepareOptions(

@@ -1,4 +1,5 @@
-"""Pose samplers, video paths and the LLFF spiral (anerf.geometry.poses)."""
+"""Pose samplers (anerf.geometry.poses), spherical coordinates (anerf.geometry.spherical), video paths and the
+LLFF spiral (anerf.geometry.camera_paths)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import torch
 from scipy import stats
 
 from anerf.geometry.conventions import check_poses, opencv_to_opengl, opengl_to_opencv
+from anerf.geometry.camera_paths import average_pose, llff_spiral_path, orbit_poses, spiral_poses
 from anerf.geometry.poses import (
     GaussianSampler,
     GRAFPriorSampler,
@@ -19,12 +21,8 @@ from anerf.geometry.poses import (
     RangeSampler,
     SphereSampler,
     available_pose_samplers,
-    average_pose,
-    llff_spiral_path,
+    canonical_view,
     make_pose_sampler,
-    orbit_poses,
-    pose_angles,
-    poses_looking_at,
     register_pose_sampler,
     sample_gaussian,
     sample_graf_prior,
@@ -32,10 +30,9 @@ from anerf.geometry.poses import (
     sample_radius,
     sample_ranges,
     sample_sphere,
-    spherical_to_cartesian,
-    spiral_poses,
     unregister_pose_sampler,
 )
+from anerf.geometry.spherical import pose_angles, poses_looking_at, spherical_to_cartesian
 
 N_BIG = 200_000
 
@@ -440,3 +437,12 @@ def test_optical_axes_focus_recovers_the_target():
     eyes = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]], dtype=torch.float64)
     parallel = look_at(eyes, eyes + torch.tensor([0.0, 0, 1.0], dtype=torch.float64), up=(0.0, -1.0, 0.0))
     torch.testing.assert_close(optical_axes_focus(parallel), eyes.mean(0))
+
+
+def test_canonical_view_is_the_priors_median_view_across_the_azimuth_seam():
+    # azimuths 3.0 .. 3.6 rad straddle +-pi, where pose_angles wraps: the median is taken on the circle
+    s = RangeSampler(azimuth_range=(3.0, 3.6), elevation_range=(0.2, 0.4), radius=2.0, target=(0.0, 0.0, 0.5))
+    az, el, radius, tz = canonical_view(s)
+    assert abs(math.remainder(az - 3.3, 2 * math.pi)) < 0.03
+    assert 0.25 < el < 0.35 and radius == pytest.approx(2.0) and tz == 0.5
+    assert canonical_view(s) == (az, el, radius, tz)  # drawn from seed 0: the same view every time

@@ -3,7 +3,7 @@
 FID on MNIST is computed in the penultimate layer of a LeNet trained on MNIST, because Inception
 features know nothing about digits. The same holds for chairs on this machine: there are no
 pretrained weights to download, and a random network (``random-conv``) sees mean colour, not
-opacity or shape (DESIGN.md: its KID fell 100x while the samples stayed translucent fog). This
+opacity or shape (docs/architecture.md: its KID fell 100x while the samples stayed translucent fog). This
 module holds a network whose features have to know what a chair looks like, trained
 (:mod:`anerf.train.chair_features`) on chairs we can render in any number: the procedural chair
 generator of :mod:`anerf.data.meshes.procedural_chairs`. Here: what the network predicts, the

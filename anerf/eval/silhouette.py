@@ -1,6 +1,6 @@
 """Silhouette metrics: does the generator make opaque objects of the right shape, or fog?
 
-A feature-space GAN metric at small scale sees mean colour more than opacity or shape (DESIGN.md).
+A feature-space GAN metric at small scale sees mean colour more than opacity or shape (docs/architecture.md).
 These numbers look at the generator's accumulated opacity directly, against the masks of real
 objects seen from the **same** camera:
 

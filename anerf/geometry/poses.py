@@ -1,7 +1,7 @@
 """Camera-pose samplers: random camera positions about a target, the poses looking at it, and the
 registry that builds a sampler by name.
 
-Conventions (see shared/DESIGN.md and :mod:`anerf.geometry.conventions`; shared by
+Conventions (see docs/architecture.md and :mod:`anerf.geometry.conventions`; shared by
 :mod:`anerf.geometry.spherical` and :mod:`anerf.geometry.camera_paths`):
 
 * **World**: right-handed, **z up**. Directions are parametrised by

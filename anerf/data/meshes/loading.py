@@ -7,7 +7,7 @@ or face colours); parts with no colour get a uniform light-grey vertex colour
 (:data:`DEFAULT_COLOR`), so every returned mesh renders the same way.
 
 Axes: the file's axes are kept by default. Many OBJ / ShapeNet meshes are y-up while the
-project's object frame is z-up (see DESIGN.md); pass ``up_axis="y"`` or call
+project's object frame is z-up (see docs/architecture.md); pass ``up_axis="y"`` or call
 :func:`rotate_y_up_to_z_up` to convert (+90 degrees about x, so +y becomes +z and +z
 becomes -y: a ShapeNet chair facing +z ends up facing -y, the project's chair front).
 

@@ -23,7 +23,7 @@ Colours are per-vertex RGBA from the appearance parameters; ``roughness`` / ``me
 
 Shape and appearance are separate parameter groups (:meth:`ChairParams.shape_params`,
 :meth:`ChairParams.appearance_params`) drawn from independent random streams, so appearance
-never changes geometry (the ξs / ξa split of DESIGN.md).
+never changes geometry (the ξs / ξa split of docs/architecture.md).
 """
 
 from __future__ import annotations

@@ -45,7 +45,7 @@ Decoder (kept tiny so the grid does the work)::
     [raw[..., 1:] (geo_feat_dim), gamma(d) (view_dependent only), z_app] -> Linear(color_width)
         + ReLU -> Linear(3) -> sigmoid -> rgb
 
-``z_app`` and ``d`` enter only the colour head, so they cannot change sigma (DESIGN.md latent
+``z_app`` and ``d`` enter only the colour head, so they cannot change sigma (docs/architecture.md latent
 split). ``decoder_precision="bf16"`` runs the two small MLPs under bf16 autocast (AMX on CPU);
 the grid lookups and the density activation stay float32, the outputs are float32.
 """

@@ -19,7 +19,7 @@ shared by an image, ``(B, 1, 1, dim)`` against points ``(B, R, S, 3)``, or a dir
 ``(R, 1, 3)`` against ``(R, S, 3)``, is encoded and multiplied once, not once per sample. The
 weights are one ``nn.Linear`` over the whole concatenation (default init with the full fan-in).
 
-Density (DESIGN.md "Numerics")
+Density (docs/architecture.md "Numerics")
     ``sigma = act(raw + density_bias)``, ``raw`` from a final linear layer whose bias starts at 0,
     so ``density_bias`` sets the initial level (a constant shift, mip-NeRF's ``softplus(x - 1)``).
     ``"softplus"``: never exactly zero, gradient ``sigmoid(.) > 0`` everywhere, so training cannot

@@ -1,6 +1,6 @@
 """GAN losses on discriminator logits, the R1 gradient penalty and logging statistics.
 
-Everything takes raw logits ``l = D(x)`` (DESIGN.md "Numerics": softplus, never
+Everything takes raw logits ``l = D(x)`` (docs/architecture.md "Numerics": softplus, never
 ``log(sigmoid)``). With ``softplus(t) = log(1 + e^t)``::
 
     -log sigmoid(l)     = softplus(-l)        (a "real" target)

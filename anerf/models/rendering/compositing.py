@@ -8,7 +8,7 @@ direction) and densities ``sigma_i``::
     w_i     = T_i alpha_i
     rgb     = sum_i w_i c_i + (1 - opacity) background,   opacity = sum_i w_i
 
-Numerics (DESIGN.md, "Numerics"; tested in ``tests/models/test_renderer.py``):
+Numerics (docs/architecture.md, "Numerics"; tested in ``tests/models/test_renderer.py``):
 
 * ``-expm1`` keeps ``alpha`` accurate for tiny ``sigma delta`` (``1 - exp`` would round to 0).
 * ``T`` is ``exp`` of an **exclusive** cumulative sum, built by shifting the inclusive sum --

@@ -14,7 +14,7 @@ import torch
 from anerf.data.depth_views import collection_objects, load_depth_views
 from anerf.eval.multiview import ReprojectionResult, Thresholds, reproject_pairs, sample_pairs
 
-__all__ = ["check_dataset"]
+__all__ = ["check_dataset", "needs_view_dependence"]
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -137,3 +137,15 @@ def check_dataset(
         "untestable_objects": untestable_objects,
         "per_object": per_object,
     }
+
+
+def needs_view_dependence(folder: str | Path) -> bool:
+    """Whether a prepared dataset needs view-dependent colour: ``False`` when its depth maps show the same
+    surface point with the same colour in every view (median difference < 1/100: Lambertian renders),
+    ``True`` otherwise and when it has no usable depth."""
+    try:
+        report = check_dataset(folder, pairs=8)
+    except Exception:  # noqa: BLE001 - no usable depth: keep view dependence
+        return True
+    diff = report.get("median_color_diff")
+    return diff is None or diff >= 0.01

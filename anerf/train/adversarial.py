@@ -45,14 +45,9 @@ def _view_dependent(config: GanConfig, collection) -> bool:
         return bool(flag)
     if collection.kind != "prepared":
         return True
-    try:  # same surface point, same colour in every view -> Lambertian, no view dependence
-        from anerf.eval.dataset_check import check_dataset
+    from anerf.eval.dataset_check import needs_view_dependence
 
-        report = check_dataset(collection.source, pairs=8)
-        diff = report.get("median_color_diff")
-        return diff is None or diff >= 0.01
-    except Exception:  # noqa: BLE001 - no usable depth: keep view dependence
-        return True
+    return needs_view_dependence(collection.source)
 
 
 def derive_settings(config: GanConfig, collection) -> dict[str, Any]:

@@ -71,14 +71,9 @@ def _view_dependence_from_data(data: SceneData) -> bool:
     """Off when the dataset's depth maps show the same surface point with the same colour in all views."""
     if data.depth_dir is None:
         return True
-    try:
-        from anerf.eval.dataset_check import check_dataset
+    from anerf.eval.dataset_check import needs_view_dependence
 
-        report = check_dataset(data.depth_dir, pairs=8)
-    except Exception:  # noqa: BLE001 - no usable depth: keep view dependence
-        return True
-    diff = report.get("median_color_diff")
-    return diff is None or diff >= 0.01
+    return needs_view_dependence(data.depth_dir)
 
 
 def ndc_parallax_step(data: SceneData, pixels: float, ndc_near: float = 1.0) -> float:

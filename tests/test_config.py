@@ -30,6 +30,8 @@ def _changed(value):
         return 0.125
     if dataclasses.is_dataclass(value):
         return dataclasses.replace(value, **{f.name: _changed(getattr(value, f.name)) for f in dataclasses.fields(value)})
+    if isinstance(value, dict):  # GanConfig.sections: the generators' sections, each changed
+        return {k: _changed(v) for k, v in value.items()}
     raise TypeError(type(value))
 
 
@@ -131,7 +133,7 @@ def test_celeba64_has_grafs_celeba_camera(tmp_path):
     from anerf.train.adversarial import derive_settings
 
     cfg = gan_preset("celeba64")
-    assert (cfg.resolution, cfg.model, cfg.fov_deg) == (64, "anerf", 10.0)
+    assert (cfg.resolution, cfg.model, cfg.fov_deg) == (64, "mlp", 10.0)  # the GRAF-like MLP (once "anerf")
     faces = tmp_path / "faces"
     faces.mkdir()
     rng = np.random.default_rng(0)

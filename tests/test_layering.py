@@ -9,6 +9,9 @@
 * models never import data, eval, train or the command layer;
 * eval never imports train or the command layer (a run *folder* is loaded above it);
 * train never imports the command layer; viz never imports train;
+* config never imports models, but for one crossing (:data:`CROSSINGS`): the gan schema reads which
+  config sections the generators declare from ``anerf.models.gan.registry`` (so a new generator adds its
+  section beside itself, with no edit to config, the command line or the trainer);
 * nothing outside the command layer imports it, and nothing imports another module's private
   (``_name``) names -- in the package, the tests, the benchmarks and the tools.
 
@@ -52,6 +55,9 @@ RULES: dict[str, set[str]] = {
     "__init__": {"geometry", "data", "models", "eval", "viz", "config", "io", "progress"} | ABOVE_EVAL,
 }
 ALLOWED = {"geometry": {"geometry"}}
+#: (file, module) imports allowed against RULES. The gan schema asks the model registry which config sections
+#: exist: the sections are declared beside their generators, so config depends on the registry of sections
+CROSSINGS = {("anerf/config/gan.py", "anerf.models.gan.registry")}
 
 
 def _layer_of(path: Path) -> str:
@@ -109,12 +115,20 @@ def test_layer_imports_only_what_it_may(layer):
         if _layer_of(path) != layer:
             continue
         for line, module, names in _anerf_imports(path):
+            if (path.relative_to(REPO).as_posix(), module) in CROSSINGS:
+                continue
             for target in _target_layer(module, names):
                 if target == layer:
                     continue
                 if ("*" in forbidden and target not in ALLOWED.get(layer, set())) or target in forbidden:
                     bad.append(f"{path.relative_to(REPO)}:{line} imports {module}")
     assert not bad, f"anerf.{layer} reaches a layer it must not:\n" + "\n".join(bad)
+
+
+def test_every_crossing_is_still_made():
+    """A crossing of RULES names an import that exists (a removed one must not leave a dead allowance)."""
+    made = {(f, m) for f, _ in CROSSINGS for _, m, _ in _anerf_imports(REPO / f)}
+    assert CROSSINGS <= made, sorted(CROSSINGS - made)
 
 
 #: inside a layer with sub-packages: sub-layer (a sub-package or a module directly in the layer) -> the

@@ -44,9 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     budget.add_argument("--minutes", type=positive_float, help="wall-clock training budget (in all, over resumes)")
     from anerf.models.gan.registry import available_models
 
-    parser.add_argument("--model", choices=available_models(), default=None,
-                        help="generator: triplane (EG3D-style planes), anerf (GRAF-style MLP), gan2d (2D baseline), "
-                             "platonicgan (voxel-grid baseline), hologan (rotated feature volume baseline)")
+    from anerf.config import canonical_model
+
+    parser.add_argument("--model", type=canonical_model, choices=available_models(), default=None,
+                        help="generator: triplane (EG3D-style planes), mlp (GRAF-style MLP; 'anerf' is its old name), "
+                             "gan2d (2D baseline), platonicgan (voxel-grid baseline), hologan (rotated feature "
+                             "volume baseline)")
     parser.add_argument("--batch-size", type=positive_int, default=None,
                         help="images per step, the global batch under torchrun (default: the preset's)")
     parser.add_argument("--resolution", type=positive_int, default=None, help="training image size")
@@ -74,14 +77,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace):
-    from anerf.config import MODEL_PRESETS, apply_overrides, gan_config_from_dict, gan_preset
+    """The run's :class:`~anerf.config.GanConfig`: preset < ``--config`` file < ``--set`` < flags, then
+    what the model implies (its registry spec's ``normalize``), checked (``ValueError`` naming the setting)."""
+    from anerf.config import MODEL_PRESETS, apply_overrides, canonical_model, gan_config_from_dict, gan_preset
+    from anerf.models.gan.registry import model_spec
 
     file_config = None
     if getattr(args, "config", None) is not None:
         from anerf.commands.config_file import read_config_file
 
         file_config = read_config_file(args.config, "gan")
-    model = getattr(args, "model", None) or (file_config or {}).get("model") or ""
+    model = canonical_model(getattr(args, "model", None) or (file_config or {}).get("model") or "")
     preset = args.preset or (file_config or {}).get("preset") or MODEL_PRESETS.get(model, "chairs-tiny")
     config = gan_preset(preset)
     if file_config is not None:
@@ -109,40 +115,12 @@ def config_from_args(args: argparse.Namespace):
         config.use_latent = False
     if getattr(args, "no_adversarial", False):
         config.adversarial = False
-    if config.model == "gan2d":
-        config.patch_size = config.resolution  # the 2D baseline's discriminator sees whole images
-        config.min_scale = config.max_scale = 1.0
-        config.pose_source = "prior"  # it has no camera
-        config.full_frames = True
-        config.d_pose_conditioned = False
-        config.disc_alpha = False  # nor an opacity for D's silhouette channel
+    config.model = canonical_model(config.model)  # --set model=anerf: the MLP's old name
+    model_spec(config.model).normalize(config)
     if config.full_frames:
         config.patch_size = config.resolution
         config.min_scale = config.max_scale = 1.0
-    _check_numbers(config)
-    return config
-
-
-#: config numbers that must be >= the bound (``--set`` can reach all of them; the flags are checked by argparse)
-_AT_LEAST = {"iters": 1, "batch_size": 1, "resolution": 1, "patch_size": 1, "num_samples": 1, "log_every": 1,
-             "sample_every": 1, "checkpoint_every": 1, "eval_every": 0, "eval_samples": 2, "render_chunk": 1}
-_POSITIVE = ("lr_g", "lr_d", "max_scale", "min_scale")
-
-
-def _check_numbers(config) -> None:
-    """Refuse nonsense numbers that came in through ``--set`` (or a preset) before any work."""
-    import math
-
-    for key, low in _AT_LEAST.items():
-        value = getattr(config, key, None)
-        if value is not None and (not isinstance(value, int) or value < low):
-            raise ValueError(f"{key} must be an integer >= {low}, got {value!r} (--set {key}=...)")
-    for key in _POSITIVE:
-        value = getattr(config, key, None)
-        if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{key} must be a number > 0, got {value!r} (--set {key}=...)")
-    if config.minutes is not None and not (math.isfinite(config.minutes) and config.minutes > 0):
-        raise ValueError(f"minutes must be a number > 0, got {config.minutes!r} (--set minutes=...)")
+    return config.validate(min_iters=1)  # a command-line run trains at least one step, as --iters
 
 
 def run(args: argparse.Namespace) -> int:

@@ -143,6 +143,8 @@ def _view_dependent(config: GanConfig, collection) -> bool:
 def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
     """Values the data decides: pose prior, field of view (unless the config names them: ``pose_prior``,
     ``fov_deg``), box, background, bands, view dependence."""
+    from anerf.models.gan.registry import model_spec
+
     aabb = collection.aabb
     bank = 0
     if config.pose_source == "data":
@@ -157,7 +159,7 @@ def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
     return {"pose_prior": pose_prior, "fov_x": fov_x, "aabb": aabb.tolist(),
             "background": collection.background, "coord_scale": 1.0 / float(aabb.abs().max()),
             "pos_bands": int(config.field.pos_bands) if config.use_positional_encoding else 0,
-            "view_dependent": _view_dependent(config, collection) if config.model == "anerf" else False,
+            "view_dependent": model_spec(config.model).view_dependent_field and _view_dependent(config, collection),
             "pose_bank_size": bank, "foreground_fraction": foreground_fraction(collection)}
 
 
@@ -285,11 +287,10 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     info = dist_info if dist_info is not None else dd.init_distributed(device)
     device = info.device if info.enabled else torch.device(device)
     main = info.is_main
+    registry.model_spec(config.model).normalize(config)  # what the model implies (gan2d: whole frames, no poses)
     config.validate()
     folder = RunFolder(out, "gan", gan_config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
-    if config.patch_size > config.resolution:
-        raise ValueError(f"patch_size {config.patch_size} exceeds the resolution {config.resolution}")
     dd.rank_slice(config.batch_size, info)  # the global batch must split evenly
 
     torch.manual_seed(config.seed)

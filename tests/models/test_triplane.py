@@ -123,7 +123,7 @@ def _derived():
 
 
 def test_registry_builds_every_model_and_names_unknown_ones():
-    assert {"anerf", "triplane", "gan2d"} <= set(registry.available_models())
+    assert {"mlp", "triplane", "gan2d"} <= set(registry.available_models())  # mlp: once "anerf" (a loader alias)
     cfg = GanConfig(model="triplane", resolution=16, patch_size=16, full_frames=True, shape_dim=4, appearance_dim=2,
                     num_samples=8, triplane=TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8),
                     disc_channels=8, disc_max_channels=16)

@@ -31,12 +31,13 @@ or opacity (``render`` returns ``None`` for both; silhouettes and 3D consistency
 The discriminator is the shared :class:`~anerf.models.gan.discriminator.PatchDiscriminator` with spectral
 and instance norm; the recipe (Adam 1e-4, (0.5, 0.999), two G steps per D step, poses from the
 collection's prior) is the ``chairs-tiny-hologan`` preset. Left out: the style discriminator and the
-latent-reconstruction (identity) loss of the paper. Sizes: :class:`anerf.config.HologanConfig`.
+latent-reconstruction (identity) loss of the paper. Sizes: :class:`HologanConfig`.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -46,7 +47,22 @@ from anerf.geometry import Intrinsics, PoseSampler, look_at, pose_angles, sample
 from anerf.models.gan.generator import PosedGenerator
 from anerf.models.rendering.volume_renderer import RenderSettings
 
-__all__ = ["AdaIN", "HoloSynthesis", "HoloGenerator", "rotation_from_angles", "rotate_volume"]
+__all__ = ["HologanConfig", "AdaIN", "HoloSynthesis", "HoloGenerator", "rotation_from_angles", "rotate_volume"]
+
+
+@dataclass
+class HologanConfig:
+    """The ``hologan`` section of :class:`~anerf.config.GanConfig` (``model = "hologan"``).
+
+    The paper (64 px): a 4^3 x 512 constant, 3D deconvs to 16^3 x 64, two 3D convs after the
+    rotation, projection to 16^2 x 1024, 2D deconvs to 64 px. CPU size at 32 px: 4^3 x 128 ->
+    16^3 x 32, projection to 16^2 x 256, one 2D deconv to 32 px."""
+
+    base_channels: int = 128  # channels of the learned 4^3 constant
+    volume_resolution: int = 16  # side of the rotated feature volume (4 * 2^k)
+    volume_channels: int = 32  # channels of the rotated volume
+    projection_channels: int = 256  # channels after the projection unit's 1 x 1 conv
+    image_channels: int = 64  # channels at the output resolution (doubled per coarser 2D level, capped)
 
 _SLOPE = 0.2
 

@@ -35,17 +35,19 @@ for this baseline like for ANeRF. The discriminator is the shared DCGAN-like
 :class:`~anerf.models.gan.discriminator.PatchDiscriminator` (``disc_norm`` of the preset). The recipe
 (Adam (0.5, 0.9), lr 2.5e-3 / 1e-5, D updated only while its accuracy is at most 0.6) is the
 ``chairs-tiny-platonicgan`` preset; every adaptation to the CPU size is listed there and in
-:class:`anerf.config.PlatonicConfig`.
+:class:`PlatonicConfig`.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from anerf.config.checks import check_choice
 from anerf.geometry import Intrinsics, PoseSampler
 from anerf.geometry.random import randn
 from anerf.models.gan.generator import PosedGenerator
@@ -53,9 +55,26 @@ from anerf.models.rendering.volume_renderer import RenderSettings
 from anerf.models.rendering.compositing import composite
 from anerf.models.rendering.samplers import Rays
 
-__all__ = ["VoxelSynthesis", "PlatonicGenerator", "sample_volume", "PROJECTIONS"]
+__all__ = ["PlatonicConfig", "VoxelSynthesis", "PlatonicGenerator", "sample_volume", "PROJECTIONS"]
 
 PROJECTIONS = ("emission_absorption", "absorption_only", "visual_hull")
+
+
+@dataclass
+class PlatonicConfig:
+    """The ``platonic`` section of :class:`~anerf.config.GanConfig` (``model = "platonicgan"``).
+
+    The paper's grid is 64^3 from a 200-d code; 32^3 here is the CPU size (one voxel per pixel
+    footprint at 32 px), 64 for GPUs (``chairs64-platonicgan``)."""
+
+    grid_resolution: int = 32  # voxels per axis: 4 * 2^k (3D transposed convs from 4^3)
+    base_channels: int = 128  # channels of the 4^3 start, halved per upsampling (floor 16)
+    projection: str = "emission_absorption"  # or "absorption_only", "visual_hull" (the paper's three)
+    density_bias: float = -1.0  # raw density offset: softplus(-1) = 0.31 per box unit at initialisation
+
+    def validate(self, where: str) -> None:
+        """Raises ``ValueError`` naming the setting (``where``: the section's name, ``GanConfig.platonic``)."""
+        check_choice(f"{where}.projection", self.projection, PROJECTIONS)
 
 
 def sample_volume(volume: Tensor, points: Tensor) -> Tensor:

@@ -1,12 +1,18 @@
-"""One way in for every generator: ``--model NAME`` -> (generator, discriminator).
+"""One way in for every generator: ``--model NAME`` -> (generator, discriminator), and what the rest
+of the package may know of a model.
 
-A model registers two builders: ``build_generator(config, derived) -> nn.Module`` and
-``build_discriminator(config) -> nn.Module``. ``config`` is a :class:`~anerf.config.GanConfig`
-(each model reads its own section: ``field`` for the MLP, ``triplane`` for the tri-planes,
-``gan2d_channels`` for the 2D baseline, ``platonic`` / ``hologan`` for those baselines); ``derived`` holds what the data decided (pose prior,
-field of view, box, background, bands, view dependence, pose bank size; see
-:func:`anerf.train.adversarial.derive_settings`). The trainer only calls :func:`build_models`
-and owns the loop, so a new generator plugs in with :func:`register_model` and no edit to it.
+A model registers a :class:`ModelSpec`: two builders, ``build_generator(config, derived) -> nn.Module``
+and ``build_discriminator(config) -> nn.Module``; its capabilities (``posed``, ``has_opacity``,
+``has_depth``, ``view_dependent_field``); a ``normalize(config)`` hook that sets what the model implies
+(applied wherever a config is finalised for training: the command line and
+:func:`anerf.train.adversarial.train`); and its config section (``config_section = (key, dataclass)``,
+declared beside the generator: ``config.triplane`` is a :class:`~anerf.models.gan.triplane.TriplaneConfig`).
+``config`` is a :class:`~anerf.config.GanConfig` (each model reads its own section: ``field`` for the
+MLP, ``triplane`` for the tri-planes, ``gan2d_channels`` for the 2D baseline, ``platonic`` / ``hologan``
+for those baselines); ``derived`` holds what the data decided (pose prior, field of view, box, background,
+bands, view dependence, pose bank size; see :func:`anerf.train.adversarial.derive_settings`). The trainer
+and the command line ask the spec instead of comparing model names, so a new generator plugs in with
+:func:`register_model` and no edit to them.
 
 Generators follow :class:`~anerf.models.gan.generator.RadianceGenerator`'s interface:
 ``sample_latents``, ``sample_poses``, ``render(z_shape, z_app, c2w, grid, ...) -> {rgb, depth,
@@ -25,27 +31,56 @@ from typing import Any, Callable
 import torch
 from torch import nn
 
+from anerf.models.gan.hologan import HologanConfig
+from anerf.models.gan.platonicgan import PlatonicConfig
+from anerf.models.gan.triplane import TriplaneConfig
+
 __all__ = ["ModelSpec", "register_model", "unregister_model", "available_models", "build_models", "build_generator",
-           "build_discriminator", "discriminator_resolution", "model_spec"]
+           "build_discriminator", "discriminator_resolution", "model_spec", "config_sections"]
+
+
+def _unchanged(config):
+    return config
 
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """Builders of one ``--model``; ``posed`` says whether the generator renders from cameras."""
+    """Builders and capabilities of one ``--model``.
+
+    Attributes:
+        posed: the generator renders from cameras (poses, intrinsics, a pose prior).
+        has_opacity: its renders carry an ``opacity`` (silhouettes, the opacity / coverage priors, D's alpha).
+        has_depth: its renders carry a ``depth`` (3D consistency).
+        view_dependent_field: its field takes view directions, so view dependence is derived from the data.
+        normalize: ``normalize(config) -> config``, in place: the settings the model implies (the 2D GAN:
+            whole frames, no poses); idempotent, as a saved config already holds its values.
+        config_section: ``(config.json key, dataclass)`` of the model's own settings, or ``None``.
+    """
 
     build_generator: Callable[[Any, dict[str, Any]], nn.Module]
     build_discriminator: Callable[[Any], nn.Module]
     description: str
     posed: bool = True
+    has_opacity: bool = True
+    has_depth: bool = True
+    view_dependent_field: bool = False
+    normalize: Callable[[Any], Any] = _unchanged
+    config_section: tuple[str, type] | None = None
 
 
 _MODELS: dict[str, ModelSpec] = {}
 
 
 def register_model(name: str, spec: ModelSpec, *, overwrite: bool = False) -> None:
-    """Make ``name`` available to ``anerf train --model``."""
+    """Make ``name`` available to ``anerf train --model`` (and its config section to :class:`~anerf.config.GanConfig`)."""
     if name in _MODELS and not overwrite:
         raise ValueError(f"model {name!r} is already registered")
+    if spec.config_section is not None:  # two models may share a section, not give one key two classes
+        key, cls = spec.config_section
+        for other_name, other in _MODELS.items():
+            if other_name != name and other.config_section and other.config_section[0] == key \
+                    and other.config_section[1] is not cls:
+                raise ValueError(f"config section {key!r} is already {other_name!r}'s {other.config_section[1].__name__}")
     _MODELS[name] = spec
 
 
@@ -56,6 +91,11 @@ def unregister_model(name: str) -> None:
 
 def available_models() -> list[str]:
     return sorted(_MODELS)
+
+
+def config_sections() -> dict[str, type]:
+    """``{config.json key: dataclass}`` of the registered models' config sections, in registration order."""
+    return {spec.config_section[0]: spec.config_section[1] for spec in _MODELS.values() if spec.config_section}
 
 
 def model_spec(name: str) -> ModelSpec:
@@ -113,7 +153,7 @@ def _patch_discriminator(config) -> nn.Module:
                               minibatch_std=int(getattr(config, "disc_minibatch_std", 0)))
 
 
-def _build_anerf(config, derived) -> nn.Module:
+def _build_mlp(config, derived) -> nn.Module:
     from anerf.models.fields.mlp_field import RadianceField
     from anerf.models.gan.generator import RadianceGenerator
     from anerf.models.rendering.volume_renderer import RenderSettings
@@ -192,13 +232,28 @@ def _build_hologan(config, derived) -> nn.Module:
                          pose_bank_size=int(derived.get("pose_bank_size", 0)))
 
 
-register_model("anerf", ModelSpec(_build_anerf, _patch_discriminator,
-                                  "GRAF-style radiance MLP conditioned on shape / appearance codes"))
+def _normalize_gan2d(config):
+    """The 2D baseline has no camera: its D sees whole images, and nothing asks for poses or an opacity."""
+    config.patch_size = config.resolution
+    config.min_scale = config.max_scale = 1.0
+    config.pose_source = "prior"
+    config.full_frames = True
+    config.d_pose_conditioned = False
+    config.disc_alpha = False  # nor an opacity for D's silhouette channel
+    return config
+
+
+register_model("mlp", ModelSpec(_build_mlp, _patch_discriminator,
+                                "GRAF-style radiance MLP conditioned on shape / appearance codes",
+                                view_dependent_field=True))
 register_model("triplane", ModelSpec(_build_triplane, _patch_discriminator,
-                                     "EG3D-style tri-planes from the shape code, tiny density / colour decoders"))
+                                     "EG3D-style tri-planes from the shape code, tiny density / colour decoders",
+                                     config_section=("triplane", TriplaneConfig)))
 register_model("gan2d", ModelSpec(_build_gan2d, _gan2d_discriminator, "2D ResNet GAN baseline (no camera)",
-                                  posed=False))
+                                  posed=False, has_opacity=False, has_depth=False, normalize=_normalize_gan2d))
 register_model("platonicgan", ModelSpec(_build_platonicgan, _patch_discriminator,
-                                        "Platonic GAN baseline: 3D deconvs to a voxel grid, emission-absorption rendering"))
+                                        "Platonic GAN baseline: 3D deconvs to a voxel grid, emission-absorption rendering",
+                                        config_section=("platonic", PlatonicConfig)))
 register_model("hologan", ModelSpec(_build_hologan, _patch_discriminator,
-                                    "HoloGAN baseline: rotated 3D feature volume, projection unit, 2D deconvs (no depth)"))
+                                    "HoloGAN baseline: rotated 3D feature volume, projection unit, 2D deconvs (no depth)",
+                                    has_opacity=False, has_depth=False, config_section=("hologan", HologanConfig)))

@@ -34,19 +34,43 @@ images at a time.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from anerf.config.checks import check_power_of_two
 from anerf.geometry import Intrinsics, PoseSampler
 from anerf.geometry.random import randn
 from anerf.models.gan.generator import PosedGenerator
 from anerf.models.rendering.volume_renderer import RenderSettings, conditional_field
 from anerf.models.rendering.samplers import Rays
 
-__all__ = ["TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes", "plane_total_variation",
-           "EMPTY_BIAS"]
+__all__ = ["TriplaneConfig", "TriplaneSynthesis", "TriplaneDecoder", "TriplaneGenerator", "sample_triplanes",
+           "plane_total_variation", "EMPTY_BIAS"]
+
+
+@dataclass
+class TriplaneConfig:
+    """The ``triplane`` section of :class:`~anerf.config.GanConfig` (``model = "triplane"``)."""
+
+    features: int = 16  # channels per plane
+    plane_resolution: int | str = "auto"  # or a power of two; auto: the image resolution (>= 16)
+    base_channels: int = 128  # channels of the 4 x 4 start of the plane CNN
+    mapping_width: int = 128
+    hidden: int = 32  # width of the decoders' shared layer
+    solid_start: bool = True  # learned opaque blob in the middle of the box at initialisation
+    blob_radius: float = 0.6  # box units
+    blob_sharpness: float = 25.0  # raw density added per box unit inside the blob
+    blob_fade: float | None = None  # fade the blob out over this fraction of the run (None: it stays, learned)
+    bounded_planes: bool = False  # planes through tanh (no runaway feature growth, no saturated colour bands)
+    plane_tv: float = 0.0  # weight of the planes' total variation in G's loss (smooth colour and density; 0: off)
+
+    def validate(self, where: str) -> None:
+        """Raises ``ValueError`` naming the setting (``where``: the section's name, ``GanConfig.triplane``)."""
+        if self.plane_resolution != "auto":
+            check_power_of_two(f"{where}.plane_resolution", self.plane_resolution, 8)
 
 #: raw density outside the initial blob: softplus(-4) = 0.018 per box unit, a ray through the whole
 #: box (length 2 to 3.5) stays 96-94 % transparent, and the gradient sigmoid(-4) = 0.018 is alive

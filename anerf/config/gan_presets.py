@@ -37,9 +37,10 @@ _CHAIRS_TINY_RGB: dict[str, Any] = {
 # StyleGAN2 / EG3D) and a stronger opacity prior against the fog the alpha channel lets in; needs object masks
 _CHAIRS_TINY: dict[str, Any] = {**_CHAIRS_TINY_RGB, "disc_alpha": True, "disc_norm": "none", "opacity_prior": 1.0}
 
-# Platonic GAN (Henzler et al. 2019) at CPU size: the paper's 3D transposed convs, emission-absorption rendering,
-# DCGAN-like D, Adam (0.5, 0.9), lr_g 2.5e-3 / lr_d 1e-5 and D stepped only while its accuracy is <= 0.6;
-# adapted (32^3 voxels, our pinhole rays, no R1 / noise / priors) as platonicgan.py's docstring lists
+# Platonic GAN (Henzler et al. 2019) at CPU size. The paper's: 3D transposed convs, emission-absorption rendering, a
+# DCGAN-like D, Adam (0.5, 0.9), lr_g 2.5e-3 / lr_d 1e-5, D stepped only while its accuracy is <= 0.6. Adapted (the
+# reasons in platonicgan.py's docstring): 32 px and 32^3 voxels from a 4^3 x 128 start, pinhole rays, pixel norm in G,
+# no norm in D, batch 8, one 64 + 16-d code instead of 200, the collection's pose prior, no R1 / density noise / priors
 _CHAIRS_TINY_PLATONICGAN: dict[str, Any] = {
     "model": "platonicgan", **_FULL_FRAMES_32, "shape_dim": 64, "appearance_dim": 16,
     "num_samples": 48,  # ~1 sample per voxel
@@ -49,8 +50,10 @@ _CHAIRS_TINY_PLATONICGAN: dict[str, Any] = {
     "d_accuracy_gate": 0.6, "batch_size": 8, **_EG3D_EMA, **_EVERY_TINY,
 }
 
-# HoloGAN (Nguyen-Phuoc et al. 2019) at CPU size: the paper's rotated feature volume, projection unit, spectral +
-# instance norm D, Adam 1e-4 (0.5, 0.999), two G steps per D step; no style D, no identity loss, no R1
+# HoloGAN (Nguyen-Phuoc et al. 2019) at CPU size. The paper's: a learned 4^3 constant, 3D deconvs with AdaIN, the
+# volume rotated by the camera, the projection unit, 2D deconvs, a spectral + instance norm D, Adam 1e-4 (0.5, 0.999),
+# two G steps per D step. Adapted: 32 px (sizes in HologanConfig), batch 8, one 64 + 16-d code, the collection's pose
+# prior; no style discriminator, no identity loss, no R1
 _CHAIRS_TINY_HOLOGAN: dict[str, Any] = {
     "model": "hologan", **_FULL_FRAMES_32, "shape_dim": 64, "appearance_dim": 16, "density_noise": 0.0,
     "pose_source": "prior", "disc_channels": 64, "disc_max_channels": 256, "disc_norm": "spectral+instance",

@@ -143,6 +143,21 @@ def test_gan2d_baseline_trains_through_the_same_loop(tmp_path):
     assert not c.disc_alpha  # the 2D baseline renders no silhouette for the demo preset's D
 
 
+def test_gan2d_from_python_trains_on_whole_frames_as_on_the_command_line(tmp_path):
+    """train() applies the model's normalize (registry) as config_from_args does: the 2D baseline's D sees
+    whole images. (Before, only the command line rewrote these settings, so train() called from Python
+    trained the 2D GAN on 8 x 8 patches of a 16 px image -- a bug.) Normalising again on resume is a no-op."""
+    data = _folder(tmp_path / "imgs", n=4)
+    cfg = _tiny(model="gan2d", gan2d_channels=8, eval_every=0, iters=1)
+    assert (cfg.full_frames, cfg.patch_size, cfg.min_scale) == (False, 8, 0.5)  # asks for patches
+    train(data, tmp_path / "run", cfg, progress=False)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())["config"]
+    assert (saved["full_frames"], saved["patch_size"], saved["min_scale"], saved["max_scale"]) == (True, 16, 1.0, 1.0)
+    assert load_run(tmp_path / "run")[0].D.resolution == 16
+    out = train(data, tmp_path / "run", _tiny(model="gan2d", gan2d_channels=8, eval_every=0, iters=2), progress=False)
+    assert out["step"] == 2  # the same config before normalize: the resume is accepted
+
+
 def test_ablations_run_and_no_adversarial_needs_poses(tmp_path):
     data = _folder(tmp_path / "imgs", n=4)
     with pytest.raises(ValueError, match="posed data"):

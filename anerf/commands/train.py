@@ -42,9 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     budget.add_argument("--iters", type=positive_int, help="training iterations (default: the preset's; a rerun "
                         "with more extends a finished run)")
     budget.add_argument("--minutes", type=positive_float, help="wall-clock training budget (in all, over resumes)")
-    from anerf.models.gan.registry import available_models
-
     from anerf.config import canonical_model
+    from anerf.models.gan.registry import available_models
 
     parser.add_argument("--model", type=canonical_model, choices=available_models(), default=None,
                         help="generator: triplane (EG3D-style planes), mlp (GRAF-style MLP; 'anerf' is its old name), "

@@ -239,6 +239,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         tensorboard: event files in ``out`` (scalars of every logged step, the EMA generator's
             sample grid whenever it is drawn); ``None``: when the ``tensorboard`` package is installed.
     """
+    from anerf.models.gan import registry
     from anerf.models.gan.generator import ema_update
     from anerf.models.gan.losses import logit_stats
     from anerf.train import distributed as dd

@@ -92,7 +92,7 @@ class FitSettings:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"derived settings have unknown keys: {sorted(unknown)}")
-        missing = {"pos_bands", "view_dependent", "coord_scale", "step_size"} - set(d)
+        missing = {f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING} - set(d)
         if missing:
             raise ValueError(f"derived settings lack {sorted(missing)}")
         return cls(**d)

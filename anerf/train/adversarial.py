@@ -110,7 +110,8 @@ def _save_grid(path: Path, images: torch.Tensor, cols: int) -> np.ndarray:
 # ----------------------------------------------------------------------------- training
 class _GanRun:
     """One adversarial run's state between its steps: the collection, G, D, the EMA generator, optimisers,
-    random generators, the evaluator and the fixed latents of the sample grids."""
+    random generators, the evaluator and the fixed latents of the sample grids; where the run stands (step,
+    training time) is its :class:`TrainingLoop`'s (``loop``, set by :func:`train`)."""
 
     def __init__(self, config: GanConfig, data_path, out: Path, folder: RunFolder, info, device,
                  feature_space: str) -> None:
@@ -151,12 +152,14 @@ class _GanRun:
         fixed_gen = torch.Generator().manual_seed(config.seed + 1)
         self.fixed_z = G.sample_latents(16, fixed_gen)
         self.fixed_poses = G.sample_poses(16, fixed_gen)
-        self.step, self.elapsed, self.best_kid = 0, 0.0, math.inf
+        self.best_kid = math.inf
+        self.loop: TrainingLoop | None = None
         self.planned: int | None = planned_images(config)  # fixed after PLAN_WARMUP_STEPS timed steps for a time budget
 
-    def restore(self, state: dict[str, Any] | None) -> None:
+    def restore(self, state: dict[str, Any] | None) -> tuple[int, float]:
+        """Continue from a checkpoint (``None``: a new run); returns the step and training time to go on from."""
         if state is None:
-            return
+            return 0, 0.0
         self.G.load_state_dict(state["G"])
         self.D.load_state_dict(state["D"])
         self.G_ema.load_state_dict(state["G_ema"])
@@ -165,15 +168,16 @@ class _GanRun:
         self.gen.set_state(state["generator"])
         if "render_generator" in state and state.get("world_size", 1) == self.info.world_size:
             self.render_gen.set_state(state["render_generator"])
-        self.step, self.elapsed, self.best_kid = state["step"], state["elapsed"], state["best_kid"]
+        self.best_kid = state["best_kid"]
         self.planned = state.get("planned_images", self.planned)
+        return state["step"], state["elapsed"]
 
     def checkpoint(self, is_best: bool = False) -> None:
         self.folder.save({
             "G": self.G.state_dict(), "D": self.D.state_dict(), "G_ema": self.G_ema.state_dict(),
             "opt_g": self.opt_g.state_dict(), "opt_d": self.opt_d.state_dict(), "generator": self.gen.get_state(),
-            "render_generator": self.render_gen.get_state(), "world_size": self.info.world_size, "step": self.step,
-            "elapsed": self.elapsed, "best_kid": self.best_kid, "planned_images": self.planned,
+            "render_generator": self.render_gen.get_state(), "world_size": self.info.world_size, "step": self.loop.step,
+            "elapsed": self.loop.elapsed, "best_kid": self.best_kid, "planned_images": self.planned,
             "config": self.config.to_dict(), "derived": self.derived}, best=is_best)
 
     def evaluate(self) -> dict[str, float]:
@@ -182,23 +186,24 @@ class _GanRun:
         self.G_ema.train()
         return res
 
-    def samples(self) -> None:
-        """The EMA generator's grid of the fixed latents and poses (rank 0)."""
+    def samples(self, step: int) -> None:
+        """The EMA generator's grid of the fixed latents and poses at ``step`` (rank 0)."""
         if not self.info.is_main:
             return
         with torch.no_grad():
             img = self.G_ema.render(self.fixed_z[0], self.fixed_z[1], self.fixed_poses, None, training=False,
                                     chunk=self.config.render_chunk)["rgb"]
-        grid = _save_grid(self.out / "samples" / f"step_{self.step:07d}.png", img, cols=4)
+        grid = _save_grid(self.out / "samples" / f"step_{step:07d}.png", img, cols=4)
         atomic_save_image(self.out / "samples" / "latest.png", grid)
-        self.folder.log_image("samples", grid, self.step)
+        self.folder.log_image("samples", grid, step)
 
     def plan(self, first_dt: float) -> None:
         """A time budget's length in images, from the rate of the timed steps after the first (which pays
         one-off allocations); rank 0's estimate is everyone's."""
-        if self.planned is not None or self.step < PLAN_WARMUP_STEPS + 1:
+        step, elapsed = self.loop.step, self.loop.elapsed
+        if self.planned is not None or step < PLAN_WARMUP_STEPS + 1:
             return
-        rate = torch.tensor([(self.elapsed - first_dt) / max(1, self.step - 1)], dtype=torch.float64)
+        rate = torch.tensor([(elapsed - first_dt) / max(1, step - 1)], dtype=torch.float64)
         if self.info.enabled:
             rate = rate.to(self.device)
             torch.distributed.broadcast(rate, src=0)
@@ -208,9 +213,9 @@ class _GanRun:
 def _log_record(run: _GanRun, steps: GanSteps, s: Schedules, means: dict[str, float], n_steps: int, seconds: float,
                 ema_decay: float, last: torch.Tensor) -> dict[str, Any]:
     """The metrics.jsonl record of the steps since the last one (``means``: their global-batch means)."""
-    rec = {"step": run.step, "seconds": round(run.elapsed, 3), **{k: v / n_steps for k, v in means.items()},
+    rec = {"step": run.loop.step, "seconds": round(run.loop.elapsed, 3), **{k: v / n_steps for k, v in means.items()},
            "it_per_s": n_steps / max(seconds, 1e-9), "s_per_it": seconds / n_steps, "patch_scale_min": s.s_min,
-           "density_noise": s.density_noise, "images": run.step * run.config.batch_size,
+           "density_noise": s.density_noise, "images": run.loop.step * run.config.batch_size,
            "planned_images": run.planned, "progress": s.progress, "blur_sigma": s.blur_sigma, "ema_decay": ema_decay,
            "opacity_prior": s.opacity_prior, **{f"train_opacity_{k}": v for k, v in steps.fake_opacity.items()},
            **steps.d_gate, "peak_memory_mb": round(_peak_memory_mb(run.device), 1), "world_size": run.info.world_size}
@@ -252,9 +257,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     config.validate()
     folder = RunFolder(out, "gan", gan_config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
-    dd.rank_slice(config.batch_size, info)  # the global batch must split evenly
+    mine = dd.rank_slice(config.batch_size, info)  # the global batch must split evenly
     run = _GanRun(config, data_path, out, folder, info, device, feature_space)
-    run.restore(folder.resume())  # metrics.jsonl cut back to the checkpoint's step
+    step, elapsed = run.restore(folder.resume())  # metrics.jsonl cut back to the checkpoint's step
 
     def log(rec: dict) -> None:
         if main:
@@ -262,21 +267,21 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             if on_log:
                 on_log(rec)
 
-    if run.step == 0 and run.evaluator is not None:
+    if step == 0 and run.evaluator is not None:
         log({"step": 0, "seconds": 0.0, **run.evaluate()})  # the distance before training
-        run.samples()
+        run.samples(0)
     collection = run.collection
     if config.disc_alpha and collection.alphas is None:
         raise ValueError(f"{data_path}: disc_alpha needs object masks; a {collection.kind} collection has none "
                          "(use --preset chairs-tiny-rgb, or --set disc_alpha=false)")
     coverage_target = run.derived.get("foreground_fraction") if config.coverage_prior > 0 else None
     steps = GanSteps(config, run.G, run.D, run.opt_g, run.opt_d, collection, gen=run.gen, render_gen=run.render_gen,
-                     info=info, device=device, coverage_target=coverage_target)
+                     mine=mine, info=info, device=device, coverage_target=coverage_target)
     if not config.adversarial and collection.poses is None:
         raise ValueError(f"{data_path}: --no-adversarial needs posed data (a prepared dataset or 3D Chairs); "
                          f"this is a {collection.kind} collection without camera poses")
-    loop = TrainingLoop(folder, config, step=run.step, elapsed=run.elapsed, desc="train",
-                        show_progress=progress and main, max_steps=max_steps)
+    run.loop = loop = TrainingLoop(folder, config, step=step, elapsed=elapsed, desc="train",
+                                   show_progress=progress and main, max_steps=max_steps)
     last: dict[str, Any] = {}
     acc: dict[str, float] = {}
     n_acc, t_acc, first_dt = 0, 0.0, 0.0
@@ -288,7 +293,6 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
         ema_decay = ema_decay_at(config, (step + 1) * config.batch_size)
         ema_update(run.G_ema, run.G, ema_decay)
         dt = loop.step_done()
-        run.step, run.elapsed = loop.step, loop.elapsed
         run.plan(first_dt)
         if loop.step == 1:
             first_dt = dt
@@ -318,16 +322,16 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
             if eval_now:
                 run.checkpoint(is_best)
         if loop.due(config.sample_every) or finished or eval_now:  # a grid beside every evaluation
-            run.samples()
+            run.samples(loop.step)
         if loop.due(config.checkpoint_every) and not eval_now:
             run.checkpoint()
     loop.close()
     run.checkpoint()
-    run.samples()
+    run.samples(loop.step)
     folder.close()
     if dist_info is None:  # the group this call joined: every rank leaves it together
         dd.shutdown_distributed(info)
-    return {**last, "step": run.step, "seconds": run.elapsed, "best_kid": run.best_kid, "derived": run.derived,
+    return {**last, "step": loop.step, "seconds": loop.elapsed, "best_kid": run.best_kid, "derived": run.derived,
             "interrupted": loop.stop_requested, "signal": loop.signal_name}
 
 

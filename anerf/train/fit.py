@@ -247,13 +247,15 @@ def _save_progress_render(out: Path, step: int, rgb: torch.Tensor) -> None:
 
 
 class _FitRun:
-    """One fit's state between its steps: data, model, optimiser, the training rays, the random generator."""
+    """One fit's state between its steps: data, model, optimiser, the training rays, the random generator;
+    where the run stands (step, training time) is its :class:`TrainingLoop`'s (``loop``, set by :func:`fit`).
 
-    def __init__(self, config: FitConfig, data_path, folder: RunFolder, info, device) -> None:
+    ``mine``: this rank's slice of the global ray batch."""
+
+    def __init__(self, config: FitConfig, data_path, folder: RunFolder, info, device, mine: slice) -> None:
         from anerf.train import distributed as dd
 
-        self.config, self.folder, self.info, self.device = config, folder, info, device
-        self.mine = dd.rank_slice(config.rays_per_batch, info)
+        self.config, self.folder, self.info, self.device, self.mine = config, folder, info, device, mine
         torch.manual_seed(config.seed)
         self.gen = torch.Generator().manual_seed(config.seed)
         data, self.background = load_scene_data(data_path, config.downscale, config.background,
@@ -286,12 +288,15 @@ class _FitRun:
             self.adversary = PatchAdversary(config.adversarial_weight, real, data.train, data.rays,
                                             patch_size=config.adversarial_patch, batch=config.adversarial_batch,
                                             device=device)
-        self.step, self.elapsed, self.best = 0, 0.0, -math.inf
+        self.best = -math.inf
         self.clock = 0.0  # rank 0's training time, for lr_decay "budget"
+        self.loop: TrainingLoop | None = None
 
-    def restore(self, state: dict[str, Any] | None) -> None:
-        """Continue from a checkpoint, or start the occupancy grid from the visual hull (a new run)."""
+    def restore(self, state: dict[str, Any] | None) -> tuple[int, float]:
+        """Continue from a checkpoint, or start the occupancy grid from the visual hull (a new run);
+        returns the step and training time to go on from."""
         model, config, data = self.model, self.config, self.data
+        step, elapsed = 0, 0.0
         if state is not None:
             model.load_state_dict(state["model"])
             self.optim.load_state_dict(state["optim"])
@@ -299,7 +304,7 @@ class _FitRun:
                 self.adversary.load_state_dict(state["adversary"])
             self.gen.set_state(state["generator"])
             torch.set_rng_state(state["torch_rng"])
-            self.step, self.elapsed, self.best = state["step"], state["elapsed"], state["best_psnr"]
+            step, elapsed, self.best = state["step"], state["elapsed"], state["best_psnr"]
         elif model.occupancy is not None and config.occupancy.prior == "hull" and (masks := data.train_masks) is not None:
             # empty space that no silhouette explains stays empty from the first step on (a resumed run's
             # checkpoint holds the prior; every rank carves the same hull, so nothing is broadcast)
@@ -309,6 +314,7 @@ class _FitRun:
             occ.restrict(visual_hull(data.train, masks, torch.stack([occ.aabb_min, occ.aabb_max]).cpu(), occ.resolution))
         # the training rays that can see something (ray_region "prior"); region_share of all of them
         self.region, self.region_share = training_ray_region(config, model, data)
+        return step, elapsed
 
     def lr_at(self, s: int, base: float | None = None) -> float:
         config = self.config
@@ -323,7 +329,7 @@ class _FitRun:
     def checkpoint(self, is_best: bool) -> None:
         self.folder.save({"model": self.model.state_dict(), "optim": self.optim.state_dict(),
                           "generator": self.gen.get_state(), "torch_rng": torch.get_rng_state(),
-                          "step": self.step, "elapsed": self.elapsed, "best_psnr": self.best,
+                          "step": self.loop.step, "elapsed": self.loop.elapsed, "best_psnr": self.best,
                           "config": self.config.to_dict(), "derived": self.derived.to_dict(),
                           "adversary": None if self.adversary is None else self.adversary.state_dict()}, best=is_best)
 
@@ -367,7 +373,7 @@ class _FitRun:
             model.occupancy.update(lambda x: fld.density(x) * scale, step, generator=gen,
                                    update_every=config.occupancy.update_every)
         if config.lr_decay == "budget":
-            self.clock = self.folder.from_rank0(self.elapsed)
+            self.clock = self.folder.from_rank0(self.loop.elapsed)
         for g in optim.param_groups:
             g["lr"] = self.lr_at(step, g.get("base_lr"))
         if model.kind == "grid" and config.grid.c2f_steps > 0:
@@ -442,23 +448,22 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
 
     info = dist_info if dist_info is not None else dd.init_distributed(device)
     main = info.is_main
-    dd.rank_slice(config.rays_per_batch, info)  # the global batch must split evenly
+    mine = dd.rank_slice(config.rays_per_batch, info)  # the global batch must split evenly
     out = Path(out)
     config.validate()
     folder = RunFolder(out, "fit", config_from_dict, info, tensorboard=tensorboard)
     folder.check(config, data_path)  # before any work; a refusal leaves the folder untouched
-    run = _FitRun(config, data_path, folder, info, info.device)
-    run.restore(folder.resume())  # metrics.jsonl cut back to the checkpoint's step
-    loop = TrainingLoop(folder, config, step=run.step, elapsed=run.elapsed, desc="fit",
-                        show_progress=progress and main)
+    run = _FitRun(config, data_path, folder, info, info.device, mine)
+    step, elapsed = run.restore(folder.resume())  # metrics.jsonl cut back to the checkpoint's step
+    run.loop = loop = TrainingLoop(folder, config, step=step, elapsed=elapsed, desc="fit",
+                                   show_progress=progress and main)
     last: dict[str, Any] = {}
     last_renders: dict[str, Any] = {}  # the test renders of the latest evaluation
     rates = _Rates()
-    pending_evals = sorted(s for s in config.eval_at_seconds if s > run.elapsed)
+    pending_evals = sorted(s for s in config.eval_at_seconds if s > loop.elapsed)
     for step in loop:
         res, photometric, rays = run.train_step(step)
         dt = loop.step_done()
-        run.step, run.elapsed = loop.step, loop.elapsed
         rates.add(rays, dt, float(res["samples_evaluated"]), float(photometric.detach()))
         ends = loop.iters_done or loop.elapsed >= loop.budget
         log_now = loop.due(config.log_every) or ends or loop.stop_requested

@@ -79,14 +79,15 @@ class StepLosses:
 
 
 class GanSteps:
-    """The phases of one iteration over models, optimisers and the data, for one rank's slice of the batch."""
+    """The phases of one iteration over models, optimisers and the data, for one rank's slice of the batch
+    (``mine``: :func:`anerf.train.distributed.rank_slice` of the global batch)."""
 
     def __init__(self, config: GanConfig, G: nn.Module, D: nn.Module, opt_g, opt_d, collection, *,
-                 gen: torch.Generator, render_gen: torch.Generator, info, device: torch.device,
+                 gen: torch.Generator, render_gen: torch.Generator, mine: slice, info, device: torch.device,
                  coverage_target: float | None) -> None:
         self.config, self.G, self.D, self.opt_g, self.opt_d = config, G, D, opt_g, opt_d
         self.collection, self.gen, self.render_gen, self.info, self.device = collection, gen, render_gen, info, device
-        self.mine = dd.rank_slice(config.batch_size, info)
+        self.mine = mine
         self.terms = generator_loss_terms(config, coverage_target)
         self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if config.precision == "bf16"
                          else contextlib.nullcontext())
@@ -206,8 +207,8 @@ class GanSteps:
 
     def iteration(self, step: int, s: Schedules) -> StepLosses:
         """The phases of one iteration: D then ``g_steps`` G steps, or the reconstruction ablation."""
-        zero, zeros = torch.zeros((), device=self.device), torch.zeros(1, device=self.device)
         if not self.config.adversarial:
+            zero, zeros = torch.zeros((), device=self.device), torch.zeros(1, device=self.device)
             return StepLosses(self.reconstruction_phase(s), zero, zero, zeros, zeros)
         loss_d, r1, d_real, d_fake = self.discriminator_phase(step, s)
         loss_g = self.generator_phase(s)

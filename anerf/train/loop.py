@@ -46,7 +46,6 @@ class TrainingLoop:
         self.step, self.elapsed = step, elapsed
         self.max_steps = max_steps
         self.steps_this_call = 0
-        self.last_dt = 0.0
         self.stop: StopRequest | None = None
         self._t0 = 0.0
         # a time budget alone: the bar shows the iterations and their rate, not an ETA
@@ -85,10 +84,10 @@ class TrainingLoop:
         """Count the step taken since the iteration began; returns its duration (seconds)."""
         self.step += 1
         self.steps_this_call += 1
-        self.last_dt = time.perf_counter() - self._t0
-        self.elapsed += self.last_dt
+        dt = time.perf_counter() - self._t0
+        self.elapsed += dt
         self.bar.update(1)
-        return self.last_dt
+        return dt
 
     def close(self) -> None:
         """The bar (call before the final checkpoint, as the run's last output)."""

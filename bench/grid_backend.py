@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 from anerf.config import apply_overrides, fit_preset
-from anerf.data.scene_data import composite_targets, load_scene_data
+from anerf.data.scene_data import load_scene_data
 from anerf.models.kernels import grid_cpu
 from anerf.models.nerf_model import NeRFModel
 from anerf.train.fit import derive_settings
@@ -44,7 +44,7 @@ def measure(data_dir: Path, threads: int, steps: int, block: int = 20, warmup: i
     derived = derive_settings(cfg, data)
     model = NeRFModel.from_settings(cfg, derived, data)
     origins, dirs, near, far = data.rays(data.train)
-    target = composite_targets(data.train_rgb, background).reshape(-1, 3)
+    target = background.composite_targets(data.train_rgb).reshape(-1, 3)
     gen = torch.Generator().manual_seed(0)
     opt = torch.optim.Adam(model.param_groups(cfg), eps=cfg.adam_eps, betas=cfg.adam_betas)
     white = torch.ones(3)

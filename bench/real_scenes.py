@@ -75,7 +75,8 @@ def figure4_picture(scene: str, preset: str, out: Path, evals: list[dict], total
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from anerf.data.scene_data import composite_targets, eval_background, load_scene_data
+    from anerf.data.background import Background
+    from anerf.data.scene_data import load_scene_data
 
     picks = []
     for frac in (0.01, 0.1, 1.0):
@@ -84,7 +85,7 @@ def figure4_picture(scene: str, preset: str, out: Path, evals: list[dict], total
     # only the first test view is needed: one training image is read, not all of them again
     data, _ = load_scene_data(scene_path(scene), max_test_views=1, train_views=1)
     background = json.loads((out / "config.json").read_text()).get("background", "white")
-    real = composite_targets(data.test_rgb, eval_background(background))[0, ..., :3].numpy()
+    real = Background(background).for_evaluation().composite_targets(data.test_rgb)[0, ..., :3].numpy()
     fig, axes = plt.subplots(1, 4, figsize=(4 * 3.2, 3.2 * real.shape[0] / real.shape[1] + 0.5))
     for ax, (frac, e, img) in zip(axes, picks):
         ax.imshow(img)

@@ -140,8 +140,8 @@ def test_celeba64_has_grafs_celeba_camera(tmp_path):
     for i in range(3):
         Image.fromarray(rng.integers(0, 255, (70, 70, 3), dtype=np.uint8)).save(faces / f"{i}.png")
     derived = derive_settings(cfg, load_collection(faces, 64))
-    assert derived["fov_x"] == pytest.approx(math.radians(10.0))
-    prior = derived["pose_prior"]
+    assert derived.fov_x == pytest.approx(math.radians(10.0))
+    prior = derived.pose_prior
     c2w = make_pose_sampler(prior["name"], **prior["options"]).sample(4000, torch.Generator().manual_seed(0))
     az, el, r = pose_angles(c2w.double())
     az, el = torch.rad2deg(az) % 360.0, torch.rad2deg(el)

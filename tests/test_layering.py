@@ -152,6 +152,9 @@ SUB_RULES: dict[str, dict[str, set[str]]] = {
         "scene_data": {"prepare", "prepare_collection"},
         "prepare": {"prepare_collection"},  # one object's dataset knows nothing of the collection run
         "prepare_collection": set(),
+        # the leaf: a fitted scene's background colour
+        "background": {"parsers", "meshes", "render", "collections", "depth_views", "prepare", "prepare_collection",
+                       "scene_data"},
         "__init__": {"parsers", "meshes", "render", "collections", "depth_views", "prepare", "prepare_collection",
                      "scene_data"},
     },

@@ -89,14 +89,13 @@ def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: s
         res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
                     "resolution": r.config.resolution})
         return res
-    from anerf.data.scene_data import composite_targets, eval_background
     from anerf.train.fitted import load_fitted_run, render_views
 
     fitted = load_fitted_run(run, checkpoint, max_test_views=n)
     data = fitted.data
     ss = fitted.config.eval_supersample if supersample is None else supersample
     rgb, _, spr = render_views(fitted.model, data.test, data, fitted.background, fitted.config.render_chunk, ss)
-    target = composite_targets(data.test_rgb, eval_background(fitted.background))[..., :3]
+    target = fitted.background.for_evaluation().composite_targets(data.test_rgb)[..., :3]
     return {"run": str(run), "kind": "fit", "step": fitted.step, "test_views": len(data.test), "supersample": ss,
             **fit_metrics(rgb, target, features=features, weights=weights, seed=seed), "samples_per_ray": spr}
 

@@ -3,7 +3,7 @@
 :func:`load_scene_data` reads a Blender / nerfstudio (``transforms_*.json``) or LLFF
 (``poses_bounds.npy``) dataset into a :class:`SceneData`; :meth:`SceneData.rays` gives the rays
 of every pixel of some cameras with their ``near`` / ``far`` (the scene box, or NDC for LLFF),
-:func:`composite_targets` the RGB targets over a background.
+and the dataset's resolved :class:`~anerf.data.background.Background`.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from typing import Any
 
 import torch
 
+from anerf.data.background import Background
 from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
 
-__all__ = ["SceneData", "load_scene_data", "composite_targets", "eval_background", "background_color",
-           "spread_subset"]
+__all__ = ["SceneData", "load_scene_data", "spread_subset"]
 
 
 @dataclass
@@ -106,9 +106,9 @@ def spread_subset(count: int, keep: int | None) -> list[int]:
 
 def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = "auto",
                     max_test_views: int | None = None,
-                    train_views: int | None = None, alpha_background: str = "white") -> tuple[SceneData, str]:
+                    train_views: int | None = None, alpha_background: str = "white") -> tuple[SceneData, Background]:
     """Load a Blender / nerfstudio or LLFF dataset; returns the data and the resolved background
-    (``"auto"``: ``alpha_background`` for images with alpha, else ``"none"``).
+    (:meth:`Background.resolve`: for ``"auto"``, ``alpha_background`` for images with alpha, else ``"none"``).
     ``train_views``: fit on that many of the training views, spread evenly (:func:`spread_subset`);
     the test views do not change.
 
@@ -135,7 +135,7 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
         data = SceneData("llff", train.cameras, test.cameras, rgb_tr, rgb_te, None, False, None,
                          centers.mean(0), float(scene.near.min()) if scene.near is not None else 1.0, path,
                          ndc_intrinsics=scene.cameras.intrinsics[0])
-        return data, ("none" if background == "auto" else background)
+        return data, Background.resolve(background, has_alpha=False)
 
     train_file = path if path.is_file() else _first_existing(path, ["transforms_train.json", "transforms.json"])
     if train_file is None:
@@ -162,8 +162,6 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
     img_tr = train.load_images()
     img_te = test.load_images()
     has_alpha = img_tr.shape[-1] == 4
-    if background == "auto":
-        background = alpha_background if has_alpha else "none"
     meta = json.loads(train_file.read_text())
     box = torch.tensor(meta["aabb"], dtype=torch.float32) if "aabb" in meta else torch.tensor(
         [[-1.5] * 3, [1.5] * 3])
@@ -173,7 +171,7 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
         else None
     data = SceneData("blender", train.cameras, test.cameras, img_tr, img_te, box, has_alpha, depth_dir, center,
                      radius, path)
-    return data, background
+    return data, Background.resolve(background, has_alpha, alpha_background)
 
 
 def _nerfstudio_split_lists(file: Path) -> set[str]:
@@ -204,31 +202,3 @@ def _no_images(train_file: Path) -> None:
     first = (train_file.parent / str(frames[0].get("file_path", "?"))).as_posix()
     raise DatasetError(train_file, f"none of its {len(frames)} frames has its image file (the first: {first}); "
                                    "nothing to fit")
-
-
-def composite_targets(images: torch.Tensor, background: str) -> torch.Tensor:
-    """RGB targets ``(N, H, W, 3)``; RGBA composited over a fixed background (``"white"`` /
-    ``"black"``). ``"random"`` (composited later, per ray) keeps premultiplied RGB + alpha
-    ``(N, H, W, 4)``; RGB images come back as they are."""
-    if images.shape[-1] == 3:
-        return images
-    rgb, a = images[..., :3], images[..., 3:]
-    if background == "white":
-        return rgb * a + (1 - a)
-    if background == "black":
-        return rgb * a
-    return torch.cat([rgb * a, a], -1)  # premultiplied + alpha: "random" composites per ray
-
-
-def eval_background(background: str) -> str:
-    """Evaluation composites over a fixed colour: white for a random training background."""
-    return "white" if background == "random" else background
-
-
-def background_color(background: str) -> torch.Tensor | None:
-    """The RGB ``(3,)`` of a fixed background name (``"white"`` / ``"black"``), ``None`` for ``"none"``."""
-    if background == "none":
-        return None
-    if background not in ("white", "black"):
-        raise ValueError(f"background must be 'white', 'black' or 'none' here, got {background!r}")
-    return torch.tensor([1.0, 1.0, 1.0] if background == "white" else [0.0, 0.0, 0.0])

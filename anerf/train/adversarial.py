@@ -28,6 +28,7 @@ import torch
 
 from anerf.config import GanConfig, gan_config_from_dict
 from anerf.io import atomic_save_image
+from anerf.models.gan.settings import GanSettings
 from anerf.train.gan_evaluation import SampleEvaluator
 from anerf.train.gan_schedules import (PLAN_WARMUP_STEPS, Schedules, ema_decay_at, pe_progress_at, planned_images,
                                        schedules_at, set_pe_progress)
@@ -50,7 +51,7 @@ def _view_dependent(config: GanConfig, collection) -> bool:
     return needs_view_dependence(collection.source)
 
 
-def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
+def derive_settings(config: GanConfig, collection) -> GanSettings:
     """Values the data decides: pose prior, field of view (unless the config names them: ``pose_prior``,
     ``fov_deg``), box, background, bands, view dependence."""
     from anerf.models.gan.registry import model_spec
@@ -66,11 +67,12 @@ def derive_settings(config: GanConfig, collection) -> dict[str, Any]:
         raise ValueError(f"pose_source must be 'prior' or 'data', got {config.pose_source!r}")
     pose_prior = collection.pose_prior if config.pose_prior is None else config.pose_prior
     fov_x = float(collection.fov_x) if config.fov_deg is None else math.radians(config.fov_deg)
-    return {"pose_prior": pose_prior, "fov_x": fov_x, "aabb": aabb.tolist(),
-            "background": collection.background, "coord_scale": 1.0 / float(aabb.abs().max()),
-            "pos_bands": int(config.field.pos_bands) if config.use_positional_encoding else 0,
-            "view_dependent": model_spec(config.model).view_dependent_field and _view_dependent(config, collection),
-            "pose_bank_size": bank, "foreground_fraction": foreground_fraction(collection)}
+    return GanSettings(
+        pose_prior=pose_prior, fov_x=fov_x, aabb=aabb.tolist(), background=collection.background,
+        coord_scale=1.0 / float(aabb.abs().max()),
+        pos_bands=int(config.field.pos_bands) if config.use_positional_encoding else 0,
+        view_dependent=model_spec(config.model).view_dependent_field and _view_dependent(config, collection),
+        pose_bank_size=bank, foreground_fraction=foreground_fraction(collection))
 
 
 def foreground_fraction(collection, tolerance: float = 10.0 / 255.0) -> float | None:
@@ -127,7 +129,7 @@ class _GanRun:
         fingerprint = data_fingerprint(collection)
         folder.check_data(fingerprint)
         self.derived = derive_settings(config, collection)
-        folder.start({"config": config.to_dict(), "derived": self.derived, "data": str(Path(data_path).resolve()),
+        folder.start({"config": config.to_dict(), "derived": self.derived.to_dict(), "data": str(Path(data_path).resolve()),
                       "collection": collection.describe(), "world_size": info.world_size}, fingerprint)
         if main:
             (out / "samples").mkdir(exist_ok=True)
@@ -178,7 +180,7 @@ class _GanRun:
             "opt_g": self.opt_g.state_dict(), "opt_d": self.opt_d.state_dict(), "generator": self.gen.get_state(),
             "render_generator": self.render_gen.get_state(), "world_size": self.info.world_size, "step": self.loop.step,
             "elapsed": self.loop.elapsed, "best_kid": self.best_kid, "planned_images": self.planned,
-            "config": self.config.to_dict(), "derived": self.derived}, best=is_best)
+            "config": self.config.to_dict(), "derived": self.derived.to_dict()}, best=is_best)
 
     def evaluate(self) -> dict[str, float]:
         self.G_ema.eval()
@@ -274,7 +276,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     if config.disc_alpha and collection.alphas is None:
         raise ValueError(f"{data_path}: disc_alpha needs object masks; a {collection.kind} collection has none "
                          "(use --preset chairs-tiny-rgb, or --set disc_alpha=false)")
-    coverage_target = run.derived.get("foreground_fraction") if config.coverage_prior > 0 else None
+    coverage_target = run.derived.foreground_fraction if config.coverage_prior > 0 else None
     steps = GanSteps(config, run.G, run.D, run.opt_g, run.opt_d, collection, gen=run.gen, render_gen=run.render_gen,
                      mine=mine, info=info, device=device, coverage_target=coverage_target)
     if not config.adversarial and collection.poses is None:
@@ -331,7 +333,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     folder.close()
     if dist_info is None:  # the group this call joined: every rank leaves it together
         dd.shutdown_distributed(info)
-    return {**last, "step": loop.step, "seconds": loop.elapsed, "best_kid": run.best_kid, "derived": run.derived,
+    return {**last, "step": loop.step, "seconds": loop.elapsed, "best_kid": run.best_kid, "derived": run.derived.to_dict(),
             "interrupted": loop.stop_requested, "signal": loop.signal_name}
 
 

@@ -55,7 +55,8 @@ import numpy as np
 import torch
 
 from anerf.config import FitConfig, config_from_dict
-from anerf.data.scene_data import SceneData, composite_targets, eval_background, load_scene_data
+from anerf.data.background import Background
+from anerf.data.scene_data import SceneData, load_scene_data
 from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
 from anerf.models.nerf_model import FitSettings, NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
@@ -213,7 +214,7 @@ def _evaluate(model, data, background, chunk, pictures: list | None = None,
     rgb, depth, spr = render_views(model, data.test, data, background, chunk, supersample)
     if renders is not None:
         renders.update(rgb=rgb, depth=depth)
-    target = composite_targets(data.test_rgb, eval_background(background))[..., :3]
+    target = background.for_evaluation().composite_targets(data.test_rgb)[..., :3]
     p = psnr(rgb, target).mean().item()
     s = ssim(rgb, target).mean().item() if min(rgb.shape[1:3]) >= 11 else float("nan")
     if pictures is not None:
@@ -266,7 +267,7 @@ class _FitRun:
         self.derived = derive_settings(config, data)
         self.data = data = scene_of_run(data, self.derived)
         folder.start({"config": config.to_dict(), "derived": self.derived.to_dict(), "data": str(Path(data_path).resolve()),
-                      "background": self.background}, fingerprint)
+                      "background": str(self.background)}, fingerprint)
         self.model = model = NeRFModel.from_settings(config, self.derived, data).to(device)
         dd.broadcast_module(model, info)
         if config.compile:
@@ -276,15 +277,15 @@ class _FitRun:
                                       betas=tuple(config.adam_betas), fused=True if model.kind == "grid" else None)
         # all training rays, once
         self.rays = tuple(t.to(device) for t in data.rays(data.train))
-        channels = data.train_rgb.shape[-1] if self.background == "random" and data.has_alpha else 3
-        self.targets = composite_targets(data.train_rgb, self.background).reshape(-1, channels).to(device)
+        channels = data.train_rgb.shape[-1] if self.background.is_random and data.has_alpha else 3
+        self.targets = self.background.composite_targets(data.train_rgb).reshape(-1, channels).to(device)
         self.adversary = None
         if config.adversarial_weight > 0 and info.enabled:
             raise ValueError("--adversarial-weight is single-process for now (its discriminator is not synchronised)")
         if config.adversarial_weight > 0:
             from anerf.train.patch_adversary import PatchAdversary
 
-            real = composite_targets(data.train_rgb, eval_background(self.background))[..., :3]
+            real = self.background.for_evaluation().composite_targets(data.train_rgb)[..., :3]
             self.adversary = PatchAdversary(config.adversarial_weight, real, data.train, data.rays,
                                             patch_size=config.adversarial_patch, batch=config.adversarial_batch,
                                             device=device)
@@ -350,15 +351,12 @@ class _FitRun:
             rays = tuple(t.to(device=device, dtype=o.dtype) for t in self.data.train_rays_at(idx.cpu(), offset))
         else:
             rays = o[idx], d[idx], n[idx], f[idx]
-        bg = None
-        if self.background == "white":
-            bg = torch.ones(3, device=device)
-        elif self.background == "black":
-            bg = torch.zeros(3, device=device)
-        elif self.background == "random":
-            bg = torch.rand(config.rays_per_batch, 3, generator=gen)[mine].to(device)
-            if target.shape[-1] == 4:  # premultiplied + alpha
-                target = target[:, :3] + (1 - target[:, 3:]) * bg
+        bg = self.background.ray_colors(config.rays_per_batch, gen)  # drawn for the global batch
+        if self.background.is_random:
+            bg = bg[mine].to(device)
+            target = Background.composite_per_ray(target, bg)
+        elif bg is not None:
+            bg = bg.to(device)
         return idx, target, rays, bg
 
     def train_step(self, step: int) -> tuple[dict[str, Any], torch.Tensor, int]:
@@ -394,8 +392,7 @@ class _FitRun:
         adversary = self.adversary
         if adversary is not None:  # rendered patches should look like real ones to a patch discriminator
             patch = adversary.sample(gen)
-            bg_patch = (None if self.background == "none" else bg if bg is not None and bg.dim() == 1
-                        else torch.ones(3, device=device))
+            bg_patch = None if not self.background.composites else self.background.for_evaluation().color.to(device)
             patch_rgb = model.render(patch["origins"], patch["directions"], patch["near"], patch["far"], bg_patch,
                                      generator=gen, training=True)["rgb"]
             loss = loss + adversary.generator_loss(patch_rgb)

@@ -12,7 +12,8 @@ from typing import Any
 
 import torch
 
-from anerf.data.scene_data import SceneData, background_color, eval_background, load_scene_data
+from anerf.data.background import Background
+from anerf.data.scene_data import SceneData, load_scene_data
 from anerf.geometry import Cameras
 from anerf.models.nerf_model import FitSettings, NeRFModel
 
@@ -25,7 +26,7 @@ class FittedRun:
 
     model: NeRFModel
     data: SceneData
-    background: str  # the resolved training background ("white", "black", "random", "none")
+    background: Background  # the resolved training background
     config: Any  # FitConfig
     derived: FitSettings
     step: int
@@ -68,7 +69,7 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
     return FittedRun(model, data, background, config, derived, int(state["step"]), ckpt)
 
 
-def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: str, chunk: int,
+def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: Background, chunk: int,
                  supersample: int = 1) -> tuple[torch.Tensor, torch.Tensor, float]:
     """Render full images ``(B, H, W, 3)`` and expected z-depth ``(B, H, W)``, over the evaluation
     background of a run trained on ``background``; also the samples evaluated per ray.
@@ -81,7 +82,7 @@ def render_views(model: NeRFModel, cams: Cameras, data: SceneData, background: s
         raise ValueError(f"supersample must be a whole number >= 1, got {supersample}")
     b, h, w = len(cams), cams.height, cams.width
     o, d, n, f = data.rays(cams.resize(w * s, h * s) if s > 1 else cams)
-    bg = background_color(eval_background(background))
+    bg = background.for_evaluation().color
     with torch.no_grad():
         out = model.render(o, d, n, f, bg, training=False, chunk=chunk)
     rgb = out["rgb"].reshape(b, h, s, w, s, 3).mean(dim=(2, 4)).clamp(0, 1).cpu()

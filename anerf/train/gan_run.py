@@ -12,6 +12,7 @@ from typing import Any
 from anerf.config import GanConfig, gan_config_from_dict
 from anerf.models.gan import registry
 from anerf.models.gan.generator import copy_for_ema
+from anerf.models.gan.settings import GanSettings
 from anerf.train.gan_schedules import pe_progress_at, set_pe_progress
 from anerf.train.checkpoints import load_checkpoint
 
@@ -22,7 +23,7 @@ class GanRun:
     """The models of a run, rebuilt from ``RUN/config.json`` (+ a checkpoint): ``G``, its EMA copy
     ``G_ema`` and ``D``."""
 
-    def __init__(self, config: GanConfig, derived: dict[str, Any]) -> None:
+    def __init__(self, config: GanConfig, derived: GanSettings) -> None:
         self.config, self.derived = config, derived
         self.G, self.D = registry.build_models(config, derived)
         self.G_ema = copy_for_ema(self.G)
@@ -44,7 +45,7 @@ def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[
     if saved.get("kind") != "gan":
         raise ValueError(f"{cfg_path}: not an adversarial run (field 'kind' is {saved.get('kind')!r})")
     config = gan_config_from_dict(saved["config"])
-    r = GanRun(config, saved["derived"])
+    r = GanRun(config, GanSettings.from_dict(saved["derived"]))
     ckpt = run / "checkpoints" / f"{checkpoint}.pt"
     if not ckpt.is_file():
         raise FileNotFoundError(f"{ckpt}: no checkpoint")

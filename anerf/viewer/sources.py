@@ -409,11 +409,10 @@ class FittedSceneSource:
                ) -> np.ndarray | None:
         """RGB ``(height, W, 3)`` uint8 over the run's evaluation background, or ``None`` when ``abort()``
         turned true between two chunks of rays."""
-        from anerf.data.scene_data import background_color, eval_background
 
         cams = camera.cameras(height)
         o, d, n, f = self.data.rays(cams)
-        bg = background_color(eval_background(self.background))
+        bg = self.background.for_evaluation().color
         rgb = torch.empty(o.shape[0], 3)
         with torch.no_grad():
             for s in range(0, o.shape[0], self.chunk):
@@ -443,8 +442,8 @@ class GeneratorSource:
     kind = "gan"
 
     def __init__(self, run: str | Path, checkpoint: str = "latest", raw: bool = False) -> None:
+        from anerf.models.gan import registry
         from anerf.models.gan.generator import PosedGenerator
-        from anerf.models.gan.hologan import HoloGenerator
         from anerf.train.gan_run import load_run
         from anerf.geometry import canonical_view
 
@@ -458,7 +457,7 @@ class GeneratorSource:
         self.chunk = int(r.config.render_chunk)
         self.model = str(r.config.model)
         self.posed = isinstance(self.G, PosedGenerator)
-        self.free_camera = self.posed and not isinstance(self.G, HoloGenerator)
+        self.free_camera = self.posed and registry.model_spec(r.config.model).free_camera
         self.shape_dim = int(getattr(self.G, "shape_dim", 0))
         self.appearance_dim = int(getattr(self.G, "appearance_dim", 0))
         self.shape_seed = 0

@@ -123,6 +123,6 @@ def test_anerf_fit_train_views_and_progress_renders(tiny_scene, tmp_path):
 
 def test_auto_background_of_images_with_alpha_follows_alpha_background(tiny_scene):
     data, background = load_scene_data(tiny_scene)
-    assert data.has_alpha and background == "white"
-    assert load_scene_data(tiny_scene, alpha_background="random")[1] == "random"
-    assert load_scene_data(tiny_scene, background="black", alpha_background="random")[1] == "black"  # named wins
+    assert data.has_alpha and background.kind == "white"
+    assert load_scene_data(tiny_scene, alpha_background="random")[1].kind == "random"
+    assert load_scene_data(tiny_scene, background="black", alpha_background="random")[1].kind == "black"  # named wins

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from anerf.models.rendering.compositing import composite, deltas_from_t, make_background
+from anerf.models.rendering.compositing import composite, deltas_from_t
 from anerf.models.rendering.samplers import sample_edges, stratified_samples
 
 KEYS = ("rgb", "depth", "depth_sum", "depth_median", "opacity", "weights", "transmittance")
@@ -115,7 +115,7 @@ def test_zero_density_gives_background_bit_for_bit():
     near, far = torch.rand(R, generator=g), 2 + torch.rand(R, generator=g)
     t = stratified_samples(near, far, S, generator=g)
     rgb = torch.rand(R, S, 3, generator=g)
-    for bg in (torch.rand(R, 3, generator=g), torch.rand(3, generator=g), make_background("white", R)):
+    for bg in (torch.rand(R, 3, generator=g), torch.rand(3, generator=g), torch.ones(R, 3)):
         for deltas in (deltas_from_t(t), deltas_from_t(t, far)):
             out = composite(torch.zeros(R, S), rgb, t, deltas, background=bg)
             assert torch.equal(out["rgb"], bg.expand(R, 3))
@@ -285,26 +285,12 @@ def test_median_depth_relative_to_total_weight():
 # ---------------------------------------------------------------- background
 
 
-def test_make_background_kinds():
-    assert torch.equal(make_background("white", 4), torch.ones(4, 3))
-    assert torch.equal(make_background("black", 4), torch.zeros(4, 3))
-    assert make_background("none", 4) is None and make_background(None, 4) is None
-    a = make_background("random", 1000, generator=_gen(10))
-    assert a.shape == (1000, 3) and (a >= 0).all() and (a < 1).all()
-    assert torch.equal(a, make_background("random", 1000, generator=_gen(10)))
-    assert abs(a.mean().item() - 0.5) < 0.03 and a.std(0).min() > 0.25
-    with pytest.raises(ValueError):
-        make_background("grey", 4)
-    with pytest.raises(ValueError):
-        make_background(torch.zeros(4), 4)
-
-
 def test_learned_background_receives_gradient():
     learned = torch.nn.Parameter(torch.tensor([0.2, 0.4, 0.6]))
     R, S = 3, 8
     t, deltas = _midpoint_rays(torch.zeros(R), torch.ones(R), S)
     sigma = torch.full((R, S), 0.5)
-    bg = make_background(learned, R)
+    bg = learned.expand(R, 3)  # a caller-owned learned colour, per ray
     assert bg.shape == (R, 3)
     out = composite(sigma, torch.zeros(R, S, 3), t, deltas, background=bg)
     torch.testing.assert_close(out["rgb"], composite(sigma, torch.zeros(R, S, 3), t, deltas, background=learned)["rgb"])
@@ -319,7 +305,7 @@ def test_no_background_is_premultiplied():
     t, deltas = _midpoint_rays(torch.zeros(R), torch.ones(R), S)
     out = composite(sigma, rgb, t, deltas, background=None)
     torch.testing.assert_close(out["rgb"], (out["weights"][..., None] * rgb).sum(1))
-    white = composite(sigma, rgb, t, deltas, background=make_background("white", R))
+    white = composite(sigma, rgb, t, deltas, background=torch.ones(R, 3))
     torch.testing.assert_close(white["rgb"], out["rgb"] + (1 - out["opacity"])[:, None])
 
 

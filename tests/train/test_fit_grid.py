@@ -265,12 +265,12 @@ def test_alpha_background_random_trains_over_random_colours_and_evaluates_over_w
     summary = fit(tiny_dataset, run, cfg, progress=False)
     assert json.loads((run / "config.json").read_text())["background"] == "random"
     fitted = load_fitted_run(run)
-    assert fitted.background == "random"
+    assert fitted.background.kind == "random"
     # evaluation composites over white: the PSNR the run reports is the one against white targets
-    from anerf.data.scene_data import composite_targets
+    from anerf.data.background import Background
     from anerf.eval.metrics import psnr
     from anerf.train.fitted import render_views
 
     rgb, _, _ = render_views(fitted.model, fitted.data.test, fitted.data, fitted.background, 4096)
-    white = composite_targets(fitted.data.test_rgb, "white")[..., :3]
+    white = Background("white").composite_targets(fitted.data.test_rgb)[..., :3]
     assert float(psnr(rgb, white).mean()) == pytest.approx(summary["test_psnr"], abs=1e-3)

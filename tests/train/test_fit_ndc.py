@@ -53,7 +53,7 @@ def test_fern_split_is_the_papers(shared_data):
     """Every 8th view held out, as NeRF does for LLFF: fern's views 0, 8, 16 of 20 are the test views."""
     fern = shared_data / "llff_fern"
     data, background = load_scene_data(fern)
-    assert background == "none" and data.kind == "llff"
+    assert background.kind == "none" and data.kind == "llff"
     assert (len(data.train), len(data.test)) == (17, 3)
     files = sorted((fern / "images_8").iterdir())
     assert len(files) == 20

@@ -11,7 +11,8 @@ import torch
 
 from anerf.cli import main
 from anerf.config import fit_preset
-from anerf.data.scene_data import composite_targets, load_scene_data
+from anerf.data.background import Background
+from anerf.data.scene_data import load_scene_data
 from anerf.eval.metrics import psnr
 from anerf.train.fit import fit, training_ray_region
 from anerf.train.fitted import load_fitted_run, render_views
@@ -98,7 +99,7 @@ def test_fit_with_pixel_jitter_reports_the_supersampled_psnr_and_eval_can_change
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert lines[-1]["step"] == 20 and lines[-1]["train_loss"] < lines[0]["train_loss"]
     fitted = load_fitted_run(run, "latest")
-    target = composite_targets(fitted.data.test_rgb, "white")[..., :3]
+    target = Background("white").composite_targets(fitted.data.test_rgb)[..., :3]
     rgb, _, _ = render_views(fitted.model, fitted.data.test, fitted.data, fitted.background, 4096, 2)
     assert float(psnr(rgb, target).mean()) == pytest.approx(summary["test_psnr"], abs=1e-4)
     report = tmp_path / "eval.json"
@@ -139,7 +140,7 @@ def test_ray_region_prior_draws_only_rays_that_can_meet_the_prior_and_the_rest_r
     res = model.render(o, d, n, f, white, generator=torch.Generator().manual_seed(0), training=True)
     assert float(res["samples_evaluated"]) == 0
     assert torch.equal(res["rgb"], white.expand_as(res["rgb"]))
-    targets = composite_targets(data.train_rgb, "white")[..., :3].reshape(-1, 3)[outside]
+    targets = Background("white").composite_targets(data.train_rgb)[..., :3].reshape(-1, 3)[outside]
     assert torch.equal(targets, torch.ones_like(targets))  # their targets are background too: zero loss
     cfg.ray_region = "all"
     assert training_ray_region(cfg, model, data) == (None, 1.0)

@@ -9,8 +9,9 @@ and ``build_discriminator(config) -> nn.Module``; its capabilities (``posed``, `
 declared beside the generator: ``config.triplane`` is a :class:`~anerf.models.gan.triplane.TriplaneConfig`).
 ``config`` is a :class:`~anerf.config.GanConfig` (each model reads its own section: ``field`` for the
 MLP, ``triplane`` for the tri-planes, ``gan2d_channels`` for the 2D baseline, ``platonic`` / ``hologan``
-for those baselines); ``derived`` holds what the data decided (pose prior, field of view, box, background,
-bands, view dependence, pose bank size; see :func:`anerf.train.adversarial.derive_settings`). The trainer
+for those baselines); ``derived`` is the :class:`~anerf.models.gan.settings.GanSettings` the data decided
+(pose prior, field of view, box, background, bands, view dependence, pose bank size; see
+:func:`anerf.train.adversarial.derive_settings`). The trainer
 and the command line ask the spec instead of comparing model names, so a new generator plugs in with
 :func:`register_model` and no edit to them.
 
@@ -33,6 +34,7 @@ from torch import nn
 
 from anerf.models.gan.hologan import HologanConfig
 from anerf.models.gan.platonicgan import PlatonicConfig
+from anerf.models.gan.settings import GanSettings
 from anerf.models.gan.triplane import TriplaneConfig
 
 __all__ = ["ModelSpec", "register_model", "unregister_model", "available_models", "build_models", "build_generator",
@@ -51,18 +53,21 @@ class ModelSpec:
         posed: the generator renders from cameras (poses, intrinsics, a pose prior).
         has_opacity: its renders carry an ``opacity`` (silhouettes, the opacity / coverage priors, D's alpha).
         has_depth: its renders carry a ``depth`` (3D consistency).
+        free_camera: it renders any camera looking at the object, not only the poses of its prior (HoloGAN's
+            rotated feature volume is only trained on the prior's azimuth / elevation at its radius).
         view_dependent_field: its field takes view directions, so view dependence is derived from the data.
         normalize: ``normalize(config) -> config``, in place: the settings the model implies (the 2D GAN:
             whole frames, no poses); idempotent, as a saved config already holds its values.
         config_section: ``(config.json key, dataclass)`` of the model's own settings, or ``None``.
     """
 
-    build_generator: Callable[[Any, dict[str, Any]], nn.Module]
+    build_generator: Callable[[Any, GanSettings], nn.Module]
     build_discriminator: Callable[[Any], nn.Module]
     description: str
     posed: bool = True
     has_opacity: bool = True
     has_depth: bool = True
+    free_camera: bool = True
     view_dependent_field: bool = False
     normalize: Callable[[Any], Any] = _unchanged
     config_section: tuple[str, type] | None = None
@@ -105,12 +110,12 @@ def model_spec(name: str) -> ModelSpec:
     return _MODELS[name]
 
 
-def build_generator(config, derived: dict[str, Any], pose_bank: torch.Tensor | None = None) -> nn.Module:
-    """The generator of ``config.model``. With ``derived["pose_bank_size"]`` (``pose_source =
+def build_generator(config, derived: GanSettings, pose_bank: torch.Tensor | None = None) -> nn.Module:
+    """The generator of ``config.model``. With ``derived.pose_bank_size`` (``pose_source =
     "data"``) and ``pose_bank`` (the collection's real poses ``(V, 4, 4)``) the generator draws its
     training poses from them; a run rebuilt from ``config.json`` gets the bank from its checkpoint."""
     G = model_spec(config.model).build_generator(config, derived)
-    if derived.get("pose_bank_size") and pose_bank is not None:
+    if derived.pose_bank_size and pose_bank is not None:
         G.set_pose_bank(pose_bank)
     return G
 
@@ -120,7 +125,7 @@ def build_discriminator(config) -> nn.Module:
     return model_spec(config.model).build_discriminator(config)
 
 
-def build_models(config, derived: dict[str, Any], pose_bank: torch.Tensor | None = None
+def build_models(config, derived: GanSettings, pose_bank: torch.Tensor | None = None
                  ) -> tuple[nn.Module, nn.Module]:
     """``(G, D)`` of ``config.model`` (``pose_bank``: see :func:`build_generator`)."""
     return build_generator(config, derived, pose_bank), build_discriminator(config)
@@ -136,10 +141,10 @@ def _camera(config, derived):
     from anerf.geometry import Intrinsics, make_pose_sampler
 
     res = config.resolution
-    intr = Intrinsics.from_fov(derived["fov_x"], res, res)
-    sampler = make_pose_sampler(derived["pose_prior"]["name"], **derived["pose_prior"]["options"])
-    bg = derived.get("background")
-    return intr, sampler, torch.tensor(derived["aabb"]), None if bg is None else torch.tensor(bg)
+    intr = Intrinsics.from_fov(derived.fov_x, res, res)
+    sampler = make_pose_sampler(derived.pose_prior["name"], **derived.pose_prior["options"])
+    bg = derived.background
+    return intr, sampler, torch.tensor(derived.aabb), None if bg is None else torch.tensor(bg)
 
 
 def _patch_discriminator(config) -> nn.Module:
@@ -159,17 +164,17 @@ def _build_mlp(config, derived) -> nn.Module:
     from anerf.models.rendering.volume_renderer import RenderSettings
 
     f = config.field
-    field = RadianceField(pos_bands=derived["pos_bands"], dir_bands=f.dir_bands, width=f.width, depth=f.depth,
+    field = RadianceField(pos_bands=derived.pos_bands, dir_bands=f.dir_bands, width=f.width, depth=f.depth,
                           skips=tuple(f.skips), color_width=f.color_width,
                           shape_dim=config.shape_dim if config.use_latent else 0,
                           appearance_dim=config.appearance_dim if config.use_latent else 0,
-                          view_dependent=derived["view_dependent"], density_activation=f.density_activation,
-                          coord_scale=derived["coord_scale"])
+                          view_dependent=derived.view_dependent, density_activation=f.density_activation,
+                          coord_scale=derived.coord_scale)
     intr, sampler, aabb, bg = _camera(config, derived)
     settings = RenderSettings(num_samples=config.num_samples, num_importance=config.num_importance,
                               perturb=config.perturb)
     return RadianceGenerator(field, intr, sampler, aabb, settings, background=bg,
-                             pose_bank_size=int(derived.get("pose_bank_size", 0)))
+                             pose_bank_size=derived.pose_bank_size)
 
 
 def _build_triplane(config, derived) -> nn.Module:
@@ -189,7 +194,7 @@ def _build_triplane(config, derived) -> nn.Module:
     settings = RenderSettings(num_samples=config.num_samples, num_importance=0, perturb=config.perturb)
     return TriplaneGenerator(synthesis, decoder, intr, sampler, aabb, settings, background=bg,
                              shape_dim=shape_dim, appearance_dim=app_dim, latent=config.use_latent,
-                             pose_bank_size=int(derived.get("pose_bank_size", 0)), blob_fade=t.blob_fade,
+                             pose_bank_size=derived.pose_bank_size, blob_fade=t.blob_fade,
                              plane_tv=t.plane_tv)
 
 
@@ -216,7 +221,7 @@ def _build_platonicgan(config, derived) -> nn.Module:
     settings = RenderSettings(num_samples=config.num_samples, num_importance=0, perturb=config.perturb)
     return PlatonicGenerator(synthesis, intr, sampler, aabb, settings, background=bg, shape_dim=shape_dim,
                              appearance_dim=app_dim, projection=p.projection, density_bias=p.density_bias,
-                             pose_bank_size=int(derived.get("pose_bank_size", 0)))
+                             pose_bank_size=derived.pose_bank_size)
 
 
 def _build_hologan(config, derived) -> nn.Module:
@@ -229,7 +234,7 @@ def _build_hologan(config, derived) -> nn.Module:
                               projection_channels=h.projection_channels, image_channels=h.image_channels)
     intr, sampler, aabb, _ = _camera(config, derived)
     return HoloGenerator(synthesis, intr, sampler, aabb, shape_dim=shape_dim, appearance_dim=app_dim,
-                         pose_bank_size=int(derived.get("pose_bank_size", 0)))
+                         pose_bank_size=derived.pose_bank_size)
 
 
 def _normalize_gan2d(config):
@@ -250,10 +255,12 @@ register_model("triplane", ModelSpec(_build_triplane, _patch_discriminator,
                                      "EG3D-style tri-planes from the shape code, tiny density / colour decoders",
                                      config_section=("triplane", TriplaneConfig)))
 register_model("gan2d", ModelSpec(_build_gan2d, _gan2d_discriminator, "2D ResNet GAN baseline (no camera)",
-                                  posed=False, has_opacity=False, has_depth=False, normalize=_normalize_gan2d))
+                                  posed=False, has_opacity=False, has_depth=False, free_camera=False,
+                                  normalize=_normalize_gan2d))
 register_model("platonicgan", ModelSpec(_build_platonicgan, _patch_discriminator,
                                         "Platonic GAN baseline: 3D deconvs to a voxel grid, emission-absorption rendering",
                                         config_section=("platonic", PlatonicConfig)))
 register_model("hologan", ModelSpec(_build_hologan, _patch_discriminator,
                                     "HoloGAN baseline: rotated 3D feature volume, projection unit, 2D deconvs (no depth)",
-                                    has_opacity=False, has_depth=False, config_section=("hologan", HologanConfig)))
+                                    has_opacity=False, has_depth=False, free_camera=False,
+                                    config_section=("hologan", HologanConfig)))

@@ -22,11 +22,8 @@ Numerics (docs/architecture.md, "Numerics"; tested in ``tests/models/test_render
 from __future__ import annotations
 
 import torch
-from anerf.geometry.random import rand
 
-__all__ = ["BACKGROUNDS", "composite", "deltas_from_t", "make_background"]
-
-BACKGROUNDS = ("white", "black", "random", "none")
+__all__ = ["composite", "deltas_from_t"]
 
 # Opacity at or below this counts as "nothing hit": depths are 0 there (a weighted mean of
 # t over a vanishing total weight would be all rounding noise).
@@ -158,45 +155,3 @@ def composite(
         "weights": weights,
         "transmittance": transmittance,
     }
-
-
-def make_background(
-    kind: str | torch.Tensor | None,
-    num_rays: int,
-    generator: torch.Generator | None = None,
-    device: torch.device | str | None = None,
-    dtype: torch.dtype = torch.float32,
-) -> torch.Tensor | None:
-    """Background colours for :func:`composite`.
-
-    Args:
-        kind: ``"white"`` (ones), ``"black"`` (zeros), ``"random"`` (one uniform colour per ray,
-            drawn from ``generator``; GRAF/pi-GAN style, so the field cannot bake a fixed
-            background into its density), ``"none"`` / ``None`` (returns ``None``: no
-            background), or a ``(3,)`` tensor -- a learned colour owned by the caller (e.g. an
-            ``nn.Parameter``), expanded to ``(R, 3)`` keeping its gradient.
-        num_rays: ``R``.
-        generator: randomness for ``"random"``.
-        device: defaults to the generator's device (``"random"``), the tensor's, or CPU.
-        dtype: for the string kinds.
-
-    Returns:
-        ``(R, 3)`` background colours, or ``None``.
-    """
-    if kind is None:
-        return None
-    if isinstance(kind, torch.Tensor):
-        if kind.shape != (3,):
-            raise ValueError(f"a background tensor must have shape (3,), got {tuple(kind.shape)}")
-        return kind.to(device=device or kind.device).expand(num_rays, 3)
-    if device is None:
-        device = generator.device if generator is not None else "cpu"
-    if kind == "white":
-        return torch.ones(num_rays, 3, device=device, dtype=dtype)
-    if kind == "black":
-        return torch.zeros(num_rays, 3, device=device, dtype=dtype)
-    if kind == "random":
-        return rand((num_rays, 3), generator, device, dtype)
-    if kind == "none":
-        return None
-    raise ValueError(f"unknown background {kind!r}; expected one of {BACKGROUNDS} or a (3,) tensor")

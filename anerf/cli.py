@@ -9,6 +9,7 @@ import sys
 # command name -> (module under anerf.commands, one-line help)
 COMMANDS = {
     "demo": ("demo", "the main demo: pose-sampler pictures, then procedural chairs rendered and checked"),
+    "import-meshes": ("import_meshes", "import real mesh libraries (Sweet Home 3D, ShapeNet, mesh folders) into the chair frame"),
     "prepare": ("prepare", "render meshes or procedural chairs into nerfstudio / Blender datasets"),
     "view-poses": ("view_poses", "draw the cameras of a dataset or a pose sampler (frustums, coverage)"),
     "check-multiview": ("check_multiview", "check a prepared dataset's depth and cameras for multiview consistency"),

@@ -78,8 +78,11 @@ def run(args: argparse.Namespace) -> int:
         else:
             sources = find_mesh_sources(args.meshes)
             single = args.meshes.is_file()
+        from anerf.data.meshes.importing import read_import_credits
+
+        credits_file, credits = read_import_credits(args.meshes) if args.meshes is not None else (None, {})
         index = prepare_collection(sources, args.out, options, workers=args.workers, single_object_layout=single,
-                                   show_progress=not args.quiet)
+                                   show_progress=not args.quiet, credits=credits, credits_file=credits_file)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

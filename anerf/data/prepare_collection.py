@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from anerf.data.prepare import DATASET_FORMAT, SPLITS, TOOL_VERSION, MeshSource, PrepareOptions, prepare_object
-from anerf.io import atomic_write_json, remove_stale_temporaries
+from anerf.io import atomic_write_bytes, atomic_write_json, remove_stale_temporaries
 
 __all__ = ["prepare_collection"]
 
@@ -92,6 +92,8 @@ def prepare_collection(
     workers: int = 1,
     single_object_layout: bool = False,
     show_progress: bool = True,
+    credits: dict[str, dict[str, Any]] | None = None,
+    credits_file: Path | None = None,
 ) -> dict[str, Any]:
     """Prepare every source under ``out``; returns (and writes) the index.
 
@@ -103,6 +105,8 @@ def prepare_collection(
         workers: processes rendering objects in parallel (each has its own GL context).
         single_object_layout: write a single source directly into ``out`` (no index).
         show_progress: a progress bar (plain lines in a log file) over views (one object) or objects (a collection).
+        credits: object id -> its creator / licence record (from an ``import-meshes`` folder), kept in
+            ``index.json`` for the objects prepared; ``credits_file``: a ``CREDITS.md`` copied into ``out``.
 
     Returns:
         ``{"objects": [...], "failed": [...], "seconds": ...}`` -- also ``out/index.json`` for
@@ -152,6 +156,10 @@ def prepare_collection(
         "seconds": time.perf_counter() - t0,
         "views_rendered": int(sum(r.get("views_rendered", 0) for r in results)),
     }
+    if credits:
+        index["credits"] = {s.id: credits[s.id] for s in sources if s.id in credits}
+    if credits_file is not None:  # the licences of imported meshes travel with every collection made of them
+        atomic_write_bytes(out / "CREDITS.md", Path(credits_file).read_bytes())
     if not single_object_layout:
         atomic_write_json(out / "index.json", index)
     return index

@@ -336,3 +336,38 @@ def test_prepare_copies_the_credits_into_the_collection(tmp_path):
     index = json.loads((col / "index.json").read_text())
     assert {o["id"] for o in index["objects"]} == set(index["credits"]) == {"by__a", "by__b"}
     assert index["credits"]["by__a"]["creator"] == "maker of a"
+
+
+def test_builtin_materials_of_the_application_jar_colour_its_models(tmp_path):
+    from anerf.data.meshes.sweethome3d import DEFAULT_CATALOGUE_MEMBER, OBJ_LOADER_CLASS
+
+    mtl = b"newmtl brick\nKd 0.7 0.2 0.1\nillum 1\n"
+    # a class file's CONSTANT_Utf8: tag 1, big-endian length, the bytes
+    loader_class = b"\xca\xfe\xba\xbe" + b"\x00" * 8 + b"\x01" + len(mtl).to_bytes(2, "big") + mtl + b"\x07\x00\x02"
+    entry = _entry("plain") | {"model": "/com/eteks/res/plain.obj"}
+    jar = tmp_path / "app.jar"
+    with zipfile.ZipFile(jar, "w") as zf:
+        zf.writestr(DEFAULT_CATALOGUE_MEMBER, _catalogue_text([entry]))
+        zf.writestr(OBJ_LOADER_CLASS, loader_class)
+        zf.writestr("com/eteks/res/plain.obj", "usemtl brick\n" + _BOX_OBJ)
+    index = import_meshes([jar], tmp_path / "out", ImportSettings(), log=_quiet)
+    (o,) = index["objects"]
+    mesh = load_mesh(tmp_path / "out" / o["file"])
+    np.testing.assert_allclose(mesh.visual.vertex_colors[:, :3].mean(axis=0), [178.5, 51, 25.5], atol=1)
+
+
+def test_imported_blendswap_seats_prepare_into_a_multiview_consistent_collection(blendswap, tmp_path):
+    from anerf.eval.dataset_check import check_dataset
+
+    imported = tmp_path / "imported"
+    import_meshes([blendswap], imported, ImportSettings(match=r"^(Armchair|Deck chair|Chair with cushion) \|"),
+                  log=_quiet)
+    col = tmp_path / "col"
+    assert main(["prepare", "--meshes", str(imported), "--out", str(col), "--views", "8", "--res", "32",
+                 "--sampler", "chairs3d", "--quiet"]) == 0
+    index = json.loads((col / "index.json").read_text())
+    assert len(index["objects"]) == 5 and not index["failed"] and set(index["credits"]) == \
+        {o["id"] for o in index["objects"]}
+    report = check_dataset(col)  # the command's 20 pairs per object
+    assert report["passed"] and report["objects"] == 5, {k: report[k] for k in ("failed_objects", "per_object")}
+    assert not report["untestable_objects"]

@@ -43,6 +43,7 @@ from anerf.data.meshes.sweethome3d import (
     CatalogueError,
     EntryError,
     FurnitureCatalogue,
+    builtin_materials,
     entry_model_files,
     find_catalogue_member,
     read_catalogue,
@@ -349,7 +350,7 @@ def _load(item: ImportItem, work: Path) -> tuple[trimesh.Trimesh, list[str]]:
         assert item.member is not None
         with zipfile.ZipFile(item.source) as zf:
             try:
-                path = entry_model_files(zf, item.member, work / item.id)
+                path = entry_model_files(zf, item.member, work / item.id, default_mtl=builtin_materials(zf))
             except EntryError as exc:
                 raise EntryError(f"{item.source}: entry {item.entry.label if item.entry else item.id}: {exc}") from None
     with warnings.catch_warnings(record=True) as caught:

@@ -88,7 +88,8 @@ def load_mesh(
 
     Warns:
         UserWarning: an OBJ references a material library (``mtllib``) or texture image that
-            does not exist; the mesh still loads, with default colours for those parts.
+            does not exist; the mesh still loads, in the material's colour where a texture is missing
+            and the default colour where a whole MTL is.
     """
     if up_axis not in ("z", "y"):
         raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
@@ -107,8 +108,10 @@ def load_mesh(
         missing_assets = _missing_obj_assets(p)
     except (OSError, zipfile.BadZipFile, KeyError):
         missing_assets = []  # unreadable: trimesh below reports it
-    for _, what in missing_assets:
-        warnings.warn(f"{name}: {what}; using default colours", UserWarning, stacklevel=2)
+    for kind, what in dict.fromkeys(missing_assets):  # once each, in order
+        # a missing texture leaves its material's own colour; a missing MTL leaves no colour at all
+        fallback = "using the material's colour" if kind == "texture" else "using default colours"
+        warnings.warn(f"{name}: {what}; {fallback}", UserWarning, stacklevel=2)
 
     try:
         # process=False so we see the raw vertices (trimesh would silently drop NaN faces).

@@ -10,7 +10,9 @@ path inside the archive, ``/`` = the archive root), ``width`` / ``depth`` / ``he
 Sweet Home 3D's model frame: y up, the front of the piece towards +z; the application rotates the
 model by ``modelRotation`` (``p' = M p``), then scales its bounding box to exactly width (x) x height
 (y) x depth (z). :func:`entry_model_files` extracts an entry's OBJ with the MTL and texture files it
-names, so only that entry is read out of the archive.
+names, so only that entry is read out of the archive. The application's own models name materials
+(``usemtl amber``) without any ``mtllib``: they come from the material library built into its OBJ
+loader, which :func:`builtin_materials` reads out of the jar the models come from.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ __all__ = [
     "CatalogueError",
     "EntryError",
     "FurnitureCatalogue",
+    "builtin_materials",
     "entry_model_files",
     "find_catalogue_member",
     "parse_properties",
@@ -302,14 +305,37 @@ def _directive_files(text: str, keys: tuple[str, ...]) -> list[str]:
     return out
 
 
+#: the class of Sweet Home 3D's OBJ loader inside its jar; its constant pool holds the built-in MTL text
+OBJ_LOADER_CLASS = "com/eteks/sweethome3d/j3d/OBJLoader.class"
+
+
+def builtin_materials(zf: zipfile.ZipFile) -> str | None:
+    """The MTL text built into Sweet Home 3D's OBJ loader when ``zf`` is its jar, else ``None``.
+
+    The text is one string constant of the class file: a ``CONSTANT_Utf8`` entry (tag 1, a 2-byte
+    big-endian length, the bytes) that starts with ``newmtl``.
+    """
+    if OBJ_LOADER_CLASS not in zf.namelist():
+        return None
+    data = zf.read(OBJ_LOADER_CLASS)
+    start = 0
+    while (i := data.find(b"newmtl ", start)) >= 0:
+        start = i + 1
+        if i >= 3 and data[i - 3] == 1:
+            n = int.from_bytes(data[i - 2:i], "big")
+            return data[i:i + n].decode("utf-8", errors="replace")
+    return None
+
+
 _MTL_KEYS = ("map_Kd", "map_Ka", "map_d", "map_bump", "bump", "map_Ks")
 
 
-def entry_model_files(zf: zipfile.ZipFile, model: str, dest: Path) -> Path:
+def entry_model_files(zf: zipfile.ZipFile, model: str, dest: Path, default_mtl: str | None = None) -> Path:
     """Extract an entry's OBJ, the MTL files it names and their texture images into ``dest``.
 
     Files keep their paths relative to the OBJ's folder, so the OBJ's references resolve; a
-    referenced file missing from the archive is left out (loading the mesh then warns).
+    referenced file missing from the archive is left out (loading the mesh then warns). An OBJ
+    naming no ``mtllib`` gets ``default_mtl`` (the application's built-in materials), when given.
 
     Raises:
         EntryError: the model is not in the archive.
@@ -333,6 +359,9 @@ def entry_model_files(zf: zipfile.ZipFile, model: str, dest: Path) -> Path:
     obj = extract(posixpath.basename(model))
     assert obj is not None
     obj_text = _decode(obj)
+    if default_mtl is not None and not _directive_files(obj_text, ("mtllib",)):
+        (dest / "sweethome3d_builtin.mtl").write_text(default_mtl)
+        (dest / posixpath.basename(model)).write_text("mtllib sweethome3d_builtin.mtl\n" + obj_text)
     for lib in _directive_files(obj_text, ("mtllib",)):
         candidates = [lib, *lib.split()]  # a name with spaces, or several libraries
         for cand in candidates:

@@ -55,12 +55,28 @@ def read_config_file(path: str | Path, kind: str) -> dict[str, Any]:
 
 
 def _yaml(text: str, path: Path) -> Any:
+    """The YAML of ``text`` without anchors and aliases: ``safe_load`` expands each alias in full, so a
+    few lines of nested aliases (a "billion laughs") build gigabytes; a config file has no use for them."""
     import yaml
 
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+                line = event.start_mark.line + 1
+                raise ValueError(f"--config {path}: line {line}: YAML anchors and aliases (&name, *name) are not "
+                                 "allowed in a config file; write the values out")
+            return super().compose_node(parent, index)
+
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=NoAliasLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
-        raise ValueError(f"--config {path}: not valid YAML ({exc})") from None
+        raise ValueError(f"--config {path}: not valid YAML ({_shorten(str(exc), 400)})") from None
+
+
+def _shorten(text: str, limit: int = 80) -> str:
+    """``text`` cut to ``limit`` characters: an error message must not print a huge value whole."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 def _deep_merge(base: dict[str, Any], update: dict[str, Any], where: str = "") -> dict[str, Any]:
@@ -68,10 +84,10 @@ def _deep_merge(base: dict[str, Any], update: dict[str, Any], where: str = "") -
     for key, value in update.items():
         name = f"{where}{key}"
         if key not in base:
-            raise ValueError(f"unknown key {name!r}")
+            raise ValueError(f"unknown key {_shorten(repr(name))}")
         if isinstance(base[key], dict):
             if not isinstance(value, dict):
-                raise ValueError(f"{name!r} is a section: expected a mapping, got {value!r}")
+                raise ValueError(f"{name!r} is a section: expected a mapping, got {_shorten(repr(value))}")
             out[key] = _deep_merge(base[key], value, f"{name}.")
         else:
             out[key] = value

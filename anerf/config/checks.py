@@ -5,11 +5,13 @@ Each raises ``ValueError`` naming the setting (``GanConfig.patch_size: ...``) an
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 __all__ = ["DENSITY_ACTIVATIONS", "check_budget", "check_int", "check_betas", "check_nonnegative", "check_positive",
-           "check_choice", "check_band", "check_auto_bool", "check_power_of_two", "check_fraction"]
+           "check_choice", "check_band", "check_auto_bool", "check_power_of_two", "check_fraction",
+           "check_setting_types", "check_seed"]
 
 DENSITY_ACTIVATIONS = ("softplus", "trunc_exp")
 
@@ -27,23 +29,23 @@ def check_budget(where: str, iters: int | None, minutes: float | None, min_iters
 
 def check_int(name: str, value: Any, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+        raise ValueError(f"{name}: must be an integer >= {minimum}, got {_short(value)}")
 
 
 def check_betas(name: str, value: Any) -> None:
     if len(value) != 2 or not all(0.0 <= b < 1.0 for b in value):
-        raise ValueError(f"{name}: need two numbers in [0, 1), got {value}")
+        raise ValueError(f"{name}: need two numbers in [0, 1), got {_short(value)}")
 
 
 def check_nonnegative(name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-        raise ValueError(f"{name}: must be a number >= 0, got {value!r}")
+        raise ValueError(f"{name}: must be a number >= 0, got {_short(value)}")
 
 
 def check_positive(name: str, value: Any, finite: bool = False) -> None:
     if (isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0
             or (finite and not math.isfinite(value))):
-        raise ValueError(f"{name}: must be a {'finite ' if finite else ''}number > 0, got {value!r}")
+        raise ValueError(f"{name}: must be a {'finite ' if finite else ''}number > 0, got {_short(value)}")
 
 
 def check_fraction(name: str, value: Any) -> None:
@@ -54,7 +56,7 @@ def check_fraction(name: str, value: Any) -> None:
 
 def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
     if value not in choices:
-        raise ValueError(f"{name}: must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        raise ValueError(f"{name}: must be one of {', '.join(map(repr, choices))}, got {_short(value)}")
 
 
 def check_band(name: str, value: Any) -> None:
@@ -64,10 +66,78 @@ def check_band(name: str, value: Any) -> None:
 
 def check_auto_bool(name: str, value: Any) -> None:
     if value != "auto" and not isinstance(value, bool):
-        raise ValueError(f"{name}: must be true, false or 'auto', got {value!r}")
+        raise ValueError(f"{name}: must be true, false or 'auto', got {_short(value)}")
 
 
 def check_power_of_two(name: str, value: Any, minimum: int) -> None:
     check_int(name, value, minimum=minimum)
     if value & (value - 1):
         raise ValueError(f"{name}: must be a power of two >= {minimum}, got {value}")
+
+
+def check_seed(name: str, value: Any) -> None:
+    """A random seed torch accepts (``torch.manual_seed``: a 64-bit integer)."""
+    check_int(name, value, minimum=-(2 ** 63))
+    if value >= 2 ** 64:
+        raise ValueError(f"{name}: must be an integer below 2**64, got {value}")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def check_setting_types(where: str, config: Any, finite: bool = False) -> None:
+    """Every setting of the dataclass ``config`` (and of its nested sections) of its declared type, and
+    with ``finite`` every number finite: a ``NaN`` learning rate trains NaN weights, a string width fails
+    deep in torch. A ``validate`` checks the types first (its own checks compare numbers) and the
+    finiteness last (its own checks name the bounds they know).
+
+    The declared type is read from the field's annotation (``float | None``, ``int | str``,
+    ``tuple[float, ...]``); a word where a word is allowed (``"auto"``) is left to the setting's own check.
+    Fields with ``metadata={"setting": False}`` are skipped; a ``dict`` of sections (``GanConfig.sections``)
+    is walked too.
+    """
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        name = f"{where}.{f.name}"
+        if not f.metadata.get("setting", True):
+            if isinstance(value, dict):
+                for key, section in value.items():
+                    if dataclasses.is_dataclass(section):
+                        check_setting_types(f"{where}.{key}", section, finite)
+            continue
+        if dataclasses.is_dataclass(value):
+            check_setting_types(name, value, finite)
+            continue
+        _check_value(name, value, str(f.type).replace("typing.", ""), finite)
+
+
+def _check_value(name: str, value: Any, declared: str, finite: bool) -> None:
+    if declared.startswith(("tuple[", "list[")):
+        inner = declared[declared.index("[") + 1:-1].split(",")[0].strip()
+        if not isinstance(value, (tuple, list)):
+            raise ValueError(f"{name}: expected a list of {inner} values, got {_short(value)}")
+        for i, item in enumerate(value):
+            _check_value(f"{name}[{i}]", item, inner, finite)
+        return
+    kinds = {k.strip() for k in declared.split("|")}
+    if (value is None and "None" in kinds) or (isinstance(value, str) and "str" in kinds):
+        return
+    if "float" in kinds:
+        if not _is_number(value) or (finite and not math.isfinite(value)):
+            what = "a number or None (not NaN or infinite)" if "None" in kinds else "a finite number"
+            raise ValueError(f"{name}: must be {what}, got {_short(value)}")
+    elif "int" in kinds:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"{name}: must be an integer, got {_short(value)}")
+    elif "bool" in kinds:
+        if not isinstance(value, bool):
+            raise ValueError(f"{name}: must be true or false, got {_short(value)}")
+    elif "str" in kinds and not isinstance(value, str):
+        raise ValueError(f"{name}: must be a word (a string), got {_short(value)}")
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a message must not print a huge value whole)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"

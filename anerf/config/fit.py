@@ -14,7 +14,8 @@ from dataclasses import field as dc_field
 from typing import Any
 
 from anerf.config.checks import (DENSITY_ACTIVATIONS, check_auto_bool, check_band, check_betas, check_budget,
-                                 check_choice, check_int, check_nonnegative, check_positive)
+                                 check_choice, check_int, check_nonnegative, check_positive, check_seed,
+                                 check_setting_types)
 
 __all__ = ["FieldConfig", "OccupancyConfig", "GridConfig", "FitConfig", "FIT_SECTIONS", "fit_config_of"]
 
@@ -173,6 +174,8 @@ class FitConfig:
 
     def validate(self) -> FitConfig:
         """Check the settings; returns the config. Raises ``ValueError`` naming the field."""
+        check_setting_types("FitConfig", self)
+        check_seed("FitConfig.seed", self.seed)
         check_budget("FitConfig", self.iters, self.minutes)
         check_choice("FitConfig.field.kind", self.field.kind, ("mlp", "grid"))
         check_choice("FitConfig.field.density_activation", self.field.density_activation, DENSITY_ACTIVATIONS)
@@ -202,6 +205,11 @@ class FitConfig:
         if self.occupancy.resolution != "auto":
             check_int("FitConfig.occupancy.resolution", self.occupancy.resolution, minimum=1)
         check_positive("FitConfig.occupancy.cell_px", self.occupancy.cell_px)
+        # the marching step: step_ratio pixel footprints (occupancy), step_cells finest cells (grid)
+        check_positive("FitConfig.occupancy.step_ratio", self.occupancy.step_ratio)
+        check_positive("FitConfig.grid.step_cells", self.grid.step_cells)
+        check_positive("FitConfig.grid.finest_cell_px", self.grid.finest_cell_px)
+        check_nonnegative("FitConfig.grid.grid_lr", self.grid.grid_lr)
         check_int("FitConfig.occupancy.auto_min_resolution", self.occupancy.auto_min_resolution, minimum=1)
         check_int("FitConfig.occupancy.auto_max_resolution", self.occupancy.auto_max_resolution,
                   minimum=self.occupancy.auto_min_resolution)
@@ -217,6 +225,7 @@ class FitConfig:
         check_positive("FitConfig.downscale", self.downscale)
         if self.train_views is not None:
             check_int("FitConfig.train_views", self.train_views, minimum=1)
+        check_setting_types("FitConfig", self, finite=True)
         return self
 
 

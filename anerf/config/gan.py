@@ -18,7 +18,8 @@ from dataclasses import field as dc_field
 from typing import Any
 
 from anerf.config.checks import (DENSITY_ACTIVATIONS, check_auto_bool, check_band, check_betas, check_budget,
-                                 check_choice, check_fraction, check_int, check_positive)
+                                 check_choice, check_fraction, check_int, check_positive, check_seed,
+                                 check_setting_types)
 from anerf.config.fit import FieldConfig
 
 __all__ = ["GanConfig", "section_types", "section_class", "gan_config_of"]
@@ -173,6 +174,10 @@ class GanConfig:
         the least iteration bound (0: a run that only writes its initial state; the command line asks 1).
         Whether ``model`` is registered is the registry's check."""
         w = "GanConfig"
+        check_setting_types(w, self)
+        check_seed(f"{w}.seed", self.seed)
+        if self.field.pos_bands == "auto":  # derived from a fit's pixel footprint; a generator has no data views
+            raise ValueError(f"{w}.field.pos_bands: 'auto' is for anerf fit only; give a number of bands")
         check_budget(w, self.iters, self.minutes, min_iters=min_iters)
         if self.minutes is not None and not math.isfinite(self.minutes):
             raise ValueError(f"{w}.minutes: must be a finite number > 0, got {self.minutes}")
@@ -221,6 +226,7 @@ class GanConfig:
             raise ValueError(f"{w}.d_accuracy_gate: must be a number or None, got {gate!r}")
         if self.fov_deg is not None and not 0.0 < self.fov_deg < 180.0:
             raise ValueError(f"{w}.fov_deg: must lie in (0, 180) degrees, got {self.fov_deg}")
+        check_setting_types(w, self, finite=True)
         return self
 
 

@@ -51,10 +51,11 @@ RULES: dict[str, set[str]] = {
     "commands": {"cli"},
     # top-level modules
     "config": {"geometry", "data", "models", "eval", "viz"} | ABOVE_EVAL,
-    "io": {"geometry", "data", "models", "eval", "viz", "config", "progress"} | ABOVE_EVAL,
-    "progress": {"geometry", "data", "models", "eval", "viz", "config", "io"} | ABOVE_EVAL,
+    "io": {"geometry", "data", "models", "eval", "viz", "config", "progress", "limits"} | ABOVE_EVAL,
+    "progress": {"geometry", "data", "models", "eval", "viz", "config", "io", "limits"} | ABOVE_EVAL,
+    "limits": {"geometry", "data", "models", "eval", "viz", "config", "io", "progress"} | ABOVE_EVAL,
     "cli": set(),
-    "__init__": {"geometry", "data", "models", "eval", "viz", "config", "io", "progress"} | ABOVE_EVAL,
+    "__init__": {"geometry", "data", "models", "eval", "viz", "config", "io", "progress", "limits"} | ABOVE_EVAL,
 }
 ALLOWED = {"geometry": {"geometry"}}
 #: (file, module) imports allowed against RULES. The gan schema asks the model registry which config sections

@@ -19,7 +19,7 @@ import torch
 from anerf.geometry import Cameras, RayBundle, intersect_aabb, ndc_rays, rays_from_cameras
 
 __all__ = ["SceneData", "load_scene_data", "composite_targets", "eval_background", "background_color",
-           "spread_subset"]
+           "spread_subset", "scene_box", "check_view_memory"]
 
 
 @dataclass
@@ -129,6 +129,7 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
             test_idx = test_idx[:max_test_views]
         train_idx = [train_idx[i] for i in spread_subset(len(train_idx), train_views)]
         train, test = scene.subset(train_idx), scene.subset(test_idx)
+        check_view_memory(train, test, path / "poses_bounds.npy")
         rgb_tr = train.load_images()[..., :3]
         rgb_te = test.load_images()[..., :3]
         centers = scene.cameras.centers
@@ -159,14 +160,14 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
         train = train.subset(spread_subset(len(train), train_views))
     if max_test_views is not None and len(test) > max_test_views:
         test = test.subset(list(range(max_test_views)))
+    meta = json.loads(train_file.read_text())
+    box = scene_box(meta, train_file)
+    check_view_memory(train, test, train_file)
     img_tr = train.load_images()
     img_te = test.load_images()
     has_alpha = img_tr.shape[-1] == 4
     if background == "auto":
         background = alpha_background if has_alpha else "none"
-    meta = json.loads(train_file.read_text())
-    box = torch.tensor(meta["aabb"], dtype=torch.float32) if "aabb" in meta else torch.tensor(
-        [[-1.5] * 3, [1.5] * 3])
     center = box.mean(0)
     radius = float((box[1] - box[0]).norm() / 2)
     depth_dir = folder if train.metadata.get("has_depth") or any("depth_file_path" in f for f in meta.get("frames", [])) \
@@ -174,6 +175,51 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
     data = SceneData("blender", train.cameras, test.cameras, img_tr, img_te, box, has_alpha, depth_dir, center,
                      radius, path)
     return data, background
+
+
+#: bytes a fit holds per pixel, at least: a training pixel's float RGB target and its ray (origin,
+#: direction, near, far), a test pixel's float RGB
+BYTES_PER_TRAIN_PIXEL = 4 * (3 + 8)
+BYTES_PER_TEST_PIXEL = 4 * 3
+
+
+def check_view_memory(train, test, file: Path) -> None:
+    """Refuse views whose pixels cannot fit in memory (:func:`anerf.limits.check_memory`) before
+    decoding them: an image size of 100000 px in the file, or a downscale of 0.001, would otherwise
+    fail inside an allocation. ``train``, ``test``: the :class:`ParsedScene` s of the fit."""
+    from anerf.limits import check_memory
+
+    need = (len(train) * train.width * train.height * BYTES_PER_TRAIN_PIXEL
+            + len(test) * test.width * test.height * BYTES_PER_TEST_PIXEL)
+    check_memory(f"{file}: {len(train)} training and {len(test)} test views at {train.width}x{train.height} px",
+                 float(need), f"the downscale (anerf fit --downscale, FitConfig.downscale) or the image size "
+                              f"the file declares ('w' / 'h')")
+
+
+def scene_box(meta: dict[str, Any], file: Path) -> torch.Tensor:
+    """The ``(2, 3)`` scene box of a transforms file: its ``aabb`` (``[[xmin, ymin, zmin], [xmax, ymax,
+    zmax]]``, finite, min below max), or +-1.5 (NeRF-Synthetic's) when it has none.
+
+    Raises:
+        DatasetError: naming the file and ``aabb``.
+    """
+    from anerf.data.parsers import DatasetError
+
+    if "aabb" not in meta:
+        return torch.tensor([[-1.5] * 3, [1.5] * 3])
+    value = meta["aabb"]
+    shown = repr(value) if len(repr(value)) <= 80 else repr(value)[:80] + "..."
+    try:
+        box = torch.tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError):
+        raise DatasetError(file, f"expected [[xmin, ymin, zmin], [xmax, ymax, zmax]] (numbers), got {shown}",
+                           field="aabb") from None
+    if box.shape != (2, 3):
+        raise DatasetError(file, f"expected [[xmin, ymin, zmin], [xmax, ymax, zmax]] (shape (2, 3)), got shape "
+                                 f"{tuple(box.shape)}: {shown}", field="aabb")
+    if not torch.isfinite(box).all() or not (box[0] < box[1]).all():
+        raise DatasetError(file, f"expected finite corners with min < max on every axis, got {shown}", field="aabb")
+    return box.float()
 
 
 def _nerfstudio_split_lists(file: Path) -> set[str]:

@@ -201,6 +201,35 @@ def derive_settings(config: FitConfig, data: SceneData) -> FitSettings:
         scene_box=None if hull_box is None else hull_box.tolist(), ndc_aabb=ndc_aabb)
 
 
+def check_step_memory(config: FitConfig, derived: FitSettings, data: SceneData) -> None:
+    """Refuse a fit whose first training step cannot fit in memory (:func:`anerf.limits.check_memory`):
+    ``rays_per_batch`` rays of ``S`` samples each, every sample holding at least one hidden layer of
+    floats for the backward pass. Marching (occupancy grid or feature grid): ``S`` is the mean in-box
+    length of the training rays (8 x 8 per view) over the marching step, every cell occupied at the
+    start (a box prior); a focal length of 1e12 px or a box of +-1e6 makes it astronomically large."""
+    from anerf.geometry import intersect_aabb, rays_from_cameras
+    from anerf.limits import check_memory
+
+    cams = data.train
+    marching = config.occupancy.enabled or config.field.kind == "grid"
+    if marching and data.aabb is not None and config.occupancy.prior == "box":
+        u = torch.linspace(0, cams.width - 1, 8, dtype=cams.c2w.dtype)
+        v = torch.linspace(0, cams.height - 1, 8, dtype=cams.c2w.dtype)
+        uv = torch.stack(torch.meshgrid(u, v, indexing="xy"), -1).reshape(1, -1, 2).expand(len(cams), -1, -1)
+        rays = rays_from_cameras(cams, uv).flatten()
+        near, far, _ = intersect_aabb(rays.origins, rays.directions, data.aabb[0], data.aabb[1], min_near=0.05)
+        per_ray = float((far - near).clamp(min=0).double().mean()) / derived.step_size
+        how = f"a marching step of {derived.step_size:.3g} (FitConfig.occupancy.step_ratio / grid.step_cells)"
+    else:
+        per_ray = float(derived.num_samples + derived.num_importance)
+        how = "FitConfig.num_samples / num_importance"
+    width = config.grid.hidden_width if config.field.kind == "grid" else config.field.width
+    need = config.rays_per_batch * (per_ray * width * 4 + 32)
+    check_memory(f"a training step ({config.rays_per_batch} rays x {per_ray:.3g} samples per ray x {width} features)",
+                 need, f"--rays (FitConfig.rays_per_batch), {how}, or the dataset's focal length / aabb "
+                       f"that set the pixel footprint ({data.source})")
+
+
 def _evaluate(model, data, background, chunk, pictures: list | None = None,
               renders: dict | None = None, supersample: int = 1) -> dict[str, float]:
     """Test PSNR / SSIM over the test views (``data.test``: at most ``eval_views``), each rendered once,
@@ -265,6 +294,7 @@ class _FitRun:
         folder.check_data(fingerprint)
         self.derived = derive_settings(config, data)
         self.data = data = scene_of_run(data, self.derived)
+        check_step_memory(config, self.derived, data)
         folder.start({"config": config.to_dict(), "derived": self.derived.to_dict(), "data": str(Path(data_path).resolve()),
                       "background": self.background}, fingerprint)
         self.model = model = NeRFModel.from_settings(config, self.derived, data).to(device)
@@ -400,7 +430,8 @@ class _FitRun:
                                      generator=gen, training=True)["rgb"]
             loss = loss + adversary.generator_loss(patch_rgb)
         optim.zero_grad(set_to_none=True)
-        loss.backward()
+        if loss.requires_grad:  # a batch with no sample in the box (a tiny aabb) has nothing to learn from
+            loss.backward()
         model.densify_sparse_gradients()
         dd.average_gradients(model, self.info)
         optim.step()

@@ -94,6 +94,8 @@ def _header(path: Path) -> tuple[tuple[int, int], str]:
     try:
         with Image.open(path) as im:
             return (int(im.size[0]), int(im.size[1])), str(im.mode)
+    except Image.DecompressionBombError as exc:
+        raise DatasetError(path, f"image too large to decode ({exc})") from None
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
         raise DatasetError(path, f"not a readable image ({type(exc).__name__}: {exc})") from exc
 

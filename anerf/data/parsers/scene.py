@@ -38,8 +38,25 @@ def read_image_size(path: str | Path) -> tuple[int, int]:
     try:
         with Image.open(path) as im:
             return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError as exc:  # PIL's guard against absurd sizes: a named refusal
+        raise DatasetError(path, f"image too large to decode ({exc})") from None
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise DatasetError(path, f"not a readable image ({type(exc).__name__}: {exc})") from exc
+
+
+def _refuse_bomb(path: Path) -> None:
+    """Raise a named error for an image whose header declares more pixels than PIL's decompression-bomb
+    limit (``Image.MAX_IMAGE_PIXELS``, twice over), before anything decodes it; other problems are left
+    to the decoder."""
+    from PIL import Image
+
+    try:
+        with Image.open(path):
+            pass
+    except Image.DecompressionBombError as exc:
+        raise DatasetError(path, f"image too large to decode ({exc})") from None
+    except Exception:  # noqa: BLE001 -- not PIL's format, or broken: the decoder names it
+        pass
 
 
 def read_image(path: str | Path, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -56,6 +73,7 @@ def read_image(path: str | Path, dtype: torch.dtype = torch.float32) -> torch.Te
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, "image file does not exist")
+    _refuse_bomb(path)
     # OpenCV keeps 16-bit depth and alpha (IMREAD_UNCHANGED) and fails cleanly (None) on corrupt
     # data; imdecode of the raw bytes also copes with non-ASCII paths.
     try:
@@ -191,7 +209,8 @@ class ParsedScene:
         background: float | Sequence[float] | torch.Tensor | None = None,
         dtype: torch.dtype = torch.float32,
     ) -> torch.Tensor:
-        """Image ``index`` as a ``(H, W, C)`` float tensor in ``[0, 1]`` at the camera's size.
+        """Image ``index`` as a ``(H, W, C)`` float tensor in ``[0, 1]`` at the camera's size (C = 3 or 4:
+        greyscale files come back as RGB).
 
         Files stored at another resolution with the same aspect ratio (a ``downscale`` request)
         are resized: box filter for integer factors, antialiased bilinear otherwise.
@@ -217,6 +236,8 @@ class ParsedScene:
                 raise DatasetError(path, f"image is {w}x{h} but its camera is {self.width}x{self.height} "
                                          "(different aspect ratio)")
             img = _resize_image(img, self.width, self.height)
+        if img.shape[-1] == 1:  # greyscale: the same value in R, G and B
+            img = img.expand(-1, -1, 3).contiguous()
         if background is not None and img.shape[-1] == 4:
             bg = torch.as_tensor(background, dtype=img.dtype).reshape(-1)
             alpha = img[..., 3:]

@@ -14,6 +14,8 @@ __all__ = ["DENSITY_ACTIVATIONS", "check_budget", "check_int", "check_betas", "c
            "check_setting_types", "check_seed"]
 
 DENSITY_ACTIVATIONS = ("softplus", "trunc_exp")
+#: the longest time budget (minutes): a century
+MAX_MINUTES = 100 * 365.25 * 24 * 60
 
 
 def check_budget(where: str, iters: int | None, minutes: float | None, min_iters: int = 0) -> None:
@@ -25,6 +27,8 @@ def check_budget(where: str, iters: int | None, minutes: float | None, min_iters
         check_int(f"{where}.iters", iters, minimum=min_iters)
     if minutes is not None and not minutes > 0:
         raise ValueError(f"{where}.minutes: must be > 0, got {minutes}")
+    if minutes is not None and not minutes <= MAX_MINUTES:  # a budget is turned into step and image counts
+        raise ValueError(f"{where}.minutes: must be at most {MAX_MINUTES:g} (a century), got {minutes}")
 
 
 def check_int(name: str, value: Any, minimum: int) -> None:

@@ -247,6 +247,11 @@ def load_collection(path: str | Path, resolution: int, *, max_images: int | None
     path = Path(path)
     if resolution < 4:
         raise ValueError(f"resolution must be >= 4, got {resolution}")
+    from anerf.limits import check_memory
+
+    # each image is resized in float RGBA before it is kept as bytes: one of them at least must fit
+    check_memory(f"{path}: an image resized to {resolution}x{resolution} px", float(resolution) ** 2 * 4 * 4,
+                 "the training resolution (anerf train --resolution, GanConfig.resolution)")
     layout = detect_layout(path)
     if layout == "prepared":
         return _load_prepared(path, resolution, max_images)

@@ -33,7 +33,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-__all__ = ["DistInfo", "init_distributed", "shutdown_distributed", "rank_slice", "average_gradients",
+__all__ = ["DistInfo", "init_distributed", "check_device", "shutdown_distributed", "rank_slice", "average_gradients",
            "broadcast_module", "all_reduce_mean", "is_main_process"]
 
 
@@ -62,6 +62,7 @@ def init_distributed(device: str | torch.device = "cpu") -> DistInfo:
     """
     world = int(os.environ.get("WORLD_SIZE", "1"))
     device = torch.device(device)
+    check_device(device)
     if world <= 1:
         return DistInfo(device=device)
     rank = int(os.environ["RANK"])
@@ -77,6 +78,18 @@ def init_distributed(device: str | torch.device = "cpu") -> DistInfo:
         # whole, avoids that on every exit path (return, exception, SIGTERM checkpoint-and-stop).
         atexit.register(_destroy_at_exit)
     return DistInfo(rank=rank, world_size=world, local_rank=local_rank, device=device)
+
+
+def check_device(device: torch.device) -> None:
+    """Raise ``ValueError`` naming ``--device`` when it names CUDA and this torch cannot reach a CUDA device
+    (torch itself fails with an ``AssertionError`` at the first tensor moved there)."""
+    if device.type != "cuda":
+        return
+    if not torch.cuda.is_available():
+        reason = "this torch is built without CUDA" if torch.version.cuda is None else "no CUDA device is visible"
+        raise ValueError(f"--device {device}: {reason}; use --device cpu (or auto)")
+    if device.index is not None and device.index >= torch.cuda.device_count():
+        raise ValueError(f"--device {device}: there are only {torch.cuda.device_count()} CUDA devices")
 
 
 def _destroy_at_exit() -> None:

@@ -44,6 +44,7 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
 
     Raises:
         FileNotFoundError: ``run`` has no ``config.json`` or no checkpoint.
+        ValueError: naming ``config.json`` when it is truncated or not a fit's (``DatasetError`` for its data).
     """
     from anerf.config import config_from_dict
     from anerf.train.checkpoints import load_checkpoint
@@ -55,8 +56,12 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
         ckpt = run / "checkpoints" / "latest.pt"
     if not cfg_path.is_file() or not ckpt.is_file():
         raise FileNotFoundError(f"{run} has no config.json / checkpoints (run anerf fit first)")
-    meta = json.loads(cfg_path.read_text())
-    config, derived = config_from_dict(meta["config"]), FitSettings.from_dict(meta["derived"])
+    try:
+        meta = json.loads(cfg_path.read_text())
+        config, derived = config_from_dict(meta["config"]), FitSettings.from_dict(meta["derived"])
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{cfg_path}: not a readable config.json of anerf fit ({type(exc).__name__}: "
+                         f"{str(exc)[:200]})") from None
     data, background = load_scene_data(meta["data"], config.downscale, config.background,
                                        max_test_views=max_test_views, train_views=config.train_views,
                                        alpha_background=config.alpha_background)

@@ -76,7 +76,10 @@ class Viewer:
         self._seconds_per_pixel: float | None = None
         self._sessions: dict[int, _ClientSession] = {}
         self._sessions_lock = threading.Lock()
-        self.server = viser.ViserServer(host=host, port=port, label="anerf view", verbose=verbose)
+        from anerf.viewer.origins import origin_checked
+
+        with origin_checked(host):  # the websocket answers the viewer's own page only
+            self.server = viser.ViserServer(host=host, port=port, label="anerf view", verbose=verbose)
         self.host = host
         self.server.gui.configure_theme(control_width="medium")
         setup = source.setup

@@ -27,6 +27,19 @@ def _split(text: str) -> tuple[float, float, float]:
     return parts  # type: ignore[return-value]
 
 
+#: the largest image the offscreen renderer draws: OpenGL's usual maximum framebuffer side (OSMesa's
+#: MAX_WIDTH); a larger one fails inside GL
+MAX_RES = 16384
+
+
+def _resolution(text: str) -> int:
+    value = positive_int(text)
+    if value > MAX_RES:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_RES} (the largest framebuffer OpenGL renders "
+                                         f"offscreen), got {value}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--meshes", type=Path, help="a mesh file (or .zip) or a folder searched recursively")
@@ -34,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--first-seed", type=nonnegative_int, default=0, help="first procedural chair seed")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--views", type=positive_int, default=100, help="views per object")
-    parser.add_argument("--res", type=positive_int, default=64, help="image size (square)")
+    parser.add_argument("--res", type=_resolution, default=64, help=f"image size (square, at most {MAX_RES})")
     add_sampler_arguments(parser)
     parser.add_argument("--fov", type=float_in(0, 180), default=None, help="horizontal field of view (deg); default fits "
                         "the unit sphere at the nearest camera")

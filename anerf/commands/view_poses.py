@@ -75,7 +75,9 @@ def _load_dataset(path: Path, split: str):
     meta = json.loads(files[0].read_text())
     bbox = None
     if "aabb" in meta:
-        lo, hi = np.asarray(meta["aabb"], dtype=float)
+        from anerf.data.scene_data import scene_box
+
+        lo, hi = scene_box(meta, files[0]).double().numpy()  # DatasetError naming the file and 'aabb'
         bbox = (lo, hi)
     return cams, f"{path.name}: {', '.join(f.name for f in files)}", bbox
 

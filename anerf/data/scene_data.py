@@ -125,6 +125,9 @@ def load_scene_data(path: str | Path, downscale: float = 1.0, background: str = 
         if downscale != 1.0:
             warnings.warn("downscale is ignored for LLFF data; pick the images_N folder instead", stacklevel=2)
         train_idx, test_idx = scene.metadata["i_train"], scene.metadata["i_test"]  # every 8th held out (NeRF)
+        if not train_idx:  # one view: the hold-out took it; fit on it and test on it too
+            warnings.warn(f"{path}: {len(scene)} view(s) only; training and testing on the same view", stacklevel=2)
+            train_idx = list(range(len(scene)))
         if max_test_views is not None:
             test_idx = test_idx[:max_test_views]
         train_idx = [train_idx[i] for i in spread_subset(len(train_idx), train_views)]

@@ -27,7 +27,7 @@ def check_budget(where: str, iters: int | None, minutes: float | None, min_iters
         check_int(f"{where}.iters", iters, minimum=min_iters)
     if minutes is not None and not minutes > 0:
         raise ValueError(f"{where}.minutes: must be > 0, got {minutes}")
-    if minutes is not None and not minutes <= MAX_MINUTES:  # a budget is turned into step and image counts
+    if minutes is not None and math.isfinite(minutes) and minutes > MAX_MINUTES:  # turned into step counts
         raise ValueError(f"{where}.minutes: must be at most {MAX_MINUTES:g} (a century), got {minutes}")
 
 

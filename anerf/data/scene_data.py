@@ -194,7 +194,7 @@ def check_view_memory(train, test, file: Path) -> None:
             + len(test) * test.width * test.height * BYTES_PER_TEST_PIXEL)
     check_memory(f"{file}: {len(train)} training and {len(test)} test views at {train.width}x{train.height} px",
                  float(need), "the downscale (anerf fit --downscale, FitConfig.downscale) or the image size "
-                              f"the file declares ('w' / 'h')")
+                              "the file declares ('w' / 'h')")
 
 
 def scene_box(meta: dict[str, Any], file: Path) -> torch.Tensor:

@@ -17,6 +17,7 @@ COMMANDS = {
     "train": ("train", "train a 3D-aware generator (ANeRF) or the 2D-GAN baseline on an image collection"),
     "eval": ("eval", "evaluate a run: FID / KID / MMD and 3D consistency, or PSNR / SSIM of a fit"),
     "sample": ("sample", "sample a trained generator: identity grid, orbits, depth, shape / appearance swaps"),
+    "export-mesh": ("export_mesh", "export a run's surface as a coloured mesh (PLY / OBJ / GLB), or an NDC fit's point cloud"),
     "view": ("view", "interactive viewer in the browser: a fitted scene, a generator run, or a dataset's cameras"),
     "make-chair-features": ("make_chair_features", "train the 'chairs' feature space (a CNN that knows procedural chairs)"),
 }

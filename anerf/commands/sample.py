@@ -7,7 +7,8 @@ Examples::
 
 Writes ``identities.png``, ``depth.png``, ``swap.png`` (rows share the shape code, columns the
 appearance code), ``orbit_XX.gif`` per identity and ``orbits.gif`` (all identities), and for a
-prepared dataset ``real_poses.png`` (real views next to samples at those poses).
+prepared dataset ``real_poses.png`` (real views next to samples at those poses), and for generators
+with a density ``meshes.png`` (each identity's extracted surface, shaded, from two views).
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@
   prior's median elevation -- the test of 3D consistency a 2D GAN cannot pass;
 * ``swap.png``: rows share the shape code ``z_shape``, columns share the appearance code
   ``z_app`` (the paper's Figure 5);
+* ``meshes.png`` (generators with a density): each identity's surface extracted by marching cubes
+  (:mod:`anerf.eval.mesh_extraction`, a 64-cell grid over the object box), shaded, from two views;
 * ``real_poses.png`` (prepared datasets): real views next to samples rendered at those poses;
 * ``summary.json``: what was written.
 """
@@ -48,7 +50,8 @@ def render_batch(G, zs, za, c2w, chunk: int) -> dict[str, torch.Tensor]:
 
 
 def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool = True, frames: int = 36,
-                  chunk: int = 16384, collection=None, gif_scale: int = 2) -> dict[str, Any]:
+                  chunk: int = 16384, collection=None, gif_scale: int = 2,
+                  mesh_resolution: int = 64) -> dict[str, Any]:
     """Write the pictures listed in the module docstring for generator ``G`` (usually the EMA one).
 
     Args:
@@ -60,6 +63,7 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
         frames: frames per orbit.
         collection: the training :class:`~anerf.data.collections.ImageCollection` (real-pose renders).
         gif_scale: nearest-neighbour upscaling of GIF frames (small images are hard to see).
+        mesh_resolution: grid cells per side of the meshes in ``meshes.png`` (0: no meshes).
     """
     import imageio.v3 as iio
 
@@ -129,5 +133,36 @@ def write_samples(G, out: str | Path, *, n: int = 16, seed: int = 0, orbit: bool
         pairs = np.stack([real, fake], 1).reshape(-1, *real.shape[1:])
         atomic_save_image(out / "real_poses.png", _to_uint8(image_grid(pairs, cols=min(8, 2 * k))))
         written["real_poses"] = str(out / "real_poses.png")
+    if is_3d and mesh_resolution:
+        written.update(_write_meshes(G, zs, za, out / "meshes.png", mesh_resolution, cols))
     atomic_write_json(out / "summary.json", written)
     return written
+
+
+def _write_meshes(G, zs, za, path: Path, resolution: int, cols: int) -> dict[str, Any]:
+    """``meshes.png``: each identity's extracted mesh, shaded, from two views side by side (white where
+    nothing crosses the level); nothing for generators without a density."""
+    from anerf.eval.field_surfaces import generator_surface_fields, has_density
+    from anerf.eval.mesh_extraction import EmptyFieldError, extract_mesh
+    from anerf.eval.mesh_pictures import mesh_views
+    from anerf.viz.image_grid import image_grid
+
+    ok, why = has_density(G)
+    if not ok:
+        return {"meshes_skipped": why}
+    tiles, faces = [], []
+    for k in range(zs.shape[0]):
+        fields = generator_surface_fields(G, zs[k:k + 1], za[k:k + 1])
+        lo, hi = fields.box_min.numpy(), fields.box_max.numpy()
+        try:
+            mesh = extract_mesh(fields.density, lo, hi, resolution, colour_fn=fields.colour)
+        except EmptyFieldError:
+            mesh = None
+        faces.append(0 if mesh is None else int(len(mesh.faces)))
+        try:
+            tiles.append(mesh_views(mesh, lo, hi, size=96, up=tuple(G.pose_sampler.up)))
+        except RuntimeError as exc:  # no offscreen GL on this machine: the other pictures stand
+            return {"meshes_skipped": f"no offscreen rendering ({exc})"}
+    pairs = np.concatenate(tiles)  # (2 n, H, W, 3): identity-major, two views each
+    atomic_save_image(path, _to_uint8(image_grid(pairs, cols=2 * min(cols, 4))))
+    return {"meshes": str(path), "mesh_resolution": resolution, "mesh_faces": faces}

@@ -90,9 +90,11 @@ def test_fit_mesh_lies_on_the_field_in_the_dataset_world(fit_run, tmp_path, caps
     out = tmp_path / "sphere.ply"
     assert main(["export-mesh", str(fit_run), "--out", str(out), "--resolution", "96"]) == 0
     mesh = trimesh.load(out, process=False)
-    step = max(np.subtract(*reversed(_summary(capsys)["box"]))) / 96
-    # sigma = level at 400 (r0 - r) + 20 = ln 2 / step
-    r0 = radius - (math.log(2) / step - 20.0) / 400.0
+    summary = _summary(capsys)
+    step = json.loads((fit_run / "config.json").read_text())["derived"]["step_size"]
+    assert summary["level"] == pytest.approx(math.log(2) / step)  # opacity 0.5 over one of the fit's steps
+    # sigma = level at 400 (r0 - r) + 20
+    r0 = radius - (summary["level"] - 20.0) / 400.0
     radii = np.linalg.norm(mesh.vertices - centre.numpy(), axis=1)
     assert np.abs(radii - r0).max() < 0.01 * r0
     np.testing.assert_allclose(mesh.vertices.mean(0), centre.numpy(), atol=2e-3)

@@ -9,7 +9,7 @@ Examples::
 
 * ``anerf fit`` runs in a box: the density is sampled on a grid over the occupancy grid's occupied
   box (``--resolution`` cells on its longest side), the surface taken by marching cubes at the
-  density where one grid step reaches opacity 0.5 (``--level`` overrides it), each vertex coloured
+  density where one step of the fit's renderer (its marching step) reaches opacity 0.5 (``--level`` overrides it), each vertex coloured
   by the field seen from outside along its normal. The fit works in the dataset's own world frame
   and units (the parsers change only the cameras' axes), so the mesh lies on the source scene.
 * forward-facing (NDC / LLFF) runs have no closed surface: a coloured point cloud (PLY) from the
@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resolution", type=int_at_least(8), default=256,
                         help="grid cells along the box's longest side (default 256)")
     parser.add_argument("--level", type=positive_float, default=None,
-                        help="iso-density of the surface (default: ln 2 / grid step, opacity 0.5 over one step)")
+                        help="iso-density of the surface (default: ln 2 / the model's marching step: opacity 0.5 over one "
+                             "step of its renderer)")
     parser.add_argument("--largest-component", action="store_true", help="keep only the largest connected piece")
     parser.add_argument("--faces", type=int_at_least(4), default=None,
                         help="decimate to at most this many faces (quadric decimation)")
@@ -114,10 +115,11 @@ def _export_fit(args, summary: dict) -> None:
         return
     fields = fit_surface_fields(model, fitted.data.aabb)
     mesh = extract_mesh(fields.density, fields.box_min.numpy(), fields.box_max.numpy(), args.resolution,
-                        level=args.level, colour_fn=fields.colour, largest_component=args.largest_component,
-                        face_budget=args.faces, device=args.device, progress=None)
+                        level=fields.level if args.level is None else args.level, colour_fn=fields.colour,
+                        largest_component=args.largest_component, face_budget=args.faces, device=args.device)
     _write_mesh(mesh, args.out)
-    summary.update(box=[fields.box_min.tolist(), fields.box_max.tolist()], **_mesh_summary(mesh, args.out))
+    summary.update(box=[fields.box_min.tolist(), fields.box_max.tolist()],
+                   level=fields.level if args.level is None else args.level, **_mesh_summary(mesh, args.out))
 
 
 def _export_point_cloud(args, fitted, summary: dict) -> None:
@@ -194,8 +196,8 @@ def _export_generator(args, summary: dict) -> None:
     for k, path in zip(args.identity, _output_paths(args.out, args.identity)):
         fields = generator_surface_fields(G, zs[k:k + 1], za[k:k + 1])
         mesh = extract_mesh(fields.density, fields.box_min.numpy(), fields.box_max.numpy(), args.resolution,
-                            level=args.level, colour_fn=fields.colour, largest_component=args.largest_component,
-                            face_budget=args.faces, device=args.device)
+                            level=fields.level if args.level is None else args.level, colour_fn=fields.colour,
+                            largest_component=args.largest_component, face_budget=args.faces, device=args.device)
         _write_mesh(mesh, path)
         meshes.append({"identity": k, **_mesh_summary(mesh, path)})
     summary.update(kind="gan", model=r.config.model, step=meta["step"], seed=args.seed, meshes=meshes,

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from anerf.eval.mesh_extraction import ColourFn, DensityFn
+from anerf.eval.mesh_extraction import ColourFn, DensityFn, level_for_step
 
 __all__ = ["SurfaceFields", "NoDensityError", "fit_surface_fields", "generator_surface_fields", "has_density"]
 
@@ -27,13 +27,21 @@ class NoDensityError(ValueError):
 
 @dataclass
 class SurfaceFields:
-    """What mesh extraction needs of a model: ``density (N, 3) -> (N,)``, ``colour ((N, 3), (N, 3)) -> (N, 3)``
-    and the ``(3,)`` corners of the box to sample."""
+    """What mesh extraction needs of a model: ``density (N, 3) -> (N,)``, ``colour ((N, 3), (N, 3)) -> (N, 3)``,
+    the ``(3,)`` corners of the box to sample, and ``step``: the length of one step of the model's own
+    renderer (world units), whose opacity-0.5 density :func:`~anerf.eval.mesh_extraction.level_for_step`
+    is the surface's level: the level then belongs to the model, not to the extraction's resolution."""
 
     density: DensityFn
     colour: ColourFn
     box_min: torch.Tensor
     box_max: torch.Tensor
+    step: float
+
+    @property
+    def level(self) -> float:
+        """The density at which one of the renderer's steps reaches opacity 0.5."""
+        return level_for_step(self.step)
 
 
 def fit_surface_fields(model, scene_box: torch.Tensor | None, pad_cells: float = 1.0) -> SurfaceFields:
@@ -71,7 +79,8 @@ def fit_surface_fields(model, scene_box: torch.Tensor | None, pad_cells: float =
     def colour(points: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
         return field(points.to(dev), dirs.to(dev))[1].float()
 
-    return SurfaceFields(density, colour, lo.detach().cpu().float(), hi.detach().cpu().float())
+    return SurfaceFields(density, colour, lo.detach().cpu().float(), hi.detach().cpu().float(),
+                         float(model.settings.step_size))
 
 
 def has_density(G) -> tuple[bool, str]:
@@ -105,6 +114,8 @@ def generator_surface_fields(G, z_shape: torch.Tensor, z_app: torch.Tensor) -> S
     dev = G.aabb.device
     zs, za = z_shape.reshape(1, -1).to(dev), z_app.reshape(1, -1).to(dev)
     lo, hi = G.aabb[0].detach(), G.aabb[1].detach()
+    # the stratified samples' spacing along a ray across the box's longest side
+    step = float((hi - lo).max()) / max(1, int(G.settings.num_samples))
 
     def inside(x: torch.Tensor) -> torch.Tensor:  # x in box coordinates
         return (x.abs() <= 1.0 + 1e-4).all(-1)
@@ -136,7 +147,8 @@ def generator_surface_fields(G, z_shape: torch.Tensor, z_app: torch.Tensor) -> S
             sigma, rgb = G.field(p, d, z_shape=s, z_app=a)
             return sigma.float() * inside(G.box_coordinates(p)), rgb.float()
 
-        return SurfaceFields(lambda p: evaluate(p)[0], lambda p, d: evaluate(p, d)[1], lo.cpu(), hi.cpu())
+        return SurfaceFields(lambda p: evaluate(p)[0], lambda p, d: evaluate(p, d)[1], lo.cpu(), hi.cpu(), step)
     else:
         raise NoDensityError(f"{type(G).__name__} has no known density to extract")
-    return SurfaceFields(lambda p: evaluate(p)[0].float(), lambda p, d: evaluate(p)[1].float(), lo.cpu(), hi.cpu())
+    return SurfaceFields(lambda p: evaluate(p)[0].float(), lambda p, d: evaluate(p)[1].float(), lo.cpu(), hi.cpu(),
+                         step)

@@ -155,7 +155,7 @@ def _write_meshes(G, zs, za, path: Path, resolution: int, cols: int) -> dict[str
         fields = generator_surface_fields(G, zs[k:k + 1], za[k:k + 1])
         lo, hi = fields.box_min.numpy(), fields.box_max.numpy()
         try:
-            mesh = extract_mesh(fields.density, lo, hi, resolution, colour_fn=fields.colour)
+            mesh = extract_mesh(fields.density, lo, hi, resolution, level=fields.level, colour_fn=fields.colour)
         except EmptyFieldError:
             mesh = None
         faces.append(0 if mesh is None else int(len(mesh.faces)))

@@ -18,7 +18,7 @@
 
 Inside models: kernels -> fields / rendering -> nerf_model / gan (fields and rendering never import each
 other: the renderer calls a field through a callback); inside data: parsers, meshes and render below the
-modules that combine them (collections, scene_data, prepare), and prepare_collection (the run over many
+modules that combine them (collections, scene_data, object_meshes, prepare), and prepare_collection (the run over many
 objects) above prepare (one object).
 
 Every layer (a sub-package of ``anerf`` or a top-level module) is named in :data:`RULES`, and every
@@ -145,15 +145,20 @@ SUB_RULES: dict[str, dict[str, set[str]]] = {
         "__init__": {"kernels", "fields", "rendering", "gan", "nerf_model"},
     },
     "data": {
-        "parsers": {"meshes", "render", "collections", "depth_views", "prepare", "prepare_collection", "scene_data"},
-        "meshes": {"parsers", "render", "collections", "depth_views", "prepare", "prepare_collection", "scene_data"},
-        "render": {"parsers", "collections", "depth_views", "prepare", "prepare_collection", "scene_data"},
+        "parsers": {"meshes", "render", "collections", "depth_views", "prepare", "prepare_collection", "scene_data",
+                    "object_meshes"},
+        "meshes": {"parsers", "render", "collections", "depth_views", "prepare", "prepare_collection", "scene_data",
+                   "object_meshes"},
+        "render": {"parsers", "collections", "depth_views", "prepare", "prepare_collection", "scene_data",
+                   "object_meshes"},
         "collections": {"prepare", "prepare_collection"}, "depth_views": {"prepare", "prepare_collection"},
         "scene_data": {"prepare", "prepare_collection"},
+        # the meshes back from a prepared dataset's manifests: reads what prepare wrote, never imports it
+        "object_meshes": {"prepare", "prepare_collection", "render"},
         "prepare": {"prepare_collection"},  # one object's dataset knows nothing of the collection run
         "prepare_collection": set(),
         "__init__": {"parsers", "meshes", "render", "collections", "depth_views", "prepare", "prepare_collection",
-                     "scene_data"},
+                     "scene_data", "object_meshes"},
     },
 }
 

@@ -158,8 +158,10 @@ class MeshSource:
     chair_seed: int | None = None
 
     def describe(self) -> dict[str, Any]:
+        """What rebuilds the mesh later (:mod:`anerf.data.object_meshes`): a file's absolute path (a path
+        relative to the directory ``anerf prepare`` ran in would be lost), or the chair's seed."""
         if self.path is not None:
-            return {"kind": "file", "path": str(self.path)}
+            return {"kind": "file", "path": str(Path(self.path).resolve())}
         return {"kind": "procedural_chair", "seed": self.chair_seed}
 
 

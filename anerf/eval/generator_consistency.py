@@ -236,7 +236,7 @@ def real_render_consistency(
 
     from anerf.data.parsers import parse_blender
     from anerf.data.render.renderer import MeshRenderer
-    from anerf.eval.silhouette import rebuild_object_mesh
+    from anerf.data.object_meshes import rebuild_object_mesh
     from anerf.geometry import Intrinsics, look_at, make_pose_sampler, pose_angles, spherical_to_cartesian
 
     root = Path(prepared)

@@ -44,7 +44,6 @@ __all__ = [
     "real_coverage",
     "render_reference_masks",
     "reference_from_meshes",
-    "rebuild_object_mesh",
     "reference_from_shared_views",
     "build_reference",
     "evaluate_silhouettes",
@@ -253,47 +252,6 @@ def render_reference_masks(mesh, poses: torch.Tensor, intrinsics: Intrinsics, su
     return F.avg_pool2d(hit.float()[:, None], s)[:, 0] if s > 1 else hit.float()
 
 
-def _object_folders(root: Path) -> list[Path]:
-    if (root / "index.json").is_file():
-        return [root / o["path"] for o in json.loads((root / "index.json").read_text()).get("objects", [])]
-    return [root]
-
-
-def rebuild_object_mesh(manifest: dict[str, Any], root: Path):
-    """A prepared object's mesh (from its ``manifest.json``) in the dataset's world frame, or a string saying
-    why it cannot be rebuilt (unknown source, missing or changed mesh file, no recorded normalisation)."""
-    from anerf.data.meshes import ChairParams, MeshNormalisation, build_chair_mesh, load_mesh
-
-    source = manifest.get("source") or {}
-    if "normalisation" not in manifest:
-        return "manifest records no mesh normalisation"
-    norm = MeshNormalisation.from_dict(manifest["normalisation"])
-    if source.get("kind") == "procedural_chair":
-        gen = manifest.get("generator") or {}
-        if "params" not in gen:
-            return "manifest records no procedural chair parameters"
-        mesh = build_chair_mesh(ChairParams.from_dict(gen["params"]), normalise=False)  # chair frame
-    elif source.get("kind") == "file":
-        path = Path(source.get("path", ""))
-        found = next((p for p in (path, root / path) if p.is_file()), None)
-        if found is None:
-            return f"mesh file {path} not found"
-        sha = (manifest.get("mesh") or {}).get("sha256")
-        if sha is not None:
-            import hashlib
-
-            if hashlib.sha256(found.read_bytes()).hexdigest() != sha:
-                return f"mesh file {found} changed since the dataset was prepared (sha256 differs)"
-        mesh = load_mesh(found, up_axis=(manifest.get("options") or {}).get("up_axis", "z"))
-    else:
-        return f"unknown mesh source {source!r}"
-    mesh.apply_transform(norm.matrix())
-    expected = (manifest.get("mesh") or {}).get("faces")
-    if expected is not None and len(mesh.faces) != int(expected):
-        return f"rebuilt mesh has {len(mesh.faces)} faces, the manifest records {expected}"
-    return mesh
-
-
 def _choose(n: int, k: int, seed: int) -> torch.Tensor:
     """``min(k, n)`` sorted distinct indices into ``n``, deterministic by ``seed``."""
     return torch.randperm(n, generator=torch.Generator().manual_seed(seed))[:k].sort().values
@@ -339,6 +297,7 @@ def reference_from_meshes(
     Raises:
         ValueError: not a prepared collection, or fewer than 2 objects could be rebuilt.
     """
+    from anerf.data.object_meshes import object_folders, rebuild_object_mesh
     from anerf.data.parsers import parse_blender
 
     t0 = time.perf_counter()
@@ -351,7 +310,7 @@ def reference_from_meshes(
         root = Path(collection_or_path)
         if not ((root / "index.json").is_file() or (root / "manifest.json").is_file()):
             raise ValueError(f"{root}: not a prepared dataset (no index.json or manifest.json)")
-    folders = _object_folders(root)
+    folders = object_folders(root)
     if max_objects is not None and len(folders) > max_objects:
         folders = [folders[i] for i in _choose(len(folders), max_objects, seed + 1).tolist()]
     meshes, ids, skipped, pool, fovs, size = [], [], {}, [], [], None

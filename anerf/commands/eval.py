@@ -12,6 +12,9 @@ compare runs with each other, not with published FIDs), ``pixels`` (downsampled 
 ``inception`` (the FID network; weights from a file you supply, nothing is downloaded) and
 ``chairs`` (a small CNN that knows procedural chairs; weights made here by
 ``anerf make-chair-features --out PATH``).
+For a GAN run the report also has ``"shape"``: COV / MMD / 1-NNA by Chamfer distance between meshes of
+``--shapes`` identities (marching cubes at ``--shape-resolution``) and the real meshes of a prepared
+collection, with the same numbers for two halves of the real set (``real_cov`` ...).
 The report is printed and written to ``RUN/eval_<features>.json`` (or ``--json``).
 """
 
@@ -44,6 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
                         help="which checkpoint of RUN/checkpoints: latest or best (the best evaluation so far)")
     parser.add_argument("--json", type=Path, default=None, help="where to write the report")
+    parser.add_argument("--shapes", type=int_at_least(0), default=64,
+                        help="anerf train runs: identities meshed for the shape metrics (COV / MMD / 1-NNA by Chamfer "
+                             "distance against as many real meshes of a prepared collection; 0: skip them)")
+    parser.add_argument("--shape-resolution", type=int_at_least(8), default=64,
+                        help="marching-cubes cells along the object box's longest side for the shape metrics")
     parser.add_argument("--supersample", type=int_at_least(1), default=None,
                         help="fit runs: s x s rays per pixel, averaged (default: the run's eval_supersample)")
 
@@ -64,7 +72,7 @@ def feature_weights(args: argparse.Namespace) -> str | None:
 
 def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: str = "random-conv", n: int = 256,
                  weights: str | None = None, seed: int = 0, checkpoint: str = "latest",
-                 supersample: int | None = None) -> dict[str, Any]:
+                 supersample: int | None = None, shapes: int = 64, shape_resolution: int = 64) -> dict[str, Any]:
     """The report of a run folder of ``anerf train`` (against ``real``, by default its own data) or
     ``anerf fit`` (its held-out test views): the run loaded through :mod:`anerf.train`, measured by
     :mod:`anerf.eval.model_metrics`."""
@@ -85,7 +93,7 @@ def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: s
         r, meta = load_run(run, checkpoint)
         collection = load_collection(real, r.config.resolution)
         res = gan_metrics(r.G_ema.eval(), collection, features=features, n=n, weights=weights, seed=seed,
-                          chunk=r.config.render_chunk)
+                          chunk=r.config.render_chunk, shapes=shapes, shape_resolution=shape_resolution)
         res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
                     "resolution": r.config.resolution})
         return res
@@ -112,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
         check_writable_file(path, what="--json" if args.json else "the report")  # before the work, not after
         weights = feature_weights(args)
         report = evaluate_run(args.run, args.real, features=args.features, n=args.n, weights=weights,
-                              seed=args.seed, checkpoint=args.checkpoint, supersample=args.supersample)
+                              seed=args.seed, checkpoint=args.checkpoint, supersample=args.supersample,
+                              shapes=args.shapes, shape_resolution=args.shape_resolution)
     except (ValueError, OSError, DatasetError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

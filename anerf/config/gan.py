@@ -130,6 +130,10 @@ class GanConfig:
     sample_every: int = 500
     eval_every: int = 1000  # KID / MMD of EMA samples vs real images
     eval_samples: int = 256
+    # shape metrics at each evaluation: COV / MMD / 1-NNA of this many identities meshed on a grid of
+    # eval_shape_resolution cells against as many real meshes (prepared collections; 0: none)
+    eval_shapes: int = 16
+    eval_shape_resolution: int = 48
     checkpoint_every: int = 500
     max_images: int | None = None
     render_chunk: int = 16384
@@ -181,7 +185,8 @@ class GanConfig:
                      "gan2d_channels"):
             check_int(f"{w}.{name}", getattr(self, name), minimum=1)
         check_int(f"{w}.eval_samples", self.eval_samples, minimum=2)  # the KID needs two samples
-        for name in ("shape_dim", "appearance_dim", "num_importance", "eval_every", "pe_warmup_steps",
+        check_int(f"{w}.eval_shape_resolution", self.eval_shape_resolution, minimum=8)
+        for name in ("shape_dim", "appearance_dim", "num_importance", "eval_every", "eval_shapes", "pe_warmup_steps",
                      "density_noise_steps", "disc_minibatch_std"):
             check_int(f"{w}.{name}", getattr(self, name), minimum=0)
         if self.resolution < 4:

@@ -161,7 +161,7 @@ def real_shapes(collection, n: int = DEFAULT_SHAPES, seed: int = 0,
     t0 = time.perf_counter()
     kind = getattr(collection, "kind", "prepared")
     if kind != "prepared":
-        return f"a {kind} collection records no meshes of its objects"
+        return f"the {kind} collection records no meshes of its objects"
     try:
         real = collection_meshes(collection.source, max_objects=n, seed=seed)
     except (ValueError, OSError) as exc:

@@ -16,6 +16,10 @@ collection is posed and real masks at shared poses can be built (prepared data: 
 meshes; 3D Chairs: its images), ``"silhouette"`` holds the five opacity / shape numbers and
 ``"silhouette_setup"`` the views and counts; otherwise ``"silhouette"`` is ``None`` and
 ``"silhouette_setup"`` says why.
+**Shapes** (:mod:`anerf.eval.generator_shapes`): ``"shape"`` holds COV / MMD / 1-NNA by Chamfer distance
+of meshes of the generator's identities against the collection's real meshes, beside the same numbers
+for two halves of the real set; ``{"skipped": reason}`` for a generator without a density (2D GAN,
+HoloGAN) or a collection that records no meshes.
 
 Fitted scenes (:func:`fit_metrics`): PSNR / SSIM of the test renders against the test images,
 and the same generative metrics between the two sets.
@@ -94,9 +98,12 @@ def generator_silhouettes(G, collection, n: int = 128, views: int = 8, seed: int
 
 
 def gan_metrics(G, collection, *, features: str = "random-conv", n: int = 256, weights: str | None = None,
-                seed: int = 0, chunk: int | None = 16384) -> dict[str, Any]:
+                seed: int = 0, chunk: int | None = 16384, shapes: int = 64,
+                shape_resolution: int = 64) -> dict[str, Any]:
     """Generative metrics of ``n`` samples of ``G`` against ``min(n, len(collection))`` real images
-    of a :class:`~anerf.data.collections.ImageCollection`, plus 3D consistency and silhouettes."""
+    of a :class:`~anerf.data.collections.ImageCollection`, plus 3D consistency, silhouettes and the
+    shape metrics of ``shapes`` identities meshed at ``shape_resolution`` cells
+    (:func:`anerf.eval.generator_shapes.generator_shape_metrics`; ``shapes = 0``: skipped)."""
     from anerf.eval.gan_metrics import generation_metrics
 
     gen = torch.Generator().manual_seed(seed)
@@ -118,6 +125,12 @@ def gan_metrics(G, collection, *, features: str = "random-conv", n: int = 256, w
     res["consistency"] = generator_consistency(G, n=min(n, 16), seed=seed, chunk=chunk)
     res["silhouette"], res["silhouette_setup"] = generator_silhouettes(G, collection, n=min(n, 128), seed=seed,
                                                                        chunk=chunk)
+    if shapes > 0:
+        from anerf.eval.generator_shapes import generator_shape_metrics
+
+        res["shape"] = generator_shape_metrics(G, collection, n=shapes, resolution=shape_resolution, seed=seed)
+    else:
+        res["shape"] = {"skipped": "not asked for (0 shapes)"}
     return res
 
 

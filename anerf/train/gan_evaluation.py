@@ -1,5 +1,8 @@
 """The training-time evaluation of an adversarial run: KID / MMD of a fixed set of EMA samples against a
-fixed set of real images, and silhouettes against the real masks on posed collections."""
+fixed set of real images, silhouettes against the real masks on posed collections, and a cheap version
+of ``anerf eval``'s shape metrics (``eval_shapes`` identities meshed at ``eval_shape_resolution`` cells
+against as many real meshes; logged as ``shape_cov`` / ``shape_mmd`` / ``shape_nna``, the real-halves
+reference as ``shape_real_*`` and the cost as ``shape_seconds``)."""
 
 from __future__ import annotations
 
@@ -37,6 +40,12 @@ class SampleEvaluator:
                                                  supersample=3)
             except (ValueError, OSError):  # meshes not recoverable: no silhouette curve
                 self.reference = None
+        # shape metrics: the real meshes' point clouds (and their Chamfer matrix) built at the first evaluation
+        self.collection = collection
+        self.shape_count, self.shape_resolution = int(config.eval_shapes), int(config.eval_shape_resolution)
+        self.shape_seed = config.seed + 4242
+        self.real_shapes = None
+        self.shape_skipped: str | None = None if self.shape_count > 0 else "eval_shapes is 0"
 
     def fakes(self, G: nn.Module, chunk: int, batch: int = 16) -> torch.Tensor:
         g = torch.Generator().manual_seed(self.latent_gen_seed)
@@ -64,4 +73,23 @@ class SampleEvaluator:
                                        seed=self.latent_gen_seed, chunk=chunk)
             if sil is not None:
                 res.update({f"sil_{k}": v for k, v in sil.items()})
+        res.update(self.shapes(G))
         return res
+
+    def shapes(self, G: nn.Module) -> dict[str, float]:
+        """``shape_*`` numbers of :func:`anerf.eval.generator_shapes.generator_shape_metrics` (empty when the
+        generator has no density or the collection no meshes: ``shape_skipped`` says why)."""
+        if self.shape_skipped is not None:
+            return {}
+        from anerf.eval.generator_shapes import generator_shape_metrics, real_shapes
+
+        if self.real_shapes is None:
+            self.real_shapes = real_shapes(self.collection, self.shape_count, self.shape_seed)
+        rep = generator_shape_metrics(G, n=self.shape_count, resolution=self.shape_resolution, seed=self.shape_seed,
+                                      real=self.real_shapes)
+        if "skipped" in rep:
+            if "n_empty" not in rep:  # no density, no meshes: the same at every evaluation
+                self.shape_skipped = rep["skipped"]
+            return {"shape_empty": float(rep.get("n_empty", 0))} if "n_empty" in rep else {}
+        keys = ("cov", "mmd", "nna", "real_cov", "real_mmd", "real_nna", "seconds")
+        return {**{f"shape_{k}": float(rep[k]) for k in keys}, "shape_empty": float(rep["n_empty"])}

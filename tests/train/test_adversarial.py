@@ -123,6 +123,7 @@ def test_sample_and_eval_commands_on_a_tiny_run(tmp_path, capsys):
     assert report["feature_space"] == "pixels" and report["n_fake"] == 8 and report["n_real"] == 8
     assert report["kid_std"] > 0  # random half-size subsets, not the whole set every time
     assert report["consistency"]["delta_deg"] == 15.0
+    assert report["shape"] == {"skipped": "the image_folder collection records no meshes of its objects"}
     # the Inception network without weights: the instructive error, not a download
     assert main(["eval", str(tmp_path / "run"), "--n", "8", "--features", "inception"]) == 2
     assert "pt_inception-2015-12-05-6726825d.pth" in capsys.readouterr().err

@@ -9,7 +9,8 @@ part of the tri-plane recipe switched off one at a time.
 On the demo's collection (128 procedural chairs x 12 views at 64 px, the 3D Chairs viewpoint
 prior; prepared into ``--work`` when missing), every row is its own ``anerf train`` process with
 the same budget, then ``anerf eval`` (silhouette metrics, KID / FID / precision / recall in the
-``random-conv`` space and, with chair-feature weights, in the ``chairs`` space; 3D consistency)
+``random-conv`` space and, with chair-feature weights, in the ``chairs`` space; 3D consistency;
+the shape metrics COV / MMD / 1-NNA by Chamfer distance, the real halves' values in the ``real`` row)
 and ``anerf sample`` (identities, depth, real poses). Written to ``--out``:
 
 * ``README.md``: the table (one row per run), the setup, and the pictures of every row;
@@ -81,6 +82,8 @@ FIRST_ROUND_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedul
                     "no-coverage-prior", "pose-cond-d"]
 ABLATION_ROWS = ["ref2", "unbounded-planes", "no-mbstd", "lr2e-4"]
 SIL_KEYS = ("fake_semi_transparent", "real_semi_transparent", "fake_nn_iou", "real_nn_iou", "coverage")
+#: the "shape" report of anerf eval (COV / MMD / 1-NNA by Chamfer distance, and the real halves' values)
+SHAPE_KEYS = ("cov", "mmd", "nna", "real_cov", "real_mmd", "real_nna", "n_generated", "n_real", "seconds")
 
 
 def _anerf(args: list[str], log: Path, threads: int | None = None) -> subprocess.Popen:
@@ -165,6 +168,16 @@ def _real_reference(data: Path, work: Path, eval_n: int, resolution: int = 32, s
     return row
 
 
+def with_shape_reference(real: dict, rows: list[dict]) -> dict:
+    """The ``real`` row with the shape metrics of two halves of the real set (every row's evaluation draws
+    the same halves: the same data and seed) as its COV / MMD / 1-NNA."""
+    ref = next((r for r in rows if r.get("shape_real_cov") is not None), None)
+    if ref is None:
+        return real
+    return {**real, "shape_cov": ref["shape_real_cov"], "shape_mmd": ref["shape_real_mmd"],
+            "shape_nna": ref["shape_real_nna"], "shape_n_real": ref["shape_n_real"]}
+
+
 def _row(name: str, work: Path, setting: str) -> dict:
     run = work / "runs" / name
     rep = json.loads((run / "eval_random-conv.json").read_text())
@@ -175,6 +188,7 @@ def _row(name: str, work: Path, setting: str) -> dict:
     s_it = sorted(r["s_per_it"] for r in train)
     sil = rep.get("silhouette") or {}
     cons = rep.get("consistency") or {}
+    shape = rep.get("shape") or {}
     return {"row": name, "what": ROWS[name][0], "setting": setting, "iterations": train[-1]["step"] if train else 0,
             "images_seen": train[-1].get("images") if train else None,
             **{k: sil.get(k) for k in SIL_KEYS},
@@ -183,6 +197,7 @@ def _row(name: str, work: Path, setting: str) -> dict:
             "kid_chairs": rep_c.get("kid_mean"), "fid_chairs": rep_c.get("fid"),
             "precision_chairs": rep_c.get("precision"), "recall_chairs": rep_c.get("recall"),
             "consistency_psnr": cons.get("psnr"),
+            **{f"shape_{k}": shape.get(k) for k in SHAPE_KEYS}, "shape_skipped": shape.get("skipped"),
             "s_per_it": s_it[len(s_it) // 2] if s_it else None,
             "peak_memory_mb": max((r.get("peak_memory_mb", 0) for r in train), default=None)}
 
@@ -193,19 +208,21 @@ COLUMNS = [("row", "row", "s"), ("setting", "setting", "s"), ("iterations", "ite
            ("kid", "KID rc", ".4f"), ("precision", "P rc", ".2f"), ("recall", "R rc", ".2f"),
            ("kid_chairs", "KID chairs", ".4f"), ("fid_chairs", "FID chairs", ".1f"),
            ("precision_chairs", "P ch", ".2f"), ("recall_chairs", "R ch", ".2f"),
-           ("consistency_psnr", "3D cons. dB", ".1f"), ("s_per_it", "s/it", ".3f"),
+           ("consistency_psnr", "3D cons. dB", ".1f"),
+           ("shape_cov", "COV", ".2f"), ("shape_mmd", "MMD-CD x1e3", ".2f"), ("shape_nna", "1-NNA", ".2f"),
+           ("s_per_it", "s/it", ".3f"),
            ("peak_memory_mb", "peak MB", ".0f")]
 
 
-def _fmt(v, fmt: str) -> str:
+def _fmt(v, fmt: str, key: str = "") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "n/a"
-    return format(v, fmt)
+    return format(v * 1e3 if key == "shape_mmd" else v, fmt)  # Chamfer in thousandths, as the papers print it
 
 
 def _table(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(c[1] for c in COLUMNS) + " |", "|" + "|".join("---" for _ in COLUMNS) + "|"]
-    lines += ["| " + " | ".join(_fmt(r.get(k), f) for k, _, f in COLUMNS) + " |" for r in rows]
+    lines += ["| " + " | ".join(_fmt(r.get(k), f, k) for k, _, f in COLUMNS) + " |" for r in rows]
     return "\n".join(lines)
 
 
@@ -216,7 +233,8 @@ def _curves(names: list[str], work: Path, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     keys = [("kid", "KID (random-conv)"), ("sil_fake_semi_transparent", "semi-transparent fraction"),
-            ("sil_fake_nn_iou", "nearest-real IoU"), ("sil_coverage", "coverage")]
+            ("sil_fake_nn_iou", "nearest-real IoU"), ("sil_coverage", "coverage"),
+            ("shape_mmd", "shape MMD-CD (training: 16 shapes, 48 cells)"), ("shape_nna", "shape 1-NNA")]
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4))
     colours = plt.get_cmap("tab20").colors
     for i, name in enumerate(names):
@@ -284,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     threads_all = os.cpu_count()
     rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
     rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]
-    real = _real_reference(args.data, work, args.eval_n)
+    real = with_shape_reference(_real_reference(args.data, work, args.eval_n), rows)
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -311,6 +329,8 @@ def main(argv: list[str] | None = None) -> int:
         "(evaluation excluded); seed " + str(args.seed),
         f"- feature spaces: {space} (weights made by `anerf make-chair-features` with its defaults); {args.eval_n} "
         "EMA samples; silhouettes at 8 shared views (real masks ray-cast from the meshes)",
+        "- shapes: COV / MMD (Chamfer, squared bounding-box diagonals, x 1e-3) / 1-NNA of 64 identities meshed at "
+        "64 cells against 64 real meshes (docs/gan.md); the `real` row: two halves of those real meshes",
         "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
         f"ablation with `{abl_rows[0] if abl_rows else 'ref'}` (the reference recipe in the same setting), not with "
         "`triplane`", "",

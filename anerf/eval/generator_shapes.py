@@ -1,18 +1,15 @@
 """Generated shapes as meshes, and their shape metrics against a prepared collection's real meshes.
 
-:func:`identity_density` gives one identity's density field (``(N, 3)`` world points -> ``(N,)``) for
-the generators that have one: the GRAF MLP (its density trunk with the shape code), the tri-planes
-(the planes of the shape code, computed once per identity) and Platonic GAN (its voxel grid). The 2D
-GAN has no 3D field and HoloGAN's feature volume holds features, not a density: for them it raises
-:class:`NoDensityError` with the reason.
-
 :func:`generated_meshes` extracts the surfaces of ``n`` identities (the latents ``anerf sample
 --seed`` draws) over the generator's object box with marching cubes
-(:func:`anerf.eval.mesh_extraction.extract_mesh`) at one iso-level for every grid resolution: the
-density at which one step of the generator's own ray marching (the box's longest side over
-``num_samples``) reaches opacity 0.5, so a curve logged at a coarse grid and a report at a finer
-one cut the same surface. :func:`generator_shape_metrics` compares them with the collection's real
-meshes (:func:`anerf.data.object_meshes.collection_meshes`) by
+(:func:`anerf.eval.mesh_extraction.extract_mesh`), each identity's density from
+:func:`anerf.eval.field_surfaces.generator_surface_fields` (the MLP, the tri-planes, Platonic GAN; the
+2D GAN and HoloGAN have none: :class:`~anerf.eval.field_surfaces.NoDensityError` says why), at the
+level ``anerf export-mesh`` uses: the density at which one step of the generator's own ray marching
+(the box's longest side over ``num_samples``) reaches opacity 0.5. The level does not depend on the
+grid, so a curve logged at a coarse grid and a report at a finer one cut the same surface.
+:func:`generator_shape_metrics` compares them with the collection's real meshes
+(:func:`anerf.data.object_meshes.collection_meshes`) by
 :func:`anerf.eval.shape_metrics.compare_shape_sets`.
 """
 
@@ -20,82 +17,22 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from anerf.eval.mesh_extraction import EmptyFieldError, extract_mesh, level_for_step
+from anerf.eval.field_surfaces import NoDensityError, generator_surface_fields
+from anerf.eval.mesh_extraction import EmptyFieldError, extract_mesh
 from anerf.eval.shape_metrics import (POINTS_PER_SHAPE, ShapeError, chamfer_matrix, compare_shape_sets,
                                      shape_point_clouds)
 
-__all__ = ["NoDensityError", "identity_density", "shape_level", "GeneratedMeshes", "generated_meshes",
-           "RealShapes", "real_shapes", "generator_shape_metrics", "DEFAULT_SHAPES", "DEFAULT_SHAPE_RESOLUTION"]
+__all__ = ["GeneratedMeshes", "generated_meshes", "RealShapes", "real_shapes", "generator_shape_metrics",
+           "DEFAULT_SHAPES", "DEFAULT_SHAPE_RESOLUTION"]
 
 DEFAULT_SHAPES = 64
 #: marching-cubes cells along the box's longest side for ``anerf eval`` (the training curve uses fewer)
 DEFAULT_SHAPE_RESOLUTION = 64
-
-
-class NoDensityError(ValueError):
-    """The generator has no density field to extract a surface from."""
-
-
-def identity_density(G, z_shape: Tensor, z_app: Tensor) -> Callable[[Tensor], Tensor]:
-    """The density of one identity: ``(N, 3)`` world points -> ``(N,)``, zero outside the object box.
-
-    Args:
-        G: a generator of :mod:`anerf.models.gan`.
-        z_shape: ``(1, shape_dim)``; z_app: ``(1, appearance_dim)`` (Platonic GAN's grid takes both codes).
-
-    Raises:
-        NoDensityError: the 2D GAN, HoloGAN, or a generator this module does not know.
-    """
-    from anerf.models.gan.generator import RadianceGenerator
-    from anerf.models.gan.hologan import HoloGenerator
-    from anerf.models.gan.platonicgan import PlatonicGenerator, sample_volume
-    from anerf.models.gan.triplane import TriplaneGenerator, sample_triplanes
-
-    if getattr(G, "pose_sampler", None) is None:
-        raise NoDensityError("a 2D generator has no 3D field")
-    if isinstance(G, HoloGenerator):
-        raise NoDensityError("HoloGAN's rotated volume holds features, not a density (its projection unit forms "
-                             "the pixels)")
-
-    def inside(x: Tensor) -> Tensor:
-        return (x.abs() <= 1.0 + 1e-4).all(-1)
-
-    with torch.no_grad():
-        if isinstance(G, RadianceGenerator):
-            zs = z_shape.reshape(1, -1) if G.shape_dim else None
-
-            def fn(points: Tensor) -> Tensor:
-                z = None if zs is None else zs.expand(points.shape[0], -1)
-                return G.field.density(points, z) * inside(G.box_coordinates(points))
-        elif isinstance(G, TriplaneGenerator):
-            planes = G.synthesis(z_shape.reshape(1, -1))
-            za = z_app.reshape(1, -1) if G.appearance_dim else None
-
-            def fn(points: Tensor) -> Tensor:
-                x = G.box_coordinates(points)[None]
-                return G.decoder(sample_triplanes(planes, x), x, za)[0][0] * inside(x[0])
-        elif isinstance(G, PlatonicGenerator):
-            raw = G.volume(z_shape.reshape(1, -1), z_app.reshape(1, -1))
-
-            def fn(points: Tensor) -> Tensor:
-                x = G.box_coordinates(points)
-                values = sample_volume(raw, x[None])[0].T  # (N, 4)
-                return G.density_color(values.float())[0] * inside(x)
-        else:
-            raise NoDensityError(f"{type(G).__name__} exposes no density field")
-    return fn
-
-
-def shape_level(G) -> float:
-    """The iso-density of the generated surfaces: one ray-marching step of ``G`` (the box's longest side
-    over its ``num_samples``) reaches opacity 0.5 there (:func:`anerf.eval.mesh_extraction.level_for_step`)."""
-    extent = float((G.aabb[1] - G.aabb[0]).max())
-    return level_for_step(extent / max(1, int(G.settings.num_samples)))
 
 
 @dataclass
@@ -122,14 +59,13 @@ def generated_meshes(G, n: int = DEFAULT_SHAPES, seed: int = 0, resolution: int 
     """
     t0 = time.perf_counter()
     zs, za = G.sample_latents(n, torch.Generator().manual_seed(seed))
-    level = shape_level(G)
-    lo, hi = G.aabb[0].cpu().numpy(), G.aabb[1].cpu().numpy()
-    out = GeneratedMeshes([], [], [], level, resolution)
+    out = GeneratedMeshes([], [], [], 0.0, resolution)
     for k in range(n):
-        fn = identity_density(G, zs[k:k + 1], za[k:k + 1])
+        fields = generator_surface_fields(G, zs[k:k + 1], za[k:k + 1])
+        out.level = fields.level
         try:
-            mesh = extract_mesh(fn, lo, hi, resolution=resolution, level=level, chunk=chunk, device=G.aabb.device,
-                                progress=False)
+            mesh = extract_mesh(fields.density, fields.box_min.numpy(), fields.box_max.numpy(), resolution=resolution,
+                                level=fields.level, chunk=chunk, device=G.aabb.device, progress=False)
         except EmptyFieldError:
             out.empty.append(k)
             continue
@@ -199,7 +135,7 @@ def generator_shape_metrics(G, collection=None, *, n: int = DEFAULT_SHAPES,
     """
     t0 = time.perf_counter()
     try:
-        identity_density(G, *G.sample_latents(1, torch.Generator().manual_seed(seed)))
+        generator_surface_fields(G, *G.sample_latents(1, torch.Generator().manual_seed(seed)))
     except NoDensityError as exc:
         return {"skipped": str(exc)}
     if real is None:

@@ -1,4 +1,5 @@
-"""Generated shapes: each generator's density per identity, meshes in the object box, the reasons for none."""
+"""Generated shapes: each generator's density per identity (:mod:`anerf.eval.field_surfaces`), meshes in the
+object box at the generator's level, the reasons for none."""
 
 from __future__ import annotations
 
@@ -11,8 +12,12 @@ from torch import nn
 
 from anerf.config import gan_preset
 from anerf.models.gan import registry
-from anerf.eval.generator_shapes import (NoDensityError, generated_meshes, generator_shape_metrics, identity_density,
-                                         real_shapes, shape_level)
+from anerf.eval.field_surfaces import NoDensityError, generator_surface_fields
+from anerf.eval.generator_shapes import generated_meshes, generator_shape_metrics, real_shapes
+
+
+def identity_density(G, zs, za):
+    return generator_surface_fields(G, zs, za).density
 
 DERIVED = {"pose_prior": {"name": "sphere", "options": {"radius": 2.5}}, "fov_x": 0.6,
            "aabb": [[-1.0] * 3, [1.0] * 3], "background": [1.0, 1.0, 1.0], "coord_scale": 1.0, "pos_bands": 2,
@@ -61,7 +66,7 @@ def test_each_identity_has_its_own_density_as_the_generator_renders_it():
 
 
 def test_generators_without_a_density_say_why():
-    for model, words in (("gan2d", "2D generator"), ("hologan", "features, not a density")):
+    for model, words in (("gan2d", "no 3D field"), ("hologan", "features, not a density")):
         G = _generator(model)
         with pytest.raises(NoDensityError, match=words):
             identity_density(G, *G.sample_latents(1))
@@ -77,6 +82,9 @@ class _Balls(nn.Module):
         radius = 0.3 + 0.1 * z_shape[..., 0].abs()
         return 200.0 * (x.norm(dim=-1) < radius).float()
 
+    def forward(self, x, d=None, z_shape=None, z_app=None):
+        return self.density(x, z_shape), torch.full((*x.shape[:-1], 3), 0.5)
+
 
 def test_meshes_of_the_identities_lie_in_the_object_box_at_their_size():
     from anerf.geometry import Intrinsics, make_pose_sampler
@@ -85,8 +93,8 @@ def test_meshes_of_the_identities_lie_in_the_object_box_at_their_size():
 
     G = RadianceGenerator(_Balls(), Intrinsics.from_fov(0.6, 8, 8), make_pose_sampler("sphere", radius=2.5),
                           torch.tensor([[-1.0] * 3, [1.0] * 3]), RenderSettings(num_samples=32))
-    assert math.isclose(shape_level(G), math.log(2.0) / (2.0 / 32))
     out = generated_meshes(G, n=3, seed=5, resolution=40)
+    assert math.isclose(out.level, math.log(2.0) / (2.0 / 32))  # opacity 0.5 over one of the 32 steps
     zs, _ = G.sample_latents(3, torch.Generator().manual_seed(5))  # the identities anerf sample --seed 5 draws
     assert out.identities == [0, 1, 2] and out.empty == [] and out.resolution == 40
     for mesh, z in zip(out.meshes, zs):

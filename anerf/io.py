@@ -17,14 +17,15 @@ import io
 import json
 import math
 import os
+import re
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 __all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_save_npy", "atomic_save_image", "file_mode",
-           "remove_stale_temporaries", "UnwritableOutput", "check_writable_folder", "check_writable_file",
+           "remove_stale_temporaries", "temporary_target", "UnwritableOutput", "check_writable_folder", "check_writable_file",
            "UnreadableArray", "read_npy", "json_safe", "dumps_strict"]
 
 #: name pattern of the temporary files of the atomic writers: ``.NAME.XXXXXXXX.tmp``
@@ -69,8 +70,8 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
 
 
 def atomic_write_json(path: str | os.PathLike[str], obj: Any, indent: int | None = 2) -> Path:
-    """JSON-encode ``obj`` and write it atomically."""
-    return atomic_write_bytes(path, (json.dumps(obj, indent=indent) + "\n").encode())
+    """JSON-encode ``obj`` (strict JSON: non-finite floats become ``null``) and write it atomically."""
+    return atomic_write_bytes(path, (dumps_strict(obj, indent=indent) + "\n").encode())
 
 
 def atomic_save_npy(path: str | os.PathLike[str], array: np.ndarray) -> Path:
@@ -89,17 +90,33 @@ def atomic_save_image(path: str | os.PathLike[str], image: np.ndarray) -> Path:
     return atomic_write_bytes(path, data)
 
 
-def remove_stale_temporaries(folder: str | os.PathLike[str], recursive: bool = True) -> list[Path]:
-    """Delete the temporary files (``.NAME.XXXX.tmp``) that killed atomic writes left in ``folder``.
+#: the name of a temporary file of :func:`atomic_write_bytes`: ``.`` target ``.`` mkstemp's 8 characters ``.tmp``
+_TEMPORARY_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}\.tmp")
 
-    Call it only where no other process is writing into ``folder`` (a run or dataset being resumed).
-    Returns the files removed.
+
+def temporary_target(path: str | os.PathLike[str]) -> Path | None:
+    """The file a temporary of :func:`atomic_write_bytes` was to become (``None``: not such a temporary)."""
+    path = Path(path)
+    match = _TEMPORARY_NAME.fullmatch(path.name)
+    return None if match is None else path.parent / match["target"]
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str], recursive: bool = True,
+                             targets: Callable[[Path], bool] | None = None) -> list[Path]:
+    """Delete the temporary files (``.NAME.XXXXXXXX.tmp``) that killed atomic writes left in ``folder``.
+
+    ``targets``: only those whose target file (:func:`temporary_target`) it accepts -- the files the
+    caller writes, so a folder shared with other files keeps theirs. Call it only where no other process
+    is writing into ``folder`` (a run or dataset being resumed). Returns the files removed.
     """
     folder = Path(folder)
     if not folder.is_dir():
         return []
     removed = []
     for p in (folder.rglob(TEMPORARY_GLOB) if recursive else folder.glob(TEMPORARY_GLOB)):
+        target = temporary_target(p)
+        if target is None or (targets is not None and not targets(target)):
+            continue
         if p.is_file() and not p.is_symlink():
             try:
                 p.unlink()
@@ -121,6 +138,18 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
+def _dangling_link(path: Path) -> Path | None:
+    """``path`` or the first of its parents that is a symbolic link to nothing (``mkdir`` would fail on it)."""
+    p = path.absolute()
+    while p != p.parent:
+        if p.is_symlink() and not p.exists():
+            return p
+        if p.exists():
+            return None
+        p = p.parent
+    return None
+
+
 def check_writable_folder(path: str | os.PathLike[str], what: str = "--out") -> Path:
     """Check that ``path`` is a folder this process can write into, or can be created; nothing is created.
 
@@ -128,6 +157,10 @@ def check_writable_folder(path: str | os.PathLike[str], what: str = "--out") -> 
         UnwritableOutput: naming ``what`` (the flag) and the reason.
     """
     path = Path(path)
+    link = _dangling_link(path)
+    if link is not None:
+        raise UnwritableOutput(f"{what} {path}: {link} is a symbolic link to {os.readlink(link)}, which does not "
+                               "exist (create its target, or use another path)")
     if path.exists():
         if not path.is_dir():
             raise UnwritableOutput(f"{what} {path}: is a file, not a folder")

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from anerf.io import (UnreadableArray, UnwritableOutput, atomic_save_npy, atomic_write_json, check_writable_file,
-                      check_writable_folder, dumps_strict, read_npy, remove_stale_temporaries)
+                      check_writable_folder, dumps_strict, read_npy, remove_stale_temporaries,
+                      temporary_target)
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
@@ -29,13 +30,23 @@ def test_atomic_writes_get_the_mode_of_an_ordinary_open(tmp_path, umask):
 
 def test_stale_temporaries_are_removed_and_nothing_else(tmp_path):
     (tmp_path / "a").mkdir()
-    stale = [tmp_path / ".latest.pt.x1y2.tmp", tmp_path / "a" / ".r_000.png.abc.tmp"]
-    keep = [tmp_path / "notes.tmp", tmp_path / "a" / "r_000.png", tmp_path / ".hidden"]
+    stale = [tmp_path / ".latest.pt.x1y2_9ab.tmp", tmp_path / "a" / ".r_000.png.abcdefgh.tmp"]
+    # a temporary's name is mkstemp's: "." + target + "." + 8 characters + ".tmp"; a user's hidden file is not
+    keep = [tmp_path / "notes.tmp", tmp_path / "a" / "r_000.png", tmp_path / ".hidden", tmp_path / ".chapter3.tex.tmp"]
     for p in stale + keep:
         p.write_bytes(b"x")
     removed = remove_stale_temporaries(tmp_path)
     assert sorted(removed) == sorted(stale)
     assert all(p.exists() for p in keep) and not any(p.exists() for p in stale)
+    # a real temporary's name matches
+    import tempfile
+    fd, name = tempfile.mkstemp(prefix=".metrics.jsonl.", suffix=".tmp", dir=tmp_path)
+    os.close(fd)
+    assert temporary_target(name) == tmp_path / "metrics.jsonl"
+    # only the targets accepted
+    for p in stale:
+        p.write_bytes(b"x")
+    assert remove_stale_temporaries(tmp_path, targets=lambda t: t.name == "latest.pt") == [stale[0]]
 
 
 def test_read_npy_names_the_file_and_the_problem(tmp_path):

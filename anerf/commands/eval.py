@@ -101,6 +101,24 @@ def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: s
             **fit_metrics(rgb, target, features=features, weights=weights, seed=seed), "samples_per_ray": spr}
 
 
+def check_replaces_a_report(path: Path, what: str) -> None:
+    """An existing file at ``path`` must be a report of this command (a JSON object naming its ``run`` and
+    ``kind``); anything else (a checkpoint, the run's config.json, a user's file) is not written over.
+
+    Raises:
+        ValueError: naming the file.
+    """
+    if not path.exists():
+        return
+    try:  # a report is a few kB; a large file (a checkpoint) is not read
+        old = json.loads(path.read_text()) if path.is_file() and path.stat().st_size < 2**20 else None
+    except (OSError, UnicodeDecodeError, ValueError):
+        old = None
+    if not (isinstance(old, dict) and "run" in old and old.get("kind") in ("fit", "gan")):
+        raise ValueError(f"{what} {path}: exists and is not a report of anerf eval; not written over (remove it, "
+                         "or choose another path)")
+
+
 def run(args: argparse.Namespace) -> int:
     from anerf.data.parsers import DatasetError
     from anerf.io import atomic_write_json, check_writable_file, dumps_strict, json_safe
@@ -110,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.run.is_dir():
             raise FileNotFoundError(f"{args.run}: no such run folder")
         check_writable_file(path, what="--json" if args.json else "the report")  # before the work, not after
+        check_replaces_a_report(path, "--json" if args.json else "the report")
         weights = feature_weights(args)
         report = evaluate_run(args.run, args.real, features=args.features, n=args.n, weights=weights,
                               seed=args.seed, checkpoint=args.checkpoint, supersample=args.supersample)

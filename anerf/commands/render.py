@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         fitted = load_fitted_run(args.run, args.checkpoint, max_test_views=1)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ValueError) as exc:  # no run, an unreadable checkpoint, edited derived values
         print(f"error: {exc}", file=sys.stderr)
         return 2
     model, data, background, config = fitted.model, fitted.data, fitted.background, fitted.config

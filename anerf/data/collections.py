@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,8 @@ import torch.nn.functional as F
 from anerf.data.parsers.errors import DatasetError
 from anerf.geometry import PoseSampler, make_pose_sampler
 
-__all__ = ["ImageCollection", "load_collection", "detect_layout", "FACE_PRIOR", "CHAIRS3D_VIEW_HALF_WIDTH"]
+__all__ = ["ImageCollection", "load_collection", "detect_layout", "FACE_PRIOR", "CHAIRS3D_VIEW_HALF_WIDTH",
+           "UpsampledImages"]
 
 #: Pose prior of image folders (pi-GAN's face prior; radians), camera on +x looking at the origin.
 FACE_PRIOR = {"name": "gaussian", "options": {"radius": 9.5, "mean_azimuth": 0.0, "mean_elevation": 0.0,
@@ -115,6 +117,21 @@ def detect_layout(path: str | Path) -> str:
     return "image_folder"
 
 
+class UpsampledImages(UserWarning):
+    """A collection's images are smaller than the training resolution: they are upsampled (no detail added)."""
+
+
+def _warn_if_upsampled(path: Path, width: int, height: int, resolution: int, side: int | None = None) -> None:
+    """Warn, naming the sizes, when ``width x height`` source images (their square crops of ``side`` pixels,
+    when cut) are blown up to ``resolution``."""
+    side = min(width, height) if side is None else side
+    if side < resolution:
+        crop = f" (square crops of {side})" if side < min(width, height) else ""
+        warnings.warn(f"{path}: the images are {width} x {height} pixels{crop}, upsampled to {resolution} x "
+                      f"{resolution} for training (blurred, no detail added); train at --resolution {side} or "
+                      "below, or use larger images", UpsampledImages, stacklevel=3)
+
+
 def _to_uint8(images: torch.Tensor) -> torch.Tensor:
     return (images.clamp(0, 1) * 255.0 + 0.5).to(torch.uint8)
 
@@ -172,6 +189,7 @@ def _load_prepared(path: Path, resolution: int, max_images: int | None) -> Image
         scene = parse_blender(folder / "transforms_train.json").available()
         if len(scene) == 0:
             continue
+        _warn_if_upsampled(folder, scene.width, scene.height, resolution)
         downscale = scene.width / resolution
         if downscale != 1.0:
             scene = parse_blender(folder / "transforms_train.json", downscale=downscale).available()
@@ -225,6 +243,7 @@ def _load_image_folder(path: Path, resolution: int, max_images: int | None, cent
     from anerf.data.parsers.image_folder import load_image_folder
 
     folder = load_image_folder(path, resolution, center_crop=center_crop, max_images=max_images)
+    _warn_if_upsampled(path, *folder.source_size, resolution, folder.crop_box[2])
     imgs = _to_uint8(folder.images)
     return ImageCollection(imgs, "image_folder", path, FACE_PRIOR, math.radians(FACE_FOV_DEG),
                            torch.tensor([[-1.0] * 3, [1.0] * 3]), _border_background(imgs), None,

@@ -10,11 +10,12 @@ it stopped. ``index.json`` lists the objects prepared and those that failed.
 
 from __future__ import annotations
 
+import re
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from anerf.data.prepare import DATASET_FORMAT, SPLITS, TOOL_VERSION, MeshSource, PrepareOptions, prepare_object
 from anerf.io import atomic_write_json, remove_stale_temporaries
@@ -22,11 +23,59 @@ from anerf.io import atomic_write_json, remove_stale_temporaries
 __all__ = ["prepare_collection"]
 
 
+#: the files of one object's dataset, relative to its folder (what :func:`prepare_object` writes)
+_OBJECT_FILE = re.compile(r"transforms(_(train|val|test))?\.json|manifest\.json"
+                          r"|(train|val|test)/r_\d+(_depth|_mask)?\.(png|npy)")
+#: the files of the collection itself
+_COLLECTION_FILES = ("prepare.json", "index.json")
+
+
+def _check_ours(out: Path, record: Path) -> None:
+    """``out`` must be empty or hold our ``prepare.json``: a user's folder (a dataset, a thesis) is never written
+    into. Raises ``ValueError`` naming the folder and what it holds."""
+    if record.is_file():
+        try:
+            import json
+
+            ours = str(json.loads(record.read_text()).get("tool_version", "")).startswith("anerf-prepare")
+        except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+            ours = False
+        if ours:
+            return
+        raise ValueError(f"{record} was not written by anerf prepare (no 'tool_version' of it); use a new or "
+                         "empty --out")
+    entries = sorted(p.name for p in out.iterdir())
+    if entries:
+        shown = ", ".join(entries[:5]) + (f" and {len(entries) - 5} more" if len(entries) > 5 else "")
+        raise ValueError(f"--out {out} is not a folder of anerf prepare (no prepare.json) and is not empty (it holds "
+                         f"{shown}); use a new or empty --out")
+
+
+def _written_here(out: Path, sources: list[MeshSource], single_object_layout: bool) -> Callable[[Path], bool]:
+    """Whether a file under ``out`` is one this run writes (the temporaries a kill left of those are removed)."""
+    ids = {s.id for s in sources}
+
+    def accept(target: Path) -> bool:
+        try:
+            rel = target.relative_to(out).as_posix()
+        except ValueError:
+            return False
+        if rel in _COLLECTION_FILES:
+            return True
+        if single_object_layout:
+            return _OBJECT_FILE.fullmatch(rel) is not None
+        first, _, rest = rel.partition("/")
+        return first in ids and _OBJECT_FILE.fullmatch(rest) is not None
+
+    return accept
+
+
 def _check_options(out: Path, options: PrepareOptions, sources: Iterable[MeshSource]) -> None:
     sources = list(sources)
     record = {"tool_version": TOOL_VERSION, "options": options.to_dict(),
               "sources": [s.describe() | {"id": s.id} for s in sources]}
     path = out / "prepare.json"
+    _check_ours(out, path)
     if path.is_file():
         import json
 
@@ -118,7 +167,8 @@ def prepare_collection(
     if single_object_layout and len(sources) != 1:
         raise ValueError("single_object_layout needs exactly one source")
     _check_options(out, options, sources)
-    remove_stale_temporaries(out)  # half-written files of a killed run (resuming: nobody else writes here)
+    # half-written files of a killed run (resuming: nobody else writes here), ours only
+    remove_stale_temporaries(out, targets=_written_here(out, sources, single_object_layout))
     ensure_gl_platform()  # pick EGL / OSMesa once; worker processes inherit the choice
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []

@@ -329,6 +329,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     run.checkpoint()
     run.samples(loop.step)
     folder.close()
+    folder.release()
     if dist_info is None:  # the group this call joined: every rank leaves it together
         dd.shutdown_distributed(info)
     return {**last, "step": loop.step, "seconds": loop.elapsed, "best_kid": run.best_kid, "derived": run.derived,

@@ -498,7 +498,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 is_best = rec["test_psnr"] > run.best
                 run.best = max(run.best, rec["test_psnr"])
                 run.checkpoint(is_best)
-        elif loop.due(config.checkpoint_every):
+        if loop.due(config.checkpoint_every) and not (eval_now and main):  # its own cadence, logged or not
             run.checkpoint(False)
     loop.close()
     if loop.stop_requested or loop.step == 0 or not last:
@@ -508,6 +508,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         # the evaluation of the last step rendered the test views already
         _write_renders(run.model, run.data, run.background, config, out,
                        test_renders=last_renders if last_renders.get("step") == loop.step else None)
+    folder.release()
     if dist_info is None:  # the group this call joined: every rank leaves it together
         dd.shutdown_distributed(info)
     return {**last, "step": loop.step, "derived": run.derived.to_dict(), "best_test_psnr": run.best,

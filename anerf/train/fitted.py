@@ -46,23 +46,23 @@ def load_fitted_run(run: str | Path, checkpoint: str = "best", max_test_views: i
         FileNotFoundError: ``run`` has no ``config.json`` or no checkpoint.
     """
     from anerf.config import config_from_dict
-    from anerf.train.checkpoints import load_checkpoint
+    from anerf.train.checkpoints import check_derived_matches, load_intact_checkpoint
 
     run = Path(run)
     cfg_path = run / "config.json"
-    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
-    if not ckpt.is_file():
-        ckpt = run / "checkpoints" / "latest.pt"
-    if not cfg_path.is_file() or not ckpt.is_file():
+    # the one asked for, else the other (missing, or unreadable: a warning names it)
+    found = load_intact_checkpoint(run / "checkpoints", (checkpoint, "latest" if checkpoint == "best" else "best"))
+    if not cfg_path.is_file() or found is None:
         raise FileNotFoundError(f"{run} has no config.json / checkpoints (run anerf fit first)")
+    ckpt, state = found
     meta = json.loads(cfg_path.read_text())
+    check_derived_matches(cfg_path, meta.get("derived"), state)
     config, derived = config_from_dict(meta["config"]), FitSettings.from_dict(meta["derived"])
     data, background = load_scene_data(meta["data"], config.downscale, config.background,
                                        max_test_views=max_test_views, train_views=config.train_views,
                                        alpha_background=config.alpha_background)
     data = scene_of_run(data, derived)
     model = NeRFModel.from_settings(config, derived, data)
-    state = load_checkpoint(ckpt)
     model.load_state_dict(state["model"])
     model.eval()
     return FittedRun(model, data, background, config, derived, int(state["step"]), ckpt)

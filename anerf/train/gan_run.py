@@ -13,7 +13,7 @@ from anerf.config import GanConfig, gan_config_from_dict
 from anerf.models.gan import registry
 from anerf.models.gan.generator import copy_for_ema
 from anerf.train.gan_schedules import pe_progress_at, set_pe_progress
-from anerf.train.checkpoints import load_checkpoint
+from anerf.train.checkpoints import check_derived_matches, load_intact_checkpoint
 
 __all__ = ["GanRun", "load_run"]
 
@@ -43,12 +43,16 @@ def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[
     saved = json.loads(cfg_path.read_text())
     if saved.get("kind") != "gan":
         raise ValueError(f"{cfg_path}: not an adversarial run (field 'kind' is {saved.get('kind')!r})")
+    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
+    # the one asked for, else the other when it is unreadable (a warning names it)
+    found = load_intact_checkpoint(ckpt.parent, (checkpoint, "latest" if checkpoint == "best" else "best")) \
+        if ckpt.is_file() else None
+    if found is None:
+        raise FileNotFoundError(f"{ckpt}: no checkpoint")
+    state = found[1]
+    check_derived_matches(cfg_path, saved.get("derived"), state)
     config = gan_config_from_dict(saved["config"])
     r = GanRun(config, saved["derived"])
-    ckpt = run / "checkpoints" / f"{checkpoint}.pt"
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"{ckpt}: no checkpoint")
-    state = load_checkpoint(ckpt)
     r.G.load_state_dict(state["G"])
     r.G_ema.load_state_dict(state["G_ema"])
     r.D.load_state_dict(state["D"])

@@ -39,7 +39,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from anerf.io import (UnwritableOutput, atomic_write_bytes, atomic_write_json, check_writable_file,
-                      check_writable_folder, remove_stale_temporaries)
+                      check_writable_folder, dumps_strict, remove_stale_temporaries)
+from anerf.train.run_lock import LOCK_NAME, acquire_run_lock, release_run_lock
 
 __all__ = ["BUDGET_FIELDS", "RunFolderError", "RunFolder", "StopRequest", "stop_on_signals", "progress_total",
            "config_differences", "tensorboard_available", "EVENT_FILE_GLOB"]
@@ -90,6 +91,17 @@ def config_differences(new: dict[str, Any], old: dict[str, Any], ignore: tuple[s
 
 def _same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
     return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _check_not_inside_data(out: Path, data_path: str | os.PathLike[str]) -> None:
+    """A run folder inside its data folder would be read back as data (an image folder's images)."""
+    data = Path(os.path.realpath(data_path))
+    if not data.is_dir():
+        data = data.parent  # a transforms file: the folder it reads from
+    where = Path(os.path.realpath(out))
+    if where == data or data in where.parents:
+        raise RunFolderError(f"--out {out} is inside the data folder {data_path}: the run's files would be read as "
+                             "data; use an --out outside it")
 
 
 @dataclass
@@ -176,12 +188,26 @@ class RunFolder:
 
     # ------------------------------------------------------------------ checks (nothing written)
     def check(self, config: Any, data_path: str | os.PathLike[str]) -> None:
-        """Check the folder before any work: writable, ours, the same config (budget aside) and data path.
+        """Check the folder before any work: writable, ours, not inside the data, the same config (budget
+        aside) and data path; then take its lock (rank 0: one writer per run folder, see
+        :mod:`anerf.train.run_lock`; a new folder is created for it).
 
         Raises:
             RunFolderError: naming the folder and what is wrong (``--out`` for the CLI).
+            anerf.train.run_lock.RunFolderBusy: another process holds the folder's lock (names its PID).
         """
+        self._check(config, data_path)
+        if self.main:
+            acquire_run_lock(self.out)
+
+    def release(self) -> None:
+        """Give the run folder's lock back (the trainer's last act; a process that dies drops it too)."""
+        if self.main:
+            release_run_lock(self.out)
+
+    def _check(self, config: Any, data_path: str | os.PathLike[str]) -> None:
         out = self.out
+        _check_not_inside_data(out, data_path)
         if self.tensorboard_asked and not tensorboard_available():
             raise RunFolderError("TensorBoard logging was asked for but the tensorboard package is not installed "
                                  "(pip install 'anerf[tensorboard]', or --no-tensorboard)")
@@ -212,7 +238,7 @@ class RunFolder:
         """A folder without ``config.json`` must be empty (or hold only empty run sub-folders)."""
         if not self.out.is_dir():
             return
-        entries = sorted(p.name for p in self.out.iterdir())
+        entries = sorted(p.name for p in self.out.iterdir() if p.name != LOCK_NAME)
         foreign = [n for n in entries if not (n in _RUN_SUBFOLDERS and (self.out / n).is_dir()
                                               and not any((self.out / n).iterdir()))]
         if foreign:
@@ -277,11 +303,16 @@ class RunFolder:
         self.checkpoints.mkdir(parents=True, exist_ok=True)
 
     def resume(self) -> dict[str, Any] | None:
-        """The latest checkpoint's state (``None`` for a new run); ``metrics.jsonl`` is cut back to its step."""
-        from anerf.train.checkpoints import latest_checkpoint, load_checkpoint
+        """The latest intact checkpoint's state (``None`` for a new run); ``metrics.jsonl`` is cut back to its
+        step."""
+        from anerf.train.checkpoints import UnreadableCheckpoint, load_intact_checkpoint
 
-        ckpt = latest_checkpoint(self.checkpoints)
-        state = load_checkpoint(ckpt) if ckpt is not None else None
+        try:  # an unreadable latest.pt (a full disk, a copy cut short): best.pt, with a warning naming it
+            found = load_intact_checkpoint(self.checkpoints, ("latest", "best"))
+        except UnreadableCheckpoint as exc:
+            raise RunFolderError(f"{exc}: cannot resume {self.out} (remove {self.checkpoints} to start the run "
+                                 "over, or use another --out)") from None
+        state = None if found is None else found[1]
         if self.main:
             self._cut_metrics(None if state is None else int(state["step"]))
             self._open_events(None if state is None else int(state["step"]))
@@ -325,7 +356,7 @@ class RunFolder:
         if not self.main:
             return
         with self.metrics_path.open("a") as fh:
-            fh.write(json.dumps(record) + "\n")
+            fh.write(dumps_strict(record) + "\n")  # NaN / inf as null: every line is JSON
         if self._writer is not None and isinstance(record.get("step"), int):
             for key, value in record.items():
                 if key != "step" and isinstance(value, (int, float)) and not isinstance(value, bool) \

@@ -385,7 +385,7 @@ class FittedSceneSource:
         self.path = Path(run)
         try:
             fitted = load_fitted_run(self.path, checkpoint, max_test_views=1)
-        except FileNotFoundError as exc:
+        except (FileNotFoundError, ValueError) as exc:  # an unreadable checkpoint, edited derived values
             raise ViewerError(str(exc)) from None
         self.model = fitted.model
         self.data = fitted.data
@@ -451,7 +451,7 @@ class GeneratorSource:
         self.path = Path(run)
         try:
             r, meta = load_run(self.path, checkpoint)
-        except FileNotFoundError as exc:
+        except (FileNotFoundError, ValueError) as exc:  # an unreadable checkpoint, edited derived values
             raise ViewerError(str(exc)) from None
         self.G = (r.G if raw else r.G_ema).cpu().eval()
         self.step = int(meta["step"])

@@ -132,6 +132,8 @@ def load_mesh(
     extent = float(np.max(np.ptp(used, axis=0)))
     if not extent > 0.0:
         raise MeshError(f"{name}: degenerate mesh (zero-extent bounding box)")
+    if not float(mesh.area) > 1e-12 * extent**2:  # collinear or repeated vertices: nothing to render
+        raise MeshError(f"{name}: degenerate mesh (every face has zero area: no surface to render)")
     if process:
         mesh.process(validate=False)  # merges duplicate vertices; keeps faces
     if up_axis == "y":

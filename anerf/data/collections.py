@@ -128,8 +128,8 @@ def _warn_if_upsampled(path: Path, width: int, height: int, resolution: int, sid
     if side < resolution:
         crop = f" (square crops of {side})" if side < min(width, height) else ""
         warnings.warn(f"{path}: the images are {width} x {height} pixels{crop}, upsampled to {resolution} x "
-                      f"{resolution} for training (blurred, no detail added); train at --resolution {side} or "
-                      "below, or use larger images", UpsampledImages, stacklevel=3)
+                      f"{resolution} for training (blurred, no detail added); use images of at least {resolution} "
+                      "pixels, or a lower --resolution", UpsampledImages, stacklevel=4)
 
 
 def _to_uint8(images: torch.Tensor) -> torch.Tensor:

@@ -60,6 +60,7 @@ from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
 from anerf.models.nerf_model import FitSettings, NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
 from anerf.models.rendering.packed import distortion_loss_packed
+from anerf.train.divergence import check_step_finite
 from anerf.train.fitted import render_views, scene_of_run
 from anerf.train.loop import TrainingLoop
 from anerf.train.run_folder import RunFolder
@@ -403,6 +404,7 @@ class _FitRun:
         loss.backward()
         model.densify_sparse_gradients()
         dd.average_gradients(model, self.info)
+        check_step_finite(loss, model.parameters(), self.info, step=step, what="loss", settings="lr")
         optim.step()
         if adversary is not None:
             adversary.discriminator_step(patch["real"], patch_rgb)

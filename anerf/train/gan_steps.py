@@ -24,6 +24,7 @@ from anerf.geometry import sample_image_patches, sample_patch_grid
 from anerf.models.gan.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
                                      mode_seeking_loss, opacity_binary_prior, r1_penalty)
 from anerf.train import distributed as dd
+from anerf.train.divergence import check_step_finite
 from anerf.train.gan_schedules import Schedules
 
 __all__ = ["LossTerm", "generator_loss_terms", "StepLosses", "GanSteps"]
@@ -93,6 +94,7 @@ class GanSteps:
                          else contextlib.nullcontext())
         self.fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
         self.d_gate: dict[str, float] = {}  # D's accuracy and whether it stepped, last step (d_accuracy_gate only)
+        self.step = 0  # the iteration under way (named when a loss diverges)
 
     # ------------------------------------------------------------------ batches
     def fake_batch(self, s: Schedules):
@@ -161,6 +163,7 @@ class GanSteps:
             self.opt_d.zero_grad(set_to_none=True)
             loss_d.backward()
             dd.average_gradients(D, self.info)
+            check_step_finite(loss_d, D.parameters(), self.info, step=step, what="D loss", settings="lr_d / lr_g")
             self.opt_d.step()
         return loss_d, r1, d_real, d_fake
 
@@ -188,6 +191,7 @@ class GanSteps:
         self.opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         dd.average_gradients(G, self.info)
+        check_step_finite(loss_g, G.parameters(), self.info, step=self.step, what="G loss", settings="lr_g / lr_d")
         self.opt_g.step()
         return loss_g
 
@@ -202,11 +206,14 @@ class GanSteps:
         self.opt_g.zero_grad(set_to_none=True)
         loss.backward()
         dd.average_gradients(self.G, self.info)
+        check_step_finite(loss, self.G.parameters(), self.info, step=self.step, what="reconstruction loss",
+                          settings="lr_g")
         self.opt_g.step()
         return loss
 
     def iteration(self, step: int, s: Schedules) -> StepLosses:
         """The phases of one iteration: D then ``g_steps`` G steps, or the reconstruction ablation."""
+        self.step = step
         if not self.config.adversarial:
             zero, zeros = torch.zeros((), device=self.device), torch.zeros(1, device=self.device)
             return StepLosses(self.reconstruction_phase(s), zero, zero, zeros, zeros)

@@ -96,6 +96,8 @@ def _same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
 def _check_not_inside_data(out: Path, data_path: str | os.PathLike[str]) -> None:
     """A run folder inside its data folder would be read back as data (an image folder's images)."""
     data = Path(os.path.realpath(data_path))
+    if not data.exists():
+        return  # the data's own check names it
     if not data.is_dir():
         data = data.parent  # a transforms file: the folder it reads from
     where = Path(os.path.realpath(out))
@@ -389,11 +391,19 @@ class RunFolder:
             self._writer = None
 
     def save(self, state: dict[str, Any], best: bool = False) -> None:
-        """``checkpoints/latest.pt`` (and ``best.pt``), atomically (rank 0)."""
+        """``checkpoints/latest.pt`` (and ``best.pt``), atomically (rank 0); a state holding NaN / inf tensors
+        is refused (``NonFiniteTraining``), never written."""
         if not self.main:
             return
         from anerf.train.checkpoints import save_checkpoint
+        from anerf.train.divergence import NonFiniteTraining, nonfinite_entries
 
+        bad = nonfinite_entries(state)
+        if bad:  # the last finite checkpoint stays
+            raise NonFiniteTraining(f"training diverged at step {state.get('step')}: the state to save holds NaN / "
+                                    f"inf ({', '.join(bad[:4])}{' ...' if len(bad) > 4 else ''}); not saved, "
+                                    f"{self.checkpoints / 'latest.pt'} keeps the last finite state; lower the "
+                                    "learning rates and start again in a new --out")
         save_checkpoint(self.checkpoints, state, best=best)
 
     # ------------------------------------------------------------------ every rank

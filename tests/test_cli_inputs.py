@@ -177,7 +177,7 @@ def test_prepare_resume_removes_stale_temporaries(tmp_path):
     args = ["prepare", "--procedural", "2", "--out", str(tmp_path / "ds"), "--views", "2", "--res", "8", "--quiet"]
     assert main(args) == 0
     stale = [tmp_path / "ds" / "chair_00000" / "train" / ".r_000.png.zzzz1234.tmp",
-             tmp_path / "ds" / ".index.json.abcd.tmp"]
+             tmp_path / "ds" / ".index.json.abcd1234.tmp"]
     for p in stale:
         p.write_bytes(b"half a file")  # what a kill -9 mid-write leaves
     assert main(args) == 0

@@ -4,16 +4,20 @@
 and a fingerprint of it), ``metrics.jsonl`` (one line per logged step), ``checkpoints/latest.pt`` and
 ``best.pt`` (atomic) and the trainer's pictures. :class:`RunFolder` owns all of that:
 
-* **before any work** (:meth:`RunFolder.check`): the folder can be written; it is new, empty, or
-  a run of the same trainer; a foreign ``config.json`` or an unrelated folder is refused; a run
-  with another config is refused, naming the fields -- except the **budget** fields
-  (:data:`BUDGET_FIELDS`): a finished run is extended by a rerun with a larger ``--iters`` /
-  ``--minutes``; a run started on other data is refused (the path here, the data's fingerprint in
-  :meth:`RunFolder.check_data` once the data is loaded). A refusal leaves the folder untouched;
-* :meth:`RunFolder.start` writes ``config.json`` and removes the temporary files of writes a kill
-  interrupted; :meth:`RunFolder.resume` loads the latest checkpoint and cuts ``metrics.jsonl`` back
-  to its step, so a resumed run logs every step once;
-* :meth:`RunFolder.log`, :meth:`RunFolder.save`: rank 0 writes, the other ranks do not;
+* **before any work** (:meth:`RunFolder.check`): the folder can be written (a symbolic link to nothing
+  is named); it is new, empty, or a run of the same trainer, and not inside the data; a foreign
+  ``config.json`` or an unrelated folder is refused; a run with another config is refused, naming the
+  fields -- except the **budget** fields (:data:`BUDGET_FIELDS`): a finished run is extended by a rerun
+  with a larger ``--iters`` / ``--minutes``; a run started on other data is refused (the path here, the
+  data's fingerprint in :meth:`RunFolder.check_data` once the data is loaded). A refusal leaves the
+  folder untouched;
+* :meth:`RunFolder.start` takes the folder's lock (one writer per run folder: a second process is
+  refused, naming the first's PID; :mod:`anerf.train.run_lock`), writes ``config.json`` and removes the
+  temporary files of writes a kill interrupted; :meth:`RunFolder.release` gives the lock back at the
+  end; :meth:`RunFolder.resume` loads the latest intact checkpoint (an unreadable ``latest.pt``: ``best.pt``,
+  with a warning) and cuts ``metrics.jsonl`` back to its step, so a resumed run logs every step once;
+* :meth:`RunFolder.log`, :meth:`RunFolder.save`: rank 0 writes, the other ranks do not; records are strict
+  JSON (NaN / inf as ``null``), and a state holding NaN / inf is never saved;
 * :meth:`RunFolder.keep_going`: rank 0's decision to go on (its clock, its signals) for every rank;
 * :func:`stop_on_signals`: SIGINT / SIGTERM ask the loop to checkpoint and stop (a second one
   interrupts at once); :attr:`StopRequest.exit_code` is the shell's ``128 + signal`` (130, 143);
@@ -191,16 +195,12 @@ class RunFolder:
     # ------------------------------------------------------------------ checks (nothing written)
     def check(self, config: Any, data_path: str | os.PathLike[str]) -> None:
         """Check the folder before any work: writable, ours, not inside the data, the same config (budget
-        aside) and data path; then take its lock (rank 0: one writer per run folder, see
-        :mod:`anerf.train.run_lock`; a new folder is created for it).
+        aside) and data path.
 
         Raises:
             RunFolderError: naming the folder and what is wrong (``--out`` for the CLI).
-            anerf.train.run_lock.RunFolderBusy: another process holds the folder's lock (names its PID).
         """
         self._check(config, data_path)
-        if self.main:
-            acquire_run_lock(self.out)
 
     def release(self) -> None:
         """Give the run folder's lock back (the trainer's last act; a process that dies drops it too)."""
@@ -293,9 +293,19 @@ class RunFolder:
 
     # ------------------------------------------------------------------ writes (rank 0)
     def start(self, record: dict[str, Any], fingerprint: dict[str, Any] | None = None) -> None:
-        """Write ``config.json`` (``kind``, the record, the fingerprint) and clear stale temporary files."""
+        """Take the folder's lock (one writer per run folder: :mod:`anerf.train.run_lock`), then write
+        ``config.json`` (``kind``, the record, the fingerprint) and clear stale temporary files.
+
+        Raises:
+            anerf.train.run_lock.RunFolderBusy: another process holds the lock (named by its PID); nothing written.
+            RunFolderError: a run began in the folder since :meth:`check`.
+        """
         if not self.main:
             return
+        acquire_run_lock(self.out)  # the first write: a refusal before it leaves nothing behind
+        if self.saved is None and self.config_path.exists():
+            raise RunFolderError(f"{self.out}: another run started in this folder since it was checked; rerun to "
+                                 "resume it, or use another --out")
         if self.saved is not None:
             remove_stale_temporaries(self.out)
         content = {"kind": self.kind, **record}

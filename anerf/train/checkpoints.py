@@ -11,6 +11,7 @@ falls back to the next checkpoint of the folder with a warning naming the bad fi
 from __future__ import annotations
 
 import io
+import json
 import warnings
 import zipfile
 from pathlib import Path
@@ -120,12 +121,11 @@ def check_derived_matches(config_path: Path, derived: Any, state: dict[str, Any]
     Raises:
         ValueError: naming the file and the keys that differ.
     """
-    from anerf.train.run_folder import config_differences
-
     saved = state.get("derived")
-    if saved is None or not isinstance(derived, dict):
+    if not isinstance(saved, dict) or not isinstance(derived, dict):
         return
-    diff = config_differences(derived, saved, ignore=())
+    a, b = json.loads(json.dumps(derived)), json.loads(json.dumps(saved))  # as config.json holds them
+    diff = sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>"))
     if diff:
         raise ValueError(f"{config_path}: its derived values differ from those of the checkpoint (derived."
                          + ", derived.".join(diff) + "); the weights were trained with the checkpoint's: restore "

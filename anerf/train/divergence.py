@@ -26,6 +26,14 @@ def _all_finite(t: torch.Tensor) -> torch.Tensor:
     return torch.isfinite(t).all()
 
 
+def _sum_finite(t: torch.Tensor) -> torch.Tensor:
+    """Whether ``t``'s sum is finite: false when an element is NaN / inf (or the sum overflows, which only a
+    diverging run reaches); one reduction pass, cheaper than an element-wise test over large gradients."""
+    if t.is_sparse:
+        t = t.coalesce().values()
+    return torch.isfinite(t.sum(dtype=torch.float32))
+
+
 def check_step_finite(loss: torch.Tensor, params: Iterable[torch.nn.Parameter], info: Any = None, *,
                       step: int, what: str, settings: str) -> None:
     """Raise :class:`NonFiniteTraining` when ``loss`` or a gradient of ``params`` is NaN / inf.
@@ -34,8 +42,8 @@ def check_step_finite(loss: torch.Tensor, params: Iterable[torch.nn.Parameter], 
     the loss' name; ``settings``: the config keys to lower (named in the message).
     """
     grads = [p.grad for p in params if p.grad is not None]
-    flags = torch.stack([_all_finite(loss.detach()),
-                         torch.stack([_all_finite(g) for g in grads]).all() if grads else _all_finite(loss.detach())])
+    loss_ok = _all_finite(loss.detach())
+    flags = torch.stack([loss_ok, torch.stack([_sum_finite(g) for g in grads]).all() if grads else loss_ok])
     flags = flags.float()
     if info is not None and getattr(info, "enabled", False):
         from anerf.train import distributed as dd

@@ -298,14 +298,10 @@ class RunFolder:
 
         Raises:
             anerf.train.run_lock.RunFolderBusy: another process holds the lock (named by its PID); nothing written.
-            RunFolderError: a run began in the folder since :meth:`check`.
         """
         if not self.main:
             return
         acquire_run_lock(self.out)  # the first write: a refusal before it leaves nothing behind
-        if self.saved is None and self.config_path.exists():
-            raise RunFolderError(f"{self.out}: another run started in this folder since it was checked; rerun to "
-                                 "resume it, or use another --out")
         if self.saved is not None:
             remove_stale_temporaries(self.out)
         content = {"kind": self.kind, **record}

@@ -61,6 +61,7 @@ from anerf.geometry import Cameras
 from anerf.io import atomic_save_image
 from anerf.models.nerf_model import FitSettings, NeRFModel, compile_fields, grid_encoding_kind, grid_features_per_level
 from anerf.models.rendering.packed import distortion_loss_packed
+from anerf.train.divergence import check_step_finite
 from anerf.train.fitted import render_views, scene_of_run
 from anerf.train.loop import TrainingLoop
 from anerf.train.run_folder import RunFolder
@@ -431,6 +432,7 @@ class _FitRun:
             loss.backward()
         model.densify_sparse_gradients()
         dd.average_gradients(model, self.info)
+        check_step_finite(loss, model.parameters(), self.info, step=step, what="loss", settings="lr")
         optim.step()
         if adversary is not None:
             adversary.discriminator_step(patch["real"], patch_rgb)
@@ -526,7 +528,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
                 is_best = rec["test_psnr"] > run.best
                 run.best = max(run.best, rec["test_psnr"])
                 run.checkpoint(is_best)
-        elif loop.due(config.checkpoint_every):
+        if loop.due(config.checkpoint_every) and not (eval_now and main):  # its own cadence, logged or not
             run.checkpoint(False)
     loop.close()
     if loop.stop_requested or loop.step == 0 or not last:
@@ -536,6 +538,7 @@ def fit(data_path: str | Path, out: str | Path, config: FitConfig, progress: boo
         # the evaluation of the last step rendered the test views already
         _write_renders(run.model, run.data, run.background, config, out,
                        test_renders=last_renders if last_renders.get("step") == loop.step else None)
+    folder.release()
     if dist_info is None:  # the group this call joined: every rank leaves it together
         dd.shutdown_distributed(info)
     return {**last, "step": loop.step, "derived": run.derived.to_dict(), "best_test_psnr": run.best,

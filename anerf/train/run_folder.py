@@ -4,16 +4,20 @@
 and a fingerprint of it), ``metrics.jsonl`` (one line per logged step), ``checkpoints/latest.pt`` and
 ``best.pt`` (atomic) and the trainer's pictures. :class:`RunFolder` owns all of that:
 
-* **before any work** (:meth:`RunFolder.check`): the folder can be written; it is new, empty, or
-  a run of the same trainer; a foreign ``config.json`` or an unrelated folder is refused; a run
-  with another config is refused, naming the fields -- except the **budget** fields
-  (:data:`BUDGET_FIELDS`): a finished run is extended by a rerun with a larger ``--iters`` /
-  ``--minutes``; a run started on other data is refused (the path here, the data's fingerprint in
-  :meth:`RunFolder.check_data` once the data is loaded). A refusal leaves the folder untouched;
-* :meth:`RunFolder.start` writes ``config.json`` and removes the temporary files of writes a kill
-  interrupted; :meth:`RunFolder.resume` loads the latest checkpoint and cuts ``metrics.jsonl`` back
-  to its step, so a resumed run logs every step once;
-* :meth:`RunFolder.log`, :meth:`RunFolder.save`: rank 0 writes, the other ranks do not;
+* **before any work** (:meth:`RunFolder.check`): the folder can be written (a symbolic link to nothing
+  is named); it is new, empty, or a run of the same trainer, and not inside the data; a foreign
+  ``config.json`` or an unrelated folder is refused; a run with another config is refused, naming the
+  fields -- except the **budget** fields (:data:`BUDGET_FIELDS`): a finished run is extended by a rerun
+  with a larger ``--iters`` / ``--minutes``; a run started on other data is refused (the path here, the
+  data's fingerprint in :meth:`RunFolder.check_data` once the data is loaded). A refusal leaves the
+  folder untouched;
+* :meth:`RunFolder.start` takes the folder's lock (one writer per run folder: a second process is
+  refused, naming the first's PID; :mod:`anerf.train.run_lock`), writes ``config.json`` and removes the
+  temporary files of writes a kill interrupted; :meth:`RunFolder.release` gives the lock back at the
+  end; :meth:`RunFolder.resume` loads the latest intact checkpoint (an unreadable ``latest.pt``: ``best.pt``,
+  with a warning) and cuts ``metrics.jsonl`` back to its step, so a resumed run logs every step once;
+* :meth:`RunFolder.log`, :meth:`RunFolder.save`: rank 0 writes, the other ranks do not; records are strict
+  JSON (NaN / inf as ``null``), and a state holding NaN / inf is never saved;
 * :meth:`RunFolder.keep_going`: rank 0's decision to go on (its clock, its signals) for every rank;
 * :func:`stop_on_signals`: SIGINT / SIGTERM ask the loop to checkpoint and stop (a second one
   interrupts at once); :attr:`StopRequest.exit_code` is the shell's ``128 + signal`` (130, 143);
@@ -39,7 +43,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from anerf.io import (UnwritableOutput, atomic_write_bytes, atomic_write_json, check_writable_file,
-                      check_writable_folder, remove_stale_temporaries)
+                      check_writable_folder, dumps_strict, remove_stale_temporaries)
+from anerf.train.run_lock import LOCK_NAME, acquire_run_lock, release_run_lock
 
 __all__ = ["BUDGET_FIELDS", "RunFolderError", "RunFolder", "StopRequest", "stop_on_signals", "progress_total",
            "config_differences", "tensorboard_available", "EVENT_FILE_GLOB"]
@@ -90,6 +95,19 @@ def config_differences(new: dict[str, Any], old: dict[str, Any], ignore: tuple[s
 
 def _same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
     return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _check_not_inside_data(out: Path, data_path: str | os.PathLike[str]) -> None:
+    """A run folder inside its data folder would be read back as data (an image folder's images)."""
+    data = Path(os.path.realpath(data_path))
+    if not data.exists():
+        return  # the data's own check names it
+    if not data.is_dir():
+        data = data.parent  # a transforms file: the folder it reads from
+    where = Path(os.path.realpath(out))
+    if where == data or data in where.parents:
+        raise RunFolderError(f"--out {out} is inside the data folder {data_path}: the run's files would be read as "
+                             "data; use an --out outside it")
 
 
 @dataclass
@@ -176,12 +194,22 @@ class RunFolder:
 
     # ------------------------------------------------------------------ checks (nothing written)
     def check(self, config: Any, data_path: str | os.PathLike[str]) -> None:
-        """Check the folder before any work: writable, ours, the same config (budget aside) and data path.
+        """Check the folder before any work: writable, ours, not inside the data, the same config (budget
+        aside) and data path.
 
         Raises:
             RunFolderError: naming the folder and what is wrong (``--out`` for the CLI).
         """
+        self._check(config, data_path)
+
+    def release(self) -> None:
+        """Give the run folder's lock back (the trainer's last act; a process that dies drops it too)."""
+        if self.main:
+            release_run_lock(self.out)
+
+    def _check(self, config: Any, data_path: str | os.PathLike[str]) -> None:
         out = self.out
+        _check_not_inside_data(out, data_path)
         if self.tensorboard_asked and not tensorboard_available():
             raise RunFolderError("TensorBoard logging was asked for but the tensorboard package is not installed "
                                  "(pip install 'anerf[tensorboard]', or --no-tensorboard)")
@@ -212,7 +240,7 @@ class RunFolder:
         """A folder without ``config.json`` must be empty (or hold only empty run sub-folders)."""
         if not self.out.is_dir():
             return
-        entries = sorted(p.name for p in self.out.iterdir())
+        entries = sorted(p.name for p in self.out.iterdir() if p.name != LOCK_NAME)
         foreign = [n for n in entries if not (n in _RUN_SUBFOLDERS and (self.out / n).is_dir()
                                               and not any((self.out / n).iterdir()))]
         if foreign:
@@ -265,9 +293,15 @@ class RunFolder:
 
     # ------------------------------------------------------------------ writes (rank 0)
     def start(self, record: dict[str, Any], fingerprint: dict[str, Any] | None = None) -> None:
-        """Write ``config.json`` (``kind``, the record, the fingerprint) and clear stale temporary files."""
+        """Take the folder's lock (one writer per run folder: :mod:`anerf.train.run_lock`), then write
+        ``config.json`` (``kind``, the record, the fingerprint) and clear stale temporary files.
+
+        Raises:
+            anerf.train.run_lock.RunFolderBusy: another process holds the lock (named by its PID); nothing written.
+        """
         if not self.main:
             return
+        acquire_run_lock(self.out)  # the first write: a refusal before it leaves nothing behind
         if self.saved is not None:
             remove_stale_temporaries(self.out)
         content = {"kind": self.kind, **record}
@@ -277,11 +311,16 @@ class RunFolder:
         self.checkpoints.mkdir(parents=True, exist_ok=True)
 
     def resume(self) -> dict[str, Any] | None:
-        """The latest checkpoint's state (``None`` for a new run); ``metrics.jsonl`` is cut back to its step."""
-        from anerf.train.checkpoints import latest_checkpoint, load_checkpoint
+        """The latest intact checkpoint's state (``None`` for a new run); ``metrics.jsonl`` is cut back to its
+        step."""
+        from anerf.train.checkpoints import UnreadableCheckpoint, load_intact_checkpoint
 
-        ckpt = latest_checkpoint(self.checkpoints)
-        state = load_checkpoint(ckpt) if ckpt is not None else None
+        try:  # an unreadable latest.pt (a full disk, a copy cut short): best.pt, with a warning naming it
+            found = load_intact_checkpoint(self.checkpoints, ("latest", "best"))
+        except UnreadableCheckpoint as exc:
+            raise RunFolderError(f"{exc}: cannot resume {self.out} (remove {self.checkpoints} to start the run "
+                                 "over, or use another --out)") from None
+        state = None if found is None else found[1]
         if self.main:
             self._cut_metrics(None if state is None else int(state["step"]))
             self._open_events(None if state is None else int(state["step"]))
@@ -325,7 +364,7 @@ class RunFolder:
         if not self.main:
             return
         with self.metrics_path.open("a") as fh:
-            fh.write(json.dumps(record) + "\n")
+            fh.write(dumps_strict(record) + "\n")  # NaN / inf as null: every line is JSON
         if self._writer is not None and isinstance(record.get("step"), int):
             for key, value in record.items():
                 if key != "step" and isinstance(value, (int, float)) and not isinstance(value, bool) \
@@ -358,11 +397,19 @@ class RunFolder:
             self._writer = None
 
     def save(self, state: dict[str, Any], best: bool = False) -> None:
-        """``checkpoints/latest.pt`` (and ``best.pt``), atomically (rank 0)."""
+        """``checkpoints/latest.pt`` (and ``best.pt``), atomically (rank 0); a state holding NaN / inf tensors
+        is refused (``NonFiniteTraining``), never written."""
         if not self.main:
             return
         from anerf.train.checkpoints import save_checkpoint
+        from anerf.train.divergence import NonFiniteTraining, nonfinite_entries
 
+        bad = nonfinite_entries(state)
+        if bad:  # the last finite checkpoint stays
+            raise NonFiniteTraining(f"training diverged at step {state.get('step')}: the state to save holds NaN / "
+                                    f"inf ({', '.join(bad[:4])}{' ...' if len(bad) > 4 else ''}); not saved, "
+                                    f"{self.checkpoints / 'latest.pt'} keeps the last finite state; lower the "
+                                    "learning rates and start again in a new --out")
         save_checkpoint(self.checkpoints, state, best=best)
 
     # ------------------------------------------------------------------ every rank

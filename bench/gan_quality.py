@@ -148,7 +148,7 @@ def _run_group(names: list[str], args, work: Path, threads: int | None) -> None:
             _wait([(name, _anerf(cmd, log, threads))])
 
 
-def _real_reference(data: Path, work: Path, eval_n: int, resolution: int = 32, seed: int = 0) -> dict:
+def real_reference(data: Path, work: Path, eval_n: int, resolution: int = 32, seed: int = 0) -> dict:
     """The targets' yardstick: what the real objects themselves score on the two measures whose value depends
     on the data -- ``coverage`` with as many samples per view as the evaluation scores (``real_coverage``) and
     3D consistency of the meshes rendered as the training images are (``real_render_consistency``)."""
@@ -280,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     args.data = args.data or work / "chairs"
     _prepare(args.data)
     if args.real_only:
-        real = _real_reference(args.data, work, args.eval_n)
+        real = real_reference(args.data, work, args.eval_n)
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "real_reference.json").write_text(json.dumps(real, indent=2))
         print(_table([real]))
@@ -302,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     threads_all = os.cpu_count()
     rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
     rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]
-    real = with_shape_reference(_real_reference(args.data, work, args.eval_n), rows)
+    real = with_shape_reference(real_reference(args.data, work, args.eval_n), rows)
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)

@@ -183,7 +183,9 @@ def separation(data: Path, procedural: Path, args, spaces: dict) -> dict:
 
 
 def chair_weights(args) -> Path:
-    path = args.chair_features or args.work / "chair_features.pt"
+    # the weights bench/gan_quality.py uses when they exist, else the bench's own
+    path = args.chair_features or next((p for p in (ROOT / "out" / "chair_features.pt", args.work / "chair_features.pt")
+                                        if p.is_file()), args.work / "chair_features.pt")
     if path.is_file():
         return path
     from anerf.train.chair_features import train_chair_features
@@ -252,7 +254,8 @@ def nearest_picture(views_rgb, real_rgb, report: dict, path: Path, count: int = 
     tiles = []
     for i, o in enumerate(idx):
         tiles += [views_rgb[i, 0].permute(1, 2, 0).numpy(), real_rgb[o, 0].permute(1, 2, 0).numpy()]
-    atomic_save_image(path, (np.clip(image_grid(np.stack(tiles), cols=8), 0, 1) * 255 + 0.5).astype(np.uint8))
+    grid = image_grid(np.stack(tiles), cols=8).repeat(2, 0).repeat(2, 1)  # small images: shown twice as large
+    atomic_save_image(path, (np.clip(grid, 0, 1) * 255 + 0.5).astype(np.uint8))
 
 
 def histogram(memo: dict, path: Path, title: str) -> None:
@@ -305,7 +308,7 @@ def finish_row(name: str, run: Path, data: Path, args, weights: Path, memo_setup
     """Evaluate, picture and measure memorisation of a trained row; ``run/row.json`` marks it done."""
     from anerf.commands.eval import evaluate_run
     from anerf.data.collections import load_collection
-    from anerf.eval.memorisation import memorisation_report, render_at_views
+    from anerf.eval.memorisation import memorisation_of_views, render_at_views
     from anerf.train.gan_run import load_run
     from anerf.train.samples import write_samples
 
@@ -327,10 +330,9 @@ def finish_row(name: str, run: Path, data: Path, args, weights: Path, memo_setup
     interpolation_strip(G, pics / "interpolation.png", 8, args.seed, r.config.render_chunk)
     log(f"{name}: memorisation ({args.memo_n} samples x {SHARED_VIEWS} shared views)")
     setup = memo_setup()
-    memo = memorisation_report(G, setup.reference, n=args.memo_n, seed=args.seed, chunk=r.config.render_chunk,
-                               extractor=setup.extractor, real_rgb=setup.real_rgb)
-    views = render_at_views(G, setup.reference.poses[:1], min(16, args.memo_n), seed=args.seed,
-                            chunk=r.config.render_chunk)  # the same latents: the first samples of the report
+    views = render_at_views(G, setup.reference.poses, args.memo_n, seed=args.seed, chunk=r.config.render_chunk)
+    memo = memorisation_of_views(views["opacity"], views["rgb"], setup.reference, extractor=setup.extractor,
+                                 real_rgb=setup.real_rgb)
     nearest_picture(views["rgb"], setup.real_rgb, memo["silhouette"], pics / "nearest.png")
     histogram(memo, pics / "memorisation.png", f"{name}: nearest training chair of each sample")
     records = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
@@ -387,7 +389,7 @@ def real_row(rows: list[dict], refs: dict) -> dict:
 
 COLUMNS = [("row", "row", "s"), ("iterations", "iters", "d"), ("s_per_it", "s/it", ".3f"),
            ("fid_rc", "FID rc", ".2f"), ("kid_rc", "KID rc", ".4f"), ("fid_chairs", "FID chairs", ".3g"),
-           ("kid_chairs", "KID chairs", ".4f"), ("semi", "semi-transp.", ".3f"), ("nn_iou", "nn-IoU", ".3f"),
+           ("kid_chairs", "KID chairs", ".3g"), ("semi", "semi-transp.", ".3f"), ("nn_iou", "nn-IoU", ".3f"),
            ("coverage", "coverage", ".2f"), ("consistency_psnr", "3D cons. dB", ".1f"),
            ("shape_cov", "COV", ".2f"), ("shape_mmd", "MMD-CD x1e3", ".2f"), ("shape_nna", "1-NNA", ".2f"),
            ("copies_sil", "near-copies sil.", ".0%"), ("copies_feat", "near-copies feat.", ".0%"),
@@ -426,7 +428,7 @@ def plain_statement(r: dict, real: dict) -> str:
         parts.append(f"they are nearest to {cov:.0%} of the real chairs (the real set itself: {rcov:.0%})")
     fid, rfid = get("fid_chairs"), real.get("fid_chairs")
     if fid is not None and rfid is not None:
-        parts.append(f"FID in the chairs space {fid:.1f} against {rfid:.1f} between real halves")
+        parts.append(f"FID in the chairs space {fid:.3g} against {rfid:.3g} between real halves")
     c = get("copies_sil")
     if c is not None:
         parts.append(f"{c:.0%} are near-copies of a training chair by silhouette"
@@ -459,7 +461,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--res", type=int, choices=[32, 64], default=32, help="image size (64: the triplane64 settings)")
     p.add_argument("--views", type=int, default=12, help="views per chair")
     p.add_argument("--chair-features", type=Path, default=None,
-                   help="chairs feature-space weights (default WORK/chair_features.pt, trained when missing)")
+                   help="chairs feature-space weights (default out/chair_features.pt when it exists, else "
+                        "WORK/chair_features.pt, trained when missing: 3-5 min)")
     p.add_argument("--chair-feature-chairs", type=int, default=4000, help="procedural chairs when training them")
     p.add_argument("--chair-feature-epochs", type=int, default=14, help="epochs when training them")
     p.add_argument("--eval-n", type=int, default=256, help="samples of anerf eval")
@@ -486,14 +489,16 @@ def main(argv: list[str] | None = None) -> int:
     weights = chair_weights(args)
 
     refs_path = work / f"references_{args.res}.json"
-    if refs_path.is_file():
-        refs = json.loads(refs_path.read_text())
-    else:
+    stat = weights.stat()
+    weights_id = {"path": str(weights.resolve()), "bytes": stat.st_size, "mtime": stat.st_mtime}
+    refs = json.loads(refs_path.read_text()) if refs_path.is_file() else {}
+    if refs.get("chair_weights") != weights_id:  # the references of other weights are stale
         from anerf.eval.model_metrics import feature_extractor
 
         spaces = {"random-conv": feature_extractor("random-conv"), "chairs": feature_extractor("chairs", str(weights))}
         refs = {"multiview": multiview(data, args.seed), "separation": separation(data, procedural, args, spaces),
-                "real": real_reference(data, work, args.eval_n, resolution=args.res, seed=args.seed)}
+                "real": real_reference(data, work, args.eval_n, resolution=args.res, seed=args.seed),
+                "chair_weights": weights_id}
         write_json(refs_path, refs)
 
     memo_cache: list = []
@@ -579,9 +584,9 @@ def main(argv: list[str] | None = None) -> int:
         s, f = row["memorisation"]["silhouette"], row["memorisation"]["features"] or {}
         readme.append(
             f"| {row['row']} | {s['threshold']:.3f} | {s['sample_quantiles']['p50']:.3f} | "
-            f"{s['real_quantiles']['p50']:.3f} | {s['near_copy_fraction']:.0%} | {fmt(f.get('threshold'), '.2f')} | "
-            f"{fmt((f.get('sample_quantiles') or {}).get('p50'), '.2f')} | "
-            f"{fmt((f.get('real_quantiles') or {}).get('p50'), '.2f')} | {fmt(f.get('near_copy_fraction'), '.0%')} | "
+            f"{s['real_quantiles']['p50']:.3f} | {s['near_copy_fraction']:.0%} | {fmt(f.get('threshold'), '.3g')} | "
+            f"{fmt((f.get('sample_quantiles') or {}).get('p50'), '.3g')} | "
+            f"{fmt((f.get('real_quantiles') or {}).get('p50'), '.3g')} | {fmt(f.get('near_copy_fraction'), '.0%')} | "
             f"{s['distinct_nearest']} of {s['objects']} |")
     readme += [
         "", "## Does the chairs feature space separate real chairs?", "",
@@ -612,6 +617,9 @@ def main(argv: list[str] | None = None) -> int:
     notes = out / "NOTES.md"
     if notes.is_file():  # the hand-written observations survive a rerun
         readme.append(notes.read_text())
+    else:
+        readme.append("(none yet: look at the pictures, write what you see into `NOTES.md` here and rerun the same "
+                      "command; the finished rows are reused, so it takes a minute)")
     (out / "README.md").write_text("\n".join(readme) + "\n")
     print(md)
     log(f"-> {out / 'README.md'} ({(time.time() - t_start) / 60:.1f} min)")

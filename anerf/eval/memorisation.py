@@ -38,6 +38,7 @@ __all__ = [
     "render_at_views",
     "view_features",
     "render_reference_colours",
+    "memorisation_of_views",
     "memorisation_report",
 ]
 
@@ -217,18 +218,52 @@ def render_reference_colours(root, reference: SilhouetteReference) -> torch.Tens
     return out
 
 
-def memorisation_report(G, reference: SilhouetteReference, *, n: int = 64, seed: int = 0,
-                        chunk: int | None = 16384, extractor: Callable[[torch.Tensor], torch.Tensor] | None = None,
-                        real_rgb: torch.Tensor | None = None, percentile: float = DEFAULT_PERCENTILE
-                        ) -> dict[str, Any]:
-    """Near-copies among ``n`` samples of ``G`` (module docstring), by silhouettes and, with an ``extractor``
-    and the real objects' colours at the shared views (``real_rgb (O, K, 3, H, W)``), by features.
+def memorisation_of_views(opacity: torch.Tensor, rgb: torch.Tensor | None, reference: SilhouetteReference, *,
+                          extractor: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                          real_rgb: torch.Tensor | None = None, percentile: float = DEFAULT_PERCENTILE
+                          ) -> dict[str, Any]:
+    """Near-copies among samples already rendered at the reference's poses (module docstring): by
+    silhouettes, and with an ``extractor`` and the real objects' colours ``real_rgb (O, K, 3, H, W)`` at
+    the shared views, by features.
+
+    Args:
+        opacity: ``(S, K, H, W)`` the samples' opacity at the ``K`` reference poses.
+        rgb: ``(S, K, 3, H, W)`` their colours in ``[0, 1]`` (needed with an ``extractor``).
 
     Returns:
         ``{"silhouette": near_copy_report, "features": near_copy_report or None, "both": fraction of
         samples that are near-copies by both measures (of the same object or not) or None, "objects": ids,
-        "views": K, "samples": n}``.
+        "views": K, "samples": S}``.
     """
+    if opacity.dim() != 4 or opacity.shape[1:] != reference.masks.shape[1:]:
+        raise ValueError(f"opacity must be (S, {', '.join(map(str, reference.masks.shape[1:]))}) at the reference's "
+                         f"views, got {tuple(opacity.shape)}")
+    sil = near_copy_report(silhouette_distances(opacity, reference.masks),
+                           silhouette_distances(reference.masks, reference.masks), percentile)
+    feats = None
+    if extractor is not None:
+        if real_rgb is None or real_rgb.shape[:2] != reference.masks.shape[:2]:
+            raise ValueError(f"real_rgb must be (O, K, 3, H, W) for the reference's {tuple(reference.masks.shape[:2])} "
+                             "objects and views")
+        if rgb is None or rgb.shape[:2] != opacity.shape[:2]:
+            raise ValueError("rgb must be (S, K, 3, H, W), the samples' colours at the opacity's views")
+        fr, fs = view_features(extractor, real_rgb), view_features(extractor, rgb)
+        feats = near_copy_report(feature_distances(fs, fr), feature_distances(fr, fr), percentile)
+    both = None
+    if feats is not None:
+        a = torch.tensor(sil["sample_nearest"]) <= sil["threshold"]
+        b = torch.tensor(feats["sample_nearest"]) <= feats["threshold"]
+        both = float((a & b).double().mean())
+    return {"silhouette": sil, "features": feats, "both": both, "objects": list(reference.objects),
+            "views": int(reference.poses.shape[0]), "samples": int(opacity.shape[0])}
+
+
+def memorisation_report(G, reference: SilhouetteReference, *, n: int = 64, seed: int = 0,
+                        chunk: int | None = 16384, extractor: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                        real_rgb: torch.Tensor | None = None, percentile: float = DEFAULT_PERCENTILE
+                        ) -> dict[str, Any]:
+    """:func:`memorisation_of_views` of ``n`` samples of ``G`` rendered at the reference's poses
+    (:func:`render_at_views` with ``seed``)."""
     h, w = reference.resolution
     if tuple(G.resolution) != (h, w):
         raise ValueError(f"generator renders {tuple(G.resolution)}, the reference masks are {(h, w)}")
@@ -237,19 +272,5 @@ def memorisation_report(G, reference: SilhouetteReference, *, n: int = 64, seed:
     views = render_at_views(G, reference.poses, n, seed=seed, chunk=chunk)
     if views["opacity"] is None:
         raise ValueError("the generator renders no opacity: its silhouettes cannot be compared")
-    sil = near_copy_report(silhouette_distances(views["opacity"], reference.masks),
-                           silhouette_distances(reference.masks, reference.masks), percentile)
-    feats = None
-    if extractor is not None:
-        if real_rgb is None or real_rgb.shape[:2] != reference.masks.shape[:2]:
-            raise ValueError(f"real_rgb must be (O, K, 3, H, W) for the reference's {tuple(reference.masks.shape[:2])} "
-                             "objects and views")
-        fr, fs = view_features(extractor, real_rgb), view_features(extractor, views["rgb"])
-        feats = near_copy_report(feature_distances(fs, fr), feature_distances(fr, fr), percentile)
-    both = None
-    if feats is not None:
-        a = torch.tensor(sil["sample_nearest"]) <= sil["threshold"]
-        b = torch.tensor(feats["sample_nearest"]) <= feats["threshold"]
-        both = float((a & b).double().mean())
-    return {"silhouette": sil, "features": feats, "both": both, "objects": list(reference.objects),
-            "views": int(reference.poses.shape[0]), "samples": int(n)}
+    return memorisation_of_views(views["opacity"], views["rgb"], reference, extractor=extractor, real_rgb=real_rgb,
+                                 percentile=percentile)

@@ -177,3 +177,14 @@ def test_reference_colours_match_the_prepared_views(tmp_path):
     with pytest.raises(ValueError, match="no manifest"):
         render_reference_colours(tmp_path, SilhouetteReference(poses, torch.zeros(1, len(poses), 16, 16),
                                                                ref.intrinsics, ["nobody"]))
+
+
+def test_views_must_match_the_reference():
+    from anerf.eval.memorisation import memorisation_of_views
+
+    ref = _reference(_rectangles())
+    with pytest.raises(ValueError, match="opacity must be"):
+        memorisation_of_views(torch.zeros(4, K + 1, H, W), None, ref)
+    with pytest.raises(ValueError, match="rgb must be"):
+        memorisation_of_views(torch.zeros(4, K, H, W), None, ref, extractor=_pixels,
+                              real_rgb=torch.zeros(O, K, 3, H, W))

@@ -128,14 +128,13 @@ def _export_point_cloud(args, fitted, summary: dict) -> None:
     import trimesh
 
     from anerf.data.parsers import parse_llff
-    from anerf.data.scene_data import background_color, eval_background
     from anerf.geometry import RayBundle, ndc_rays, rays_from_cameras
     from anerf.progress import progress_bar
 
     if args.out.suffix != ".ply":
         raise ExportError(f"--out {args.out}: a forward-facing (NDC) run exports a point cloud, written as .ply only")
     data, model = fitted.data, fitted.model
-    bg = background_color(eval_background(fitted.background))
+    bg = fitted.background.for_evaluation().color
     points, colours = [], []
     bar = progress_bar(total=len(data.train), desc="point cloud", unit="view")
     with torch.no_grad():

@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch import nn
 
+from anerf.models.gan.settings import GanSettings
 from anerf.config import gan_preset
 from anerf.models.gan import registry
 from anerf.eval.field_surfaces import NoDensityError, generator_surface_fields
@@ -19,9 +20,9 @@ from anerf.eval.generator_shapes import generated_meshes, generator_shape_metric
 def identity_density(G, zs, za):
     return generator_surface_fields(G, zs, za).density
 
-DERIVED = {"pose_prior": {"name": "sphere", "options": {"radius": 2.5}}, "fov_x": 0.6,
+DERIVED = GanSettings.from_dict({"pose_prior": {"name": "sphere", "options": {"radius": 2.5}}, "fov_x": 0.6,
            "aabb": [[-1.0] * 3, [1.0] * 3], "background": [1.0, 1.0, 1.0], "coord_scale": 1.0, "pos_bands": 2,
-           "view_dependent": False}
+           "view_dependent": False})
 
 
 def _generator(model: str):

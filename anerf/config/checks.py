@@ -11,7 +11,7 @@ from typing import Any
 
 __all__ = ["DENSITY_ACTIVATIONS", "check_budget", "check_int", "check_betas", "check_nonnegative", "check_positive",
            "check_choice", "check_band", "check_auto_bool", "check_power_of_two", "check_fraction",
-           "check_setting_types", "check_seed"]
+           "check_setting_types", "check_seed", "settings_from_saved"]
 
 DENSITY_ACTIVATIONS = ("softplus", "trunc_exp")
 #: the longest time budget (minutes): a century
@@ -84,6 +84,20 @@ def check_seed(name: str, value: Any) -> None:
     check_int(name, value, minimum=-(2 ** 63))
     if value >= 2 ** 64:
         raise ValueError(f"{name}: must be an integer below 2**64, got {value}")
+
+
+def settings_from_saved(cls: type, saved: dict[str, Any], what: str = "derived settings") -> Any:
+    """The dataclass ``cls`` from a saved dict (a run's ``derived``): ``ValueError`` naming the unknown keys
+    and the required fields it lacks; fields with defaults may be missing (a run saved before they existed)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(saved) - names
+    if unknown:
+        raise ValueError(f"{what} have unknown keys: {sorted(unknown)}")
+    missing = {f.name for f in dataclasses.fields(cls)
+               if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING} - set(saved)
+    if missing:
+        raise ValueError(f"{what} lack {sorted(missing)}")
+    return cls(**saved)
 
 
 def _is_number(value: Any) -> bool:

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from anerf.config.checks import settings_from_saved
 from anerf.geometry.rays import RayBundle
 from anerf.models.rendering.volume_renderer import RenderSettings, VolumeRenderer, conditional_field
 from anerf.models.rendering.samplers import OccupancySampler, PackedOccupancySampler, PDFSampler, StratifiedSampler
@@ -88,14 +89,7 @@ class FitSettings:
     def from_dict(cls, d: dict[str, Any]) -> "FitSettings":
         """From :meth:`to_dict` output, or a ``derived`` of an earlier release (``ValueError`` naming
         unknown or missing keys)."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"derived settings have unknown keys: {sorted(unknown)}")
-        missing = {f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING} - set(d)
-        if missing:
-            raise ValueError(f"derived settings lack {sorted(missing)}")
-        return cls(**d)
+        return settings_from_saved(cls, d)
 
     def resolved(self, config: FitConfig, unbounded: bool) -> "FitSettings":
         """Every ``None`` a run of an earlier release left, as that release took it from ``config``."""

@@ -13,6 +13,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from anerf.config.checks import settings_from_saved
+
 __all__ = ["GanSettings"]
 
 
@@ -38,11 +40,4 @@ class GanSettings:
     def from_dict(cls, d: dict[str, Any]) -> GanSettings:
         """From :meth:`to_dict` output or an earlier release's ``derived`` (``ValueError`` naming
         unknown or missing keys)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"derived settings have unknown keys: {sorted(unknown)}")
-        missing = {f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING} - set(d)
-        if missing:
-            raise ValueError(f"derived settings lack {sorted(missing)}")
-        return cls(**d)
+        return settings_from_saved(cls, d)

@@ -23,23 +23,14 @@ __all__ = ["surface_points", "nearest_distances", "chamfer_distance", "fscore", 
 
 
 def surface_points(mesh, n: int, seed: int = 0) -> np.ndarray:
-    """``(n, 3)`` points on ``mesh``'s faces, uniform by area (faces drawn by area, then a uniform
-    point in the triangle)."""
-    faces = np.asarray(mesh.faces)
-    verts = np.asarray(mesh.vertices, dtype=np.float64)
-    if len(faces) == 0:
-        raise ValueError("the mesh has no faces to sample")
-    tri = verts[faces]  # (F, 3, 3)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    if not area.sum() > 0:
-        raise ValueError("the mesh has zero area")
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(faces), size=int(n), p=area / area.sum())
-    u, v = rng.random(int(n)), rng.random(int(n))
-    flip = u + v > 1.0  # fold the square onto the triangle
-    u, v = np.where(flip, 1.0 - u, u), np.where(flip, 1.0 - v, v)
-    t = tri[pick]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    """``(n, 3)`` float64 points on ``mesh``'s faces, uniform by area, from ``seed``: the shape metrics'
+    sampler (:func:`anerf.eval.shape_metrics.sample_surface_points`; ``ValueError`` for a mesh without
+    faces or area)."""
+    import torch
+
+    from anerf.eval.shape_metrics import sample_surface_points
+
+    return sample_surface_points(mesh, int(n), torch.Generator().manual_seed(int(seed))).double().numpy()
 
 
 def nearest_distances(points: np.ndarray, reference: np.ndarray) -> np.ndarray:

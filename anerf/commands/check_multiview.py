@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
-from typing import Any
 
 from anerf.commands.arg_types import float_in, nonnegative_float, positive_float, positive_int
+from anerf.io import dumps_strict
 
 __all__ = ["add_arguments", "run"]
 
@@ -44,17 +43,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-colors", action="store_true", help="do not load images for the colour report")
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN / inf become null so the line is strict JSON."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the check; print exactly one JSON line to stdout; return the exit status."""
     from anerf.data.parsers.errors import DatasetError
@@ -72,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     except (DatasetError, OSError, ValueError) as exc:
         print(json.dumps({"error": str(exc), "passed": False}), flush=True)
         return 2
-    print(json.dumps(_json_safe(result), allow_nan=False), flush=True)
+    print(dumps_strict(result), flush=True)
     return 0 if result["passed"] else 1
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from anerf.commands.arg_types import nonnegative_float, nonnegative_int, positive_float, positive_int
+from anerf.io import atomic_write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
               f"look-at error max {stats['look_at_error_max']:.2e} -> {args.out / f'poses_{name}.png'}")
     if args.chairs > 0:
         summary["chairs"] = _chairs(args)
-        (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        atomic_write_json(args.out / "summary.json", summary)
         if args.minutes > 0:
             from anerf.train.run_folder import RunFolderError
 
@@ -80,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                 print(f"error: {exc}\n(the demo resumes its own run only: remove {args.out / 'run'} to train "
                       "afresh, or pass another --out)", file=sys.stderr)
                 return 2
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_json(args.out / "summary.json", summary)
     return 0
 
 

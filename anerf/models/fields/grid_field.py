@@ -64,7 +64,7 @@ from anerf.geometry.random import randint
 from anerf.models.kernels import grid_cpu
 from anerf.models.fields.encodings.box import BoxEncoding
 from anerf.models.fields.encodings.positional import PositionalEncoding
-from anerf.models.fields.mlp_field import check_broadcast, SplitLinear, trunc_exp
+from anerf.models.fields.mlp_field import SplitLinear, check_broadcast, code_inputs, trunc_exp
 from anerf.models.fields.encodings.vector_matrix import VMEncoding
 
 __all__ = ["GridEncoding", "GridField", "HASH_PRIMES", "level_resolutions", "spatial_hash"]
@@ -385,16 +385,6 @@ class GridField(nn.Module):
         return [p for p in self.parameters() if id(p) not in grid]
 
     # ------------------------------------------------------------------ internals
-    def _latent(self, name: str, z: Tensor | None, dim: int, lead: torch.Size) -> list[Tensor]:
-        dim_name = "shape_dim" if name == "z_shape" else "appearance_dim"
-        if dim == 0:
-            if z is not None:
-                raise ValueError(f"{name} given but the field was built with {dim_name}=0")
-            return []
-        if z is None:
-            raise ValueError(f"the field was built with {dim_name}={dim}; pass {name}")
-        return [check_broadcast(name, z, dim, lead)]
-
     def _autocast(self, x: Tensor):
         return torch.autocast(device_type=x.device.type, dtype=torch.bfloat16,
                               enabled=self.decoder_precision == "bf16")
@@ -405,7 +395,7 @@ class GridField(nn.Module):
         if x.shape[-1:] != (3,):
             raise ValueError(f"x must have shape (..., 3), got {tuple(x.shape)}")
         lead = x.shape[:-1]
-        zs = self._latent("z_shape", z_shape, self.shape_dim, lead)
+        zs = code_inputs("z_shape", z_shape, self.shape_dim, lead)
         enc = self.encoding(x) if enc is None else enc
         with self._autocast(x):
             raw = self.density_out(F.relu(self.density_hidden([enc, *zs])))
@@ -465,7 +455,7 @@ class GridField(nn.Module):
             if d is None:
                 raise ValueError("a view-dependent field needs directions d (or build it with view_dependent=False)")
             parts.append(self.dir_encoding(check_broadcast("d", d, 3, lead)))
-        parts += self._latent("z_app", z_app, self.appearance_dim, lead)
+        parts += code_inputs("z_app", z_app, self.appearance_dim, lead)
         with self._autocast(x):
             h = F.relu(self.color_hidden(parts))
             rgb = torch.sigmoid(self.color_out(h).float())

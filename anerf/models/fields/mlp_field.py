@@ -116,6 +116,19 @@ def check_broadcast(name: str, value: Tensor, dim: int, lead: torch.Size) -> Ten
     return value
 
 
+def code_inputs(name: str, z: Tensor | None, dim: int, lead: torch.Size) -> list[Tensor]:
+    """``[z]`` (``name`` is ``"z_shape"`` or ``"z_app"``) validated against ``lead``, or ``[]`` for a field
+    built without that code (``dim`` 0); ``ValueError`` when a code is given to, or missing from, a field."""
+    dim_name = "shape_dim" if name == "z_shape" else "appearance_dim"
+    if dim == 0:
+        if z is not None:
+            raise ValueError(f"{name} given but the field was built with {dim_name}=0")
+        return []
+    if z is None:
+        raise ValueError(f"the field was built with {dim_name}={dim}; pass {name}")
+    return [check_broadcast(name, z, dim, lead)]
+
+
 class RadianceField(nn.Module):
     """Latent-conditioned NeRF MLP (module docstring: architecture, density, initial sigma).
 
@@ -202,24 +215,13 @@ class RadianceField(nn.Module):
             self.dir_encoding.set_progress(progress)
 
     # ------------------------------------------------------------------ internals
-    def _latent(self, name: str, z: Tensor | None, dim: int, lead: torch.Size) -> list[Tensor]:
-        """``[z]`` validated against ``lead``, or ``[]`` for a field without that code."""
-        dim_name = "shape_dim" if name == "z_shape" else "appearance_dim"
-        if dim == 0:
-            if z is not None:
-                raise ValueError(f"{name} given but the field was built with {dim_name}=0")
-            return []
-        if z is None:
-            raise ValueError(f"the field was built with {dim_name}={dim}; pass {name}")
-        return [check_broadcast(name, z, dim, lead)]
-
     def _trunk(self, x: Tensor, z_shape: Tensor | None) -> Tensor:
         """``x (..., 3)`` -> trunk features ``(..., width)``."""
         if x.shape[-1:] != (3,):
             raise ValueError(f"x must have shape (..., 3), got {tuple(x.shape)}")
         lead = x.shape[:-1]
         encoded = self.pos_encoding(x * self.coord_scale if self.coord_scale != 1.0 else x)
-        inputs = [encoded, *self._latent("z_shape", z_shape, self.shape_dim, lead)]
+        inputs = [encoded, *code_inputs("z_shape", z_shape, self.shape_dim, lead)]
         h = F.relu(self.trunk[0](inputs))
         for i in range(1, self.depth):
             h = F.relu(self.trunk[i]([h, *inputs] if i - 1 in self.skips else [h]))
@@ -285,6 +287,6 @@ class RadianceField(nn.Module):
             if d is None:
                 raise ValueError("a view-dependent field needs directions d (or build it with view_dependent=False)")
             parts.append(self.dir_encoding(check_broadcast("d", d, 3, lead)))
-        parts += self._latent("z_app", z_app, self.appearance_dim, lead)
+        parts += code_inputs("z_app", z_app, self.appearance_dim, lead)
         rgb = torch.sigmoid(self.color_out(F.relu(self.color_hidden(parts))))
         return sigma, rgb

@@ -5,6 +5,8 @@ part of the tri-plane recipe switched off one at a time.
     python bench/gan_quality.py --minutes 10 --ablations ref,no-solid-start,...   # the first round's rows
     python bench/gan_quality.py --quick            # a 20-second smoke run of two rows
     python bench/gan_quality.py --minutes 30 --main triplane64 --ablations "" --out bench/results/gan_quality_64
+    python bench/gan_quality.py --budgets 1 3 10 30 --main silhouette,mlp --ablations "" --work out/gan_quality_v4
+                                                   # the quality-per-minute curve -> bench/results/gan_budget
 
 On the demo's collection (128 procedural chairs x 12 views at 64 px, the 3D Chairs viewpoint
 prior; prepared into ``--work`` when missing), every row is its own ``anerf train`` process with
@@ -22,6 +24,12 @@ ablation rows ``--parallel`` at a time with ``--threads`` torch threads each (th
 at once on the 2-core machine, to fit the session), beside a reference (``ref2``; ``ref`` in the
 first round), a copy of the full recipe run in the same setting, so each ablation is compared with a reference measured the same way. A rerun
 skips finished rows.
+
+``--budgets`` trades minutes for quality: each ``--main`` row trained alone for each budget (its
+schedules sized to that budget, so a 3-minute run is not the 3-minute point of a 30-minute one), the
+same evaluation, then ``gan_budget.csv`` / ``.json``, ``budget.png`` (each metric against the minutes,
+the data's own score dashed) and the identities and meshes of every run in ``README.md``. Runs at the
+``--minutes`` budget are the fixed-budget table's own folders, so the two share them.
 """
 
 from __future__ import annotations
@@ -117,35 +125,41 @@ def _records(run: Path) -> list[dict]:
     return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
 
 
-def _run_group(names: list[str], args, work: Path, threads: int | None) -> None:
-    """Train, evaluate and sample the rows of one group side by side."""
-    todo = [n for n in names if not (work / "runs" / n / "eval_random-conv.json").is_file()]
+def run_folder(name: str, minutes: float, main_minutes: float) -> str:
+    """A row's run folder: its name at the main budget (``--minutes``), ``NAME_Mmin`` at the others, so the
+    budget curve and the fixed-budget table share their runs."""
+    return name if minutes == main_minutes else f"{name}_{minutes:g}min"
+
+
+def _run_group(jobs: list[tuple[str, str, float]], args, work: Path, threads: int | None) -> None:
+    """Train, evaluate and sample the runs of one group side by side; ``jobs``: (run folder, row, minutes)."""
+    todo = [j for j in jobs if not (work / "runs" / j[0] / "eval_random-conv.json").is_file()]
     if not todo:
         return
     procs = []
-    for name in todo:
+    for folder, name, minutes in todo:
         _, preset, sets = ROWS[name]
-        run = work / "runs" / name
-        cmd = ["train", str(args.data), "--preset", preset, "--out", str(run), "--minutes", str(args.minutes),
+        run = work / "runs" / folder
+        cmd = ["train", str(args.data), "--preset", preset, "--out", str(run), "--minutes", f"{minutes:g}",
                "--quiet", "--seed", str(args.seed)]
         for s in sets:
             cmd += ["--set", s]
-        print(f"[gan_quality] train {name} ({args.minutes:g} min, threads {threads or 'all'})", flush=True)
-        procs.append((name, _anerf(cmd, work / "logs" / f"{name}.log", threads)))
+        print(f"[gan_quality] train {folder} ({minutes:g} min, threads {threads or 'all'})", flush=True)
+        procs.append((folder, _anerf(cmd, work / "logs" / f"{folder}.log", threads)))
     _wait(procs)
     procs = []
-    for name in todo:  # evaluation is not timed: run it with the same thread setting, side by side
-        run = work / "runs" / name
-        log = work / "logs" / f"{name}.log"
+    for folder, _, _ in todo:  # evaluation is not timed: run it with the same thread setting, side by side
+        run = work / "runs" / folder
+        log = work / "logs" / f"{folder}.log"
         cmds = [["sample", str(run), "--out", str(run / "pictures"), "--n", "16", "--no-orbit"]]
         if args.chair_features:
             cmds.append(["eval", str(run), "--n", str(args.eval_n), "--features", "chairs", "--feature-weights",
                          str(args.chair_features), "--json", str(run / "eval_chairs.json")])
         cmds.append(["eval", str(run), "--n", str(args.eval_n), "--json", str(run / "eval_random-conv.json")])
-        procs.append((name, cmds, log))
-    for name, cmds, log in procs:
+        procs.append((folder, cmds, log))
+    for folder, cmds, log in procs:
         for cmd in cmds:
-            _wait([(name, _anerf(cmd, log, threads))])
+            _wait([(folder, _anerf(cmd, log, threads))])
 
 
 def real_reference(data: Path, work: Path, eval_n: int, resolution: int = 32, seed: int = 0) -> dict:
@@ -178,8 +192,8 @@ def with_shape_reference(real: dict, rows: list[dict]) -> dict:
             "shape_nna": ref["shape_real_nna"], "shape_n_real": ref["shape_n_real"]}
 
 
-def _row(name: str, work: Path, setting: str) -> dict:
-    run = work / "runs" / name
+def _row(name: str, work: Path, setting: str, folder: str | None = None, minutes: float | None = None) -> dict:
+    run = work / "runs" / (folder or name)
     rep = json.loads((run / "eval_random-conv.json").read_text())
     chairs = run / "eval_chairs.json"
     rep_c = json.loads(chairs.read_text()) if chairs.is_file() else {}
@@ -189,7 +203,7 @@ def _row(name: str, work: Path, setting: str) -> dict:
     sil = rep.get("silhouette") or {}
     cons = rep.get("consistency") or {}
     shape = rep.get("shape") or {}
-    return {"row": name, "what": ROWS[name][0], "setting": setting, "iterations": train[-1]["step"] if train else 0,
+    return {"row": name, "what": ROWS[name][0], "setting": setting, "minutes": minutes, "iterations": train[-1]["step"] if train else 0,
             "images_seen": train[-1].get("images") if train else None,
             **{k: sil.get(k) for k in SIL_KEYS},
             "kid": rep.get("kid_mean"), "kid_std": rep.get("kid_std"), "fid": rep.get("fid"),
@@ -253,10 +267,104 @@ def _curves(names: list[str], work: Path, path: Path) -> None:
     plt.close(fig)
 
 
+#: the quality-per-minute plot: (row key, title, the real reference's key in the row or in the real row)
+BUDGET_PANELS = [("coverage", "coverage", "coverage"), ("fake_nn_iou", "nearest-real IoU", "real_nn_iou"),
+                 ("fake_semi_transparent", "semi-transparent fraction", "real_semi_transparent"),
+                 ("consistency_psnr", "3D consistency (dB)", "consistency_psnr"),
+                 ("fid_chairs", "FID (chairs space)", None), ("kid_chairs", "KID (chairs space)", None),
+                 ("recall_chairs", "recall (chairs space)", None), ("shape_cov", "shape COV", "shape_cov"),
+                 ("shape_mmd", "shape MMD-CD", "shape_mmd"), ("shape_nna", "shape 1-NNA (0.5 ideal)", "shape_nna")]
+
+
+def _budget_plot(rows: list[dict], real: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 5, figsize=(22, 8))
+    names = list(dict.fromkeys(r["row"] for r in rows))
+    colours = plt.get_cmap("tab10").colors
+    for ax, (key, title, ref_key) in zip(axes.flat, BUDGET_PANELS):
+        for i, name in enumerate(names):
+            pts = sorted((r["minutes"], r[key]) for r in rows if r["row"] == name and r.get(key) is not None)
+            if pts:
+                ax.plot(*zip(*pts), marker="o", color=colours[i % 10], label=name)
+        ref = real.get(ref_key) if ref_key else None
+        if ref is None and ref_key:
+            ref = next((r[ref_key] for r in rows if r.get(ref_key) is not None), None)
+        if ref is not None:
+            ax.axhline(ref, color="k", linestyle="--", linewidth=1, label="real data")
+        ax.set_xscale("log")
+        ax.set_xticks(sorted({r["minutes"] for r in rows}))
+        ax.get_xaxis().set_major_formatter(matplotlib.ticker.ScalarFormatter())
+        ax.set_title(title)
+        ax.set_xlabel("training minutes (2-core CPU)")
+    axes.flat[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
+    """``--budgets``: every row of ``names`` trained for each budget, alone with every core; one table, one
+    plot of each metric against the minutes and the identities of each run, in ``args.out``."""
+    budgets = sorted(set(args.budgets))
+    jobs = [(run_folder(n, b, args.minutes), n, b) for b in budgets for n in names]
+    for job in jobs:
+        _run_group([job], args, work, None)
+    rows = [_row(n, work, f"alone, {os.cpu_count()} threads", folder, b) for folder, n, b in jobs]
+    rows.sort(key=lambda r: (names.index(r["row"]), r["minutes"]))
+    real = with_shape_reference(real_reference(args.data, work, args.eval_n), rows)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "gan_budget.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]) + ["coverage_std"], restval="")
+        w.writeheader()
+        w.writerows(rows + [real])
+    (out / "gan_budget.json").write_text(json.dumps(rows + [real], indent=2))
+    _budget_plot(rows, real, out / "budget.png")
+    pictures = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
+    for name in names:
+        cells = []
+        for b in budgets:
+            folder = run_folder(name, b, args.minutes)
+            for pic in ("identities", "meshes"):
+                src = work / "runs" / folder / "pictures" / f"{pic}.png"
+                if src.is_file():
+                    shutil.copyfile(src, out / f"{folder}_{pic}.png")
+            cells.append(f"![]({folder}_identities.png)")
+        pictures.append(f"| {name} | " + " | ".join(cells) + " |")
+    meshes = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
+    for name in names:
+        meshes.append(f"| {name} | " + " | ".join(
+            f"![]({run_folder(name, b, args.minutes)}_meshes.png)"
+            if (out / f"{run_folder(name, b, args.minutes)}_meshes.png").is_file() else "n/a" for b in budgets) + " |")
+    table_rows = [{**r, "setting": f"{r['minutes']:g} min"} for r in rows] + [real]
+    readme = [
+        "# Quality per minute (`bench/gan_quality.py --budgets`)", "",
+        f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
+        f"wall time of this invocation {(time.time() - t0) / 60:.0f} min (runs reused from earlier invocations excluded)",
+        "- command: `python bench/gan_quality.py " + " ".join(argv if argv is not None else sys.argv[1:]) + "`",
+        f"- data: {args.data} (the demo's collection); every run alone with every core, trained for its budget "
+        "(the schedules sized to the run: EMA, density noise, opacity prior), evaluation excluded; seed "
+        f"{args.seed}; the {args.minutes:g}-minute runs are the fixed-budget table's",
+        f"- metrics as in the fixed-budget table: {args.eval_n} EMA samples, silhouettes at 8 shared views, chairs "
+        "feature space, 3D consistency, shapes COV / MMD-CD (x 1e-3) / 1-NNA of 64 identities against 64 real meshes; "
+        "the `real` row is the data's own score (the ceiling)", "",
+        _table(table_rows), "", "![each metric against training minutes](budget.png)", "",
+        "## Identities (canonical view) at each budget", "", *pictures, "",
+        "## Their meshes (`anerf sample`'s meshes.png)", "", *meshes, ""]
+    (out / "README.md").write_text("\n".join(readme))
+    print(_table(table_rows))
+    print(f"-> {out / 'README.md'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=10.0, help="training budget per row")
-    p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "gan_quality")
+    p.add_argument("--out", type=Path, default=None, help="default bench/results/gan_quality (gan_budget with --budgets)")
     p.add_argument("--work", type=Path, default=ROOT / "out" / "gan_quality", help="datasets and runs (reused)")
     p.add_argument("--data", type=Path, default=None, help="collection (default: WORK/chairs, the demo's)")
     p.add_argument("--chair-features", type=Path, default=ROOT / "out" / "chair_features.pt",
@@ -265,12 +373,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ablations", default=",".join(ABLATION_ROWS), help="rows run side by side")
     p.add_argument("--parallel", type=int, default=3, help="ablation rows at once")
     p.add_argument("--threads", type=int, default=1, help="torch threads per ablation row")
+    p.add_argument("--budgets", type=float, nargs="+", default=None, metavar="MIN",
+                   help="the quality-per-minute curve: each --main row trained for each budget (alone, every core; "
+                        "the --minutes budget reuses the fixed-budget table's runs), one table and one plot in --out "
+                        "(default bench/results/gan_budget)")
     p.add_argument("--eval-n", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="smoke run: 0.3 min, rows triplane and no-blur")
     p.add_argument("--real-only", action="store_true",
                    help="only the 'real' reference row (coverage, 3D consistency of the data): OUT/real_reference.json")
     args = p.parse_args(argv)
+    args.out = args.out or ROOT / "bench" / "results" / ("gan_budget" if args.budgets else "gan_quality")
     if args.quick:
         args.minutes, args.main, args.ablations, args.eval_n = 0.3, "triplane", "no-blur", 32
         args.work = args.work.with_name(args.work.name + "_quick")
@@ -295,10 +408,12 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         p.error(f"unknown rows {unknown}; choose from {sorted(ROWS)}")
     t0 = time.time()
+    if args.budgets:
+        return budget_curve(main_rows, args, work, t0, argv)
     for name in main_rows:
-        _run_group([name], args, work, None)
+        _run_group([(name, name, args.minutes)], args, work, None)
     for i in range(0, len(abl_rows), args.parallel):
-        _run_group(abl_rows[i:i + args.parallel], args, work, args.threads)
+        _run_group([(n, n, args.minutes) for n in abl_rows[i:i + args.parallel]], args, work, args.threads)
     threads_all = os.cpu_count()
     rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
     rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]

@@ -73,6 +73,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "mbstd": ("... plus a minibatch-std channel in D", "chairs-tiny-rgb", _BLUR + ["disc_minibatch_std=4"]),
     "triplane64": ("tri-planes at 64 px (chairs-tiny recipe, 32 samples, 64 px planes)", "chairs-tiny-rgb",
                    ["resolution=64", "patch_size=64", "num_samples=32"]),
+    "silhouette64": ("chairs-tiny at 64 px (32 samples per ray, full 64 px frames)", "chairs-tiny",
+                     ["resolution=64", "patch_size=64", "num_samples=32"]),
     "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny-rgb", _BLUR + ["triplane.blob_fade=0.2"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
     "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),
@@ -182,6 +184,50 @@ def real_reference(data: Path, work: Path, eval_n: int, resolution: int = 32, se
     return row
 
 
+def feature_reference(data: Path, work: Path, eval_n: int, chair_features: Path | None, resolution: int = 32,
+                      seed: int = 0) -> dict:
+    """The feature-space yardstick: FID / KID / precision / recall between ``eval_n`` images of one half of the
+    collection's objects and ``eval_n`` of the other half (object-disjoint, so a generator of new chairs from
+    the real distribution scores about this), scored as ``anerf eval`` scores a generator (same subsets for
+    KID), in ``random-conv`` and, with weights, ``chairs`` features. Keys as the rows' (``kid``, ``fid_chairs``, ...)."""
+    cache = work / f"real_features_{resolution}.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    import torch
+
+    from anerf.data.collections import load_collection
+    from anerf.data.object_meshes import object_folders
+    from anerf.eval.gan_metrics import generation_metrics
+    from anerf.eval.model_metrics import feature_extractor
+
+    folders = object_folders(data)
+    perm = torch.randperm(len(folders), generator=torch.Generator().manual_seed(seed)).tolist()
+    halves = []
+    for part in (perm[: len(folders) // 2], perm[len(folders) // 2:]):
+        imgs = []
+        for i in part:
+            c = load_collection(folders[i], resolution)
+            imgs.append(c.batch(torch.arange(len(c))))
+        imgs = torch.cat(imgs)
+        pick = torch.randperm(len(imgs), generator=torch.Generator().manual_seed(seed + 1))[:eval_n]
+        halves.append((imgs[pick] + 1.0) * 0.5)
+    row = {"feature_reference": f"two object-disjoint halves of the collection, {len(halves[0])} against "
+           f"{len(halves[1])} images"}
+    spaces = {"": feature_extractor("random-conv")}
+    if chair_features:
+        spaces["_chairs"] = feature_extractor("chairs", str(chair_features))
+    for suffix, fx in spaces.items():
+        with torch.no_grad():
+            fa, fb = fx(halves[0]), fx(halves[1])
+        m = generation_metrics(fa, fb, feature_space=suffix or "random-conv",
+                               kid_subset_size=min(1000, max(2, min(len(fa), len(fb)) // 2)),
+                               generator=torch.Generator().manual_seed(seed))
+        row.update({f"kid{suffix}": m["kid_mean"], f"fid{suffix}": m["fid"], f"precision{suffix}": m["precision"],
+                    f"recall{suffix}": m["recall"]})
+    cache.write_text(json.dumps(row, indent=2))
+    return row
+
+
 def with_shape_reference(real: dict, rows: list[dict]) -> dict:
     """The ``real`` row with the shape metrics of two halves of the real set (every row's evaluation draws
     the same halves: the same data and seed) as its COV / MMD / 1-NNA."""
@@ -271,8 +317,8 @@ def _curves(names: list[str], work: Path, path: Path) -> None:
 BUDGET_PANELS = [("coverage", "coverage", "coverage"), ("fake_nn_iou", "nearest-real IoU", "real_nn_iou"),
                  ("fake_semi_transparent", "semi-transparent fraction", "real_semi_transparent"),
                  ("consistency_psnr", "3D consistency (dB)", "consistency_psnr"),
-                 ("fid_chairs", "FID (chairs space)", None), ("kid_chairs", "KID (chairs space)", None),
-                 ("recall_chairs", "recall (chairs space)", None), ("shape_cov", "shape COV", "shape_cov"),
+                 ("fid_chairs", "FID (chairs space)", "fid_chairs"), ("kid_chairs", "KID (chairs space)", "kid_chairs"),
+                 ("recall_chairs", "recall (chairs space)", "recall_chairs"), ("shape_cov", "shape COV", "shape_cov"),
                  ("shape_mmd", "shape MMD-CD", "shape_mmd"), ("shape_nna", "shape 1-NNA (0.5 ideal)", "shape_nna")]
 
 
@@ -311,11 +357,17 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
     plot of each metric against the minutes and the identities of each run, in ``args.out``."""
     budgets = sorted(set(args.budgets))
     jobs = [(run_folder(n, b, args.minutes), n, b) for b in budgets for n in names]
+    if args.report_only:  # the table of the runs there are; the missing cells say "not run"
+        missing = [j[0] for j in jobs if not (work / "runs" / j[0] / "eval_random-conv.json").is_file()]
+        jobs = [j for j in jobs if j[0] not in missing]
+        if missing:
+            print(f"[gan_quality] not run (left out of the table): {', '.join(missing)}", flush=True)
     for job in jobs:
         _run_group([job], args, work, None)
     rows = [_row(n, work, f"alone, {os.cpu_count()} threads", folder, b) for folder, n, b in jobs]
     rows.sort(key=lambda r: (names.index(r["row"]), r["minutes"]))
-    real = with_shape_reference(real_reference(args.data, work, args.eval_n), rows)
+    real = with_shape_reference({**real_reference(args.data, work, args.eval_n),
+                                 **feature_reference(args.data, work, args.eval_n, args.chair_features)}, rows)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     with (out / "gan_budget.csv").open("w", newline="") as fh:
@@ -333,13 +385,13 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
                 src = work / "runs" / folder / "pictures" / f"{pic}.png"
                 if src.is_file():
                     shutil.copyfile(src, out / f"{folder}_{pic}.png")
-            cells.append(f"![]({folder}_identities.png)")
+            cells.append(f"![]({folder}_identities.png)" if (out / f"{folder}_identities.png").is_file() else "not run")
         pictures.append(f"| {name} | " + " | ".join(cells) + " |")
     meshes = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
     for name in names:
         meshes.append(f"| {name} | " + " | ".join(
             f"![]({run_folder(name, b, args.minutes)}_meshes.png)"
-            if (out / f"{run_folder(name, b, args.minutes)}_meshes.png").is_file() else "n/a" for b in budgets) + " |")
+            if (out / f"{run_folder(name, b, args.minutes)}_meshes.png").is_file() else "not run" for b in budgets) + " |")
     table_rows = [{**r, "setting": f"{r['minutes']:g} min"} for r in rows] + [real]
     readme = [
         "# Quality per minute (`bench/gan_quality.py --budgets`)", "",
@@ -351,7 +403,9 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
         f"{args.seed}; the {args.minutes:g}-minute runs are the fixed-budget table's",
         f"- metrics as in the fixed-budget table: {args.eval_n} EMA samples, silhouettes at 8 shared views, chairs "
         "feature space, 3D consistency, shapes COV / MMD-CD (x 1e-3) / 1-NNA of 64 identities against 64 real meshes; "
-        "the `real` row is the data's own score (the ceiling)", "",
+        "the `real` row is the data's own score (the ceiling): coverage with as many samples, the meshes' renders' 3D "
+        f"consistency, KID / FID / precision / recall of {real.get('feature_reference', 'n/a')}, shapes of two halves "
+        "of the real meshes", "",
         _table(table_rows), "", "![each metric against training minutes](budget.png)", "",
         "## Identities (canonical view) at each budget", "", *pictures, "",
         "## Their meshes (`anerf sample`'s meshes.png)", "", *meshes, ""]
@@ -377,6 +431,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="the quality-per-minute curve: each --main row trained for each budget (alone, every core; "
                         "the --minutes budget reuses the fixed-budget table's runs), one table and one plot in --out "
                         "(default bench/results/gan_budget)")
+    p.add_argument("--report-only", action="store_true", help="with --budgets: train nothing, tabulate the runs there are")
     p.add_argument("--eval-n", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="smoke run: 0.3 min, rows triplane and no-blur")
@@ -417,7 +472,8 @@ def main(argv: list[str] | None = None) -> int:
     threads_all = os.cpu_count()
     rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
     rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]
-    real = with_shape_reference(real_reference(args.data, work, args.eval_n), rows)
+    real = with_shape_reference({**real_reference(args.data, work, args.eval_n),
+                                 **feature_reference(args.data, work, args.eval_n, args.chair_features)}, rows)
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -449,7 +505,8 @@ def main(argv: list[str] | None = None) -> int:
         "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
         f"ablation with `{abl_rows[0] if abl_rows else 'ref'}` (the reference recipe in the same setting), not with "
         "`triplane`", "",
-        _table(rows + [real]), "", "Rows:", "", f"- `real`: {real['what']}",
+        _table(rows + [real]), "", "Rows:", "", f"- `real`: {real['what']}; KID / FID / precision / recall: {real.get('feature_reference', 'n/a')}; "
+        "shapes: two halves of the real meshes",
         *[f"- `{r['row']}`: {r['what']} (`--preset {ROWS[r['row']][1]}"
           + "".join(f" --set {x}" for x in ROWS[r['row']][2]) + "`)" for r in rows],
         "", "![curves](curves.png)", "",

@@ -75,6 +75,10 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                    ["resolution=64", "patch_size=64", "num_samples=32"]),
     "silhouette64": ("chairs-tiny at 64 px (32 samples per ray, full 64 px frames)", "chairs-tiny",
                      ["resolution=64", "patch_size=64", "num_samples=32"]),
+    "silhouette64-patches": ("chairs-tiny at 64 px through 32 x 32 patches (GRAF / EpiGRAF: the whole image at scale 1 "
+                             "for 1,000 steps, then scales in [0.5, 1]), 32 samples per ray", "chairs-tiny",
+                             ["resolution=64", "full_frames=false", "patch_size=32", "min_scale=0.5", "max_scale=1.0",
+                              "scale_anneal=1.0", "num_samples=32"]),
     "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny-rgb", _BLUR + ["triplane.blob_fade=0.2"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
     "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),
@@ -371,7 +375,7 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     with (out / "gan_budget.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]) + ["coverage_std"], restval="")
+        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + [real] for k in r)), restval="")
         w.writeheader()
         w.writerows(rows + [real])
     (out / "gan_budget.json").write_text(json.dumps(rows + [real], indent=2))
@@ -478,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     with (out / "gan_quality.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]) + ["coverage_std"], restval="")
+        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + [real] for k in r)), restval="")
         w.writeheader()
         w.writerows(rows + [real])
     (out / "gan_quality.json").write_text(json.dumps(rows + [real], indent=2))

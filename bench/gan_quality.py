@@ -410,7 +410,8 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
         "the `real` row is the data's own score (the ceiling): coverage with as many samples, the meshes' renders' 3D "
         f"consistency, KID / FID / precision / recall of {real.get('feature_reference', 'n/a')}, shapes of two halves "
         "of the real meshes", "",
-        _table(table_rows), "", "![each metric against training minutes](budget.png)", "",
+        _table(table_rows), "", *(["Readings by hand: [NOTES.md](NOTES.md)", ""] if (out / "NOTES.md").is_file() else []),
+        "![each metric against training minutes](budget.png)", "",
         "## Identities (canonical view) at each budget", "", *pictures, "",
         "## Their meshes (`anerf sample`'s meshes.png)", "", *meshes, ""]
     (out / "README.md").write_text("\n".join(readme))
@@ -489,11 +490,13 @@ def main(argv: list[str] | None = None) -> int:
     _curves(main_rows + abl_rows, work, out / "curves.png")
     pictures = []
     for name in main_rows + abl_rows:
-        for pic in ("identities", "depth", "real_poses"):
+        for pic in ("identities", "depth", "real_poses", "meshes"):
             src = work / "runs" / name / "pictures" / f"{pic}.png"
             if src.is_file():
                 shutil.copyfile(src, out / f"{name}_{pic}.png")
-        pictures.append(f"| {name} | ![]({name}_identities.png) | ![]({name}_depth.png) | ![]({name}_real_poses.png) |")
+        meshes = f"![]({name}_meshes.png)" if (out / f"{name}_meshes.png").is_file() else "n/a"
+        pictures.append(f"| {name} | ![]({name}_identities.png) | ![]({name}_depth.png) | ![]({name}_real_poses.png) "
+                        f"| {meshes} |")
     space = "random-conv" + (" and chairs (`" + str(args.chair_features.name) + "`)" if args.chair_features else "")
     readme = [
         "# Generator quality at a fixed budget (`bench/gan_quality.py`)", "",
@@ -509,13 +512,14 @@ def main(argv: list[str] | None = None) -> int:
         "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
         f"ablation with `{abl_rows[0] if abl_rows else 'ref'}` (the reference recipe in the same setting), not with "
         "`triplane`", "",
-        _table(rows + [real]), "", "Rows:", "", f"- `real`: {real['what']}; KID / FID / precision / recall: {real.get('feature_reference', 'n/a')}; "
+        _table(rows + [real]), "", *(["Readings by hand, the targets met and missed: [NOTES.md](NOTES.md)", ""]
+                                      if (out / "NOTES.md").is_file() else []), "Rows:", "", f"- `real`: {real['what']}; KID / FID / precision / recall: {real.get('feature_reference', 'n/a')}; "
         "shapes: two halves of the real meshes",
         *[f"- `{r['row']}`: {r['what']} (`--preset {ROWS[r['row']][1]}"
           + "".join(f" --set {x}" for x in ROWS[r['row']][2]) + "`)" for r in rows],
         "", "![curves](curves.png)", "",
-        "| row | identities (canonical view) | depth (opacity > 0.5) | real view / sample at its pose |",
-        "|---|---|---|---|", *pictures, ""]
+        "| row | identities (canonical view) | depth (opacity > 0.5) | real view / sample at its pose | meshes (two views each) |",
+        "|---|---|---|---|---|", *pictures, ""]
     (out / "README.md").write_text("\n".join(readme))
     print(_table(rows + [real]))
     print(f"-> {out / 'README.md'}")

@@ -97,7 +97,7 @@ FIRST_ROUND_ROWS = ["ref", "no-solid-start", "patches", "no-blur", "step-schedul
 ABLATION_ROWS = ["ref2", "unbounded-planes", "no-mbstd", "lr2e-4"]
 SIL_KEYS = ("fake_semi_transparent", "real_semi_transparent", "fake_nn_iou", "real_nn_iou", "coverage")
 #: the "shape" report of anerf eval (COV / MMD / 1-NNA by Chamfer distance, and the real halves' values)
-SHAPE_KEYS = ("cov", "mmd", "nna", "real_cov", "real_mmd", "real_nna", "n_generated", "n_real", "seconds")
+SHAPE_KEYS = ("cov", "mmd", "nna", "mmd_extra", "mmd_missing", "real_cov", "real_mmd", "real_nna", "n_generated", "n_real", "seconds")
 
 
 def _anerf(args: list[str], log: Path, threads: int | None = None) -> subprocess.Popen:
@@ -501,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
     readme = [
         "# Generator quality at a fixed budget (`bench/gan_quality.py`)", "",
         f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
-        f"wall time of the benchmark {(time.time() - t0) / 60:.0f} min",
+        f"wall time of this invocation {(time.time() - t0) / 60:.0f} min (rows reused from earlier invocations excluded)",
         "- command: `python bench/gan_quality.py " + " ".join(argv if argv is not None else sys.argv[1:]) + "`",
         f"- data: {args.data} (the demo's collection); budget {args.minutes:g} min of training per row "
         "(evaluation excluded); seed " + str(args.seed),

@@ -15,9 +15,10 @@ the two sets differ, then splits what is left:
    across halves.
 3. **Extraction level**: the generated surfaces at 0.25x .. 2x the default level (the density at
    which one step of the generator's renderer reaches opacity 0.5).
-4. **What differs**: for each generated shape and its nearest real shape, the two directed Chamfer
-   terms -- generated -> real (material where the real chair has none) and real -> generated (real
-   parts the generated shape lacks) --, the shapes' extents and their connected pieces.
+4. **What differs**: MMD split into its two directed terms (`shape_metrics.mmd_parts`: each real
+   shape and its nearest generated one; generated -> real is material where the real chair has none,
+   real -> generated real parts the generated shape lacks), beside two real halves; the shapes'
+   extents and their connected pieces.
 
 The real shapes are the collection's first 64 (by the evaluation's seed), the generated ones the
 evaluation's 64 identities, 2,048 points each: the numbers of `anerf eval --json`'s `"shape"`.
@@ -78,7 +79,8 @@ def _metrics(fake: torch.Tensor, real: torch.Tensor) -> dict:
 
     n = min(len(fake), len(real))
     res = compare_shape_sets(fake[:n], real[:n], seed=0)
-    return {k: res[k] for k in KEYS} | {f"real_{k}": res[f"real_{k}"] for k in KEYS}
+    return ({k: res[k] for k in KEYS} | {f"real_{k}": res[f"real_{k}"] for k in KEYS}
+            | {k: res[k] for k in ("mmd_extra", "mmd_missing")})
 
 
 def generated(G, n: int, level_scale: float = 1.0) -> list:
@@ -96,22 +98,6 @@ def generated(G, n: int, level_scale: float = 1.0) -> list:
             except EmptyFieldError:
                 pass
     return meshes
-
-
-def directed_terms(fake: torch.Tensor, real: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    """Per generated shape against its nearest real one (by Chamfer): ``(extra, missing)``, the mean squared
-    distance of its points to the real shape's and of the real shape's points to its."""
-    from scipy.spatial import cKDTree
-
-    from anerf.eval.shape_metrics import chamfer_matrix
-
-    nearest = chamfer_matrix(fake, real).argmin(1).tolist()
-    extra, missing = [], []
-    for i, j in enumerate(nearest):
-        a, b = fake[i].numpy(), real[j].numpy()
-        extra.append(float((cKDTree(b).query(a)[0] ** 2).mean()))
-        missing.append(float((cKDTree(a).query(b)[0] ** 2).mean()))
-    return np.array(extra), np.array(missing)
 
 
 def diagnose(run: Path, n: int = 64) -> dict:
@@ -140,9 +126,9 @@ def diagnose(run: Path, n: int = 64) -> dict:
     for scale in LEVELS:
         meshes = fake_meshes if scale == 1.0 else generated(G, n, scale)
         rec["levels"][str(scale)] = {"n": len(meshes), **_metrics(clouds(meshes, 1_000_003), rr)}
-    extra, missing = directed_terms(fake, rr)
-    rec["directed"] = {"extra_median": float(np.median(extra)), "missing_median": float(np.median(missing)),
-                       "missing_larger_fraction": float((missing > extra).mean())}
+    halves = _metrics(rr[:half], rr[half:2 * half])
+    rec["directed"] = {"mmd_extra": rec["as_evaluated"]["mmd_extra"], "mmd_missing": rec["as_evaluated"]["mmd_missing"],
+                       "real_halves_mmd_extra": halves["mmd_extra"], "real_halves_mmd_missing": halves["mmd_missing"]}
     ext = lambda ms: np.median(np.array([np.ptp(np.asarray(m.vertices), 0) for m in ms]), 0).tolist()  # noqa: E731
     rec["extent_median"] = {"generated": ext(fake_meshes), "real": ext(real.meshes)}
     pieces = [len(m.split(only_watertight=False)) for m in fake_meshes]
@@ -157,7 +143,7 @@ def _row(name: str, m: dict) -> str:
 
 
 def write_markdown(rec: dict, path: Path) -> None:
-    ci = rec["cad_interiors"]
+    ci, d = rec["cad_interiors"], rec["directed"]
     lines = [f"# Shape diagnosis of `{rec['run']}` (step {rec['step']})", "",
              f"`bench/shape_diagnosis.py`; data `{rec['data']}`; {rec['n_generated']} generated against {rec['n_real']} "
              f"real shapes, 2,048 points each; MMD-CD in thousandths of the squared diagonal; {rec['seconds']:.0f} s.", "",
@@ -170,11 +156,11 @@ def write_markdown(rec: dict, path: Path) -> None:
              _row("2. raw real half vs solidified other half", ci["raw_half_vs_solid_half"]),
              *[_row(f"3. level x{s} ({v['n']} meshes)", v) for s, v in rec["levels"].items()], "",
              f"2. The same real objects raw against solidified: MMD-CD {ci['raw_vs_solid_same_objects'] * 1e3:.2f} x1e3.", "",
-             f"4. Against its nearest real shape, a generated shape's points lie {rec['directed']['extra_median'] * 1e3:.2f} "
-             f"x1e3 (median) from the real surface; the real shape's points lie {rec['directed']['missing_median'] * 1e3:.2f} "
-             f"x1e3 from the generated one (missing parts larger for {rec['directed']['missing_larger_fraction']:.0%} of "
-             f"the shapes). Median extents (x, y, z; world units): generated {np.round(rec['extent_median']['generated'], 2).tolist()}, "
-             f"real {np.round(rec['extent_median']['real'], 2).tolist()}; connected pieces: generated "
+             f"4. MMD split (`mmd_parts`: each real shape and its nearest generated one): the generated shapes' points lie "
+             f"{d['mmd_extra'] * 1e3:.2f} x1e3 from the real surfaces (extra material), the real shapes' points "
+             f"{d['mmd_missing'] * 1e3:.2f} x1e3 from the generated ones (missing parts); two real halves: "
+             f"{d['real_halves_mmd_extra'] * 1e3:.2f} / {d['real_halves_mmd_missing'] * 1e3:.2f}. Median extents (x, y, z; world "
+             f"units): generated {np.round(rec['extent_median']['generated'], 2).tolist()}, real {np.round(rec['extent_median']['real'], 2).tolist()}; connected pieces: generated "
              f"{rec['pieces_median']['generated']:g}, real {rec['pieces_median']['real']:g}.", ""]
     path.write_text("\n".join(lines))
 

@@ -22,6 +22,9 @@ pairwise Chamfer distances:
   leave-one-out 1-nearest-neighbour accuracy of telling the two sets apart in the union (0.5 is
   ideal: the sets are indistinguishable; 1: every shape's nearest neighbour is of its own set;
   well below 0.5: the generated shapes are copies of the real ones).
+* ``mmd_extra`` + ``mmd_missing`` = ``mmd`` (:func:`mmd_parts`): the two directed halves of each real
+  shape's distance to its nearest generated shape -- material where the real shape has none, real
+  parts the generated shape lacks -- so a poor MMD says which of the two it is.
 
 Reference values: a set against itself gives ``cov = 1``, ``mmd = 0``; two disjoint halves of the
 real set (:func:`real_reference`) give what a generator of new shapes from the real distribution
@@ -44,6 +47,8 @@ __all__ = [
     "normalise_points",
     "shape_point_clouds",
     "chamfer_matrix",
+    "directed_chamfer_matrices",
+    "mmd_parts",
     "set_metrics",
     "real_reference",
     "compare_shape_sets",
@@ -174,6 +179,33 @@ def _directed_kdtree(a: torch.Tensor, b: torch.Tensor, same: bool) -> tuple[torc
     return torch.from_numpy(ab), torch.from_numpy(ba)
 
 
+def directed_chamfer_matrices(a: torch.Tensor, b: torch.Tensor | None = None, *,
+                              method: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+    """The two halves of :func:`chamfer_matrix`: ``(ab, ba)``, both ``(N, M)`` float64 on ``a``'s device,
+    ``ab[i, j] = mean_p min_q |a_ip - b_jq|^2`` (how far ``a_i``'s points lie from ``b_j``'s surface) and
+    ``ba[i, j] = mean_q min_p |a_ip - b_jq|^2`` (how far ``b_j``'s points lie from ``a_i``'s); arguments as
+    :func:`chamfer_matrix`'s (``b=None``: ``a`` against itself, zero diagonals)."""
+    a = _check_clouds(a, "a")
+    same = b is None
+    b = a if same else _check_clouds(b, "b")
+    if method not in ("auto", "torch", "kdtree"):
+        raise ValueError(f"method must be 'auto', 'torch' or 'kdtree', got {method!r}")
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        empty = torch.zeros(a.shape[0], b.shape[0], dtype=torch.float64, device=a.device)
+        return empty, empty.clone()
+    if method == "auto":
+        method = "kdtree" if a.device.type == "cpu" else "torch"
+    if method == "kdtree":
+        ab, ba = _directed_kdtree(a, b, same)
+    else:
+        ab, ba = _directed_torch(a.float(), b.to(a.device).float())
+    ab, ba = ab.to(a.device), ba.to(a.device)
+    if same:
+        ab.fill_diagonal_(0.0)
+        ba.fill_diagonal_(0.0)
+    return ab, ba
+
+
 def chamfer_matrix(a: torch.Tensor, b: torch.Tensor | None = None, *, method: str = "auto") -> torch.Tensor:
     """``(N, M)`` float64 Chamfer distances ``mean_p min_q |a_ip - b_jq|^2 + mean_q min_p |a_ip - b_jq|^2``.
 
@@ -186,23 +218,21 @@ def chamfer_matrix(a: torch.Tensor, b: torch.Tensor | None = None, *, method: st
     Returns:
         ``(N, M)`` on ``a``'s device.
     """
-    a = _check_clouds(a, "a")
-    same = b is None
-    b = a if same else _check_clouds(b, "b")
-    if method not in ("auto", "torch", "kdtree"):
-        raise ValueError(f"method must be 'auto', 'torch' or 'kdtree', got {method!r}")
-    if a.shape[0] == 0 or b.shape[0] == 0:
-        return torch.zeros(a.shape[0], b.shape[0], dtype=torch.float64, device=a.device)
-    if method == "auto":
-        method = "kdtree" if a.device.type == "cpu" else "torch"
-    if method == "kdtree":
-        ab, ba = _directed_kdtree(a, b, same)
-    else:
-        ab, ba = _directed_torch(a.float(), b.to(a.device).float())
-    out = (ab + ba).to(a.device)
-    if same:
-        out.fill_diagonal_(0.0)
-    return out
+    ab, ba = directed_chamfer_matrices(a, b, method=method)
+    return ab + ba
+
+
+def mmd_parts(d_extra: torch.Tensor, d_missing: torch.Tensor) -> dict[str, float]:
+    """MMD split into its two directed terms: for each real shape its nearest generated one by Chamfer (the
+    pairing of ``mmd``), then the mean over real shapes of ``mmd_extra`` -- the generated shape's points'
+    distance to the real surface (material where the real shape has none) -- and of ``mmd_missing`` -- the
+    real shape's points' distance to the generated surface (real parts the generated shape lacks);
+    ``mmd_extra + mmd_missing = mmd``. ``d_extra``, ``d_missing``: ``(G, R)``, the ``(ab, ba)`` of
+    :func:`directed_chamfer_matrices` (generated, real)."""
+    nearest = (d_extra + d_missing).argmin(0)  # (R,): each real shape's nearest generated shape
+    cols = torch.arange(d_extra.shape[1], device=d_extra.device)
+    return {"mmd_extra": float(d_extra[nearest, cols].double().mean()),
+            "mmd_missing": float(d_missing[nearest, cols].double().mean())}
 
 
 def set_metrics(d_gr: torch.Tensor, d_gg: torch.Tensor, d_rr: torch.Tensor) -> dict[str, float]:
@@ -255,14 +285,16 @@ def compare_shape_sets(generated: torch.Tensor, real: torch.Tensor, *, seed: int
         real_matrix: ``(R, R)`` Chamfer matrix of ``real`` computed before (it depends only on the real set).
 
     Returns:
-        ``{"cov", "mmd", "nna", "real_cov", "real_mmd", "real_nna", "n_generated", "n_real", "n_real_half",
-        "chamfer_seconds"}``.
+        ``{"cov", "mmd", "nna", "mmd_extra", "mmd_missing", "real_cov", "real_mmd", "real_nna", "n_generated",
+        "n_real", "n_real_half", "chamfer_seconds"}`` (:func:`mmd_parts` for the two MMD terms).
     """
     t0 = time.perf_counter()
     d_rr = chamfer_matrix(real, method=method) if real_matrix is None else real_matrix
     d_gg = chamfer_matrix(generated, method=method)
-    d_gr = chamfer_matrix(generated, real, method=method)
+    extra, missing = directed_chamfer_matrices(generated, real, method=method)
+    d_gr = extra + missing
     res: dict[str, Any] = set_metrics(d_gr, d_gg, d_rr.to(d_gr.device))
+    res.update(mmd_parts(extra, missing))
     ref, half = real_reference(d_rr, seed)
     res.update({f"real_{k}": v for k, v in ref.items()})
     res.update({"n_generated": int(generated.shape[0]), "n_real": int(real.shape[0]), "n_real_half": half,

@@ -7,7 +7,8 @@ import pytest
 import torch
 import trimesh
 
-from anerf.eval.shape_metrics import (ShapeError, chamfer_matrix, compare_shape_sets, normalise_points,
+from anerf.eval.shape_metrics import (ShapeError, chamfer_matrix, compare_shape_sets, directed_chamfer_matrices,
+                                      normalise_points,
                                       real_reference, sample_surface_points, set_metrics, shape_point_clouds)
 
 
@@ -175,3 +176,33 @@ def test_set_metrics_on_a_hand_made_matrix():
         set_metrics(d_gr, d_gg, d_rr[:2, :2])
     with pytest.raises(ValueError, match="point clouds"):
         chamfer_matrix(torch.zeros(3, 3))
+
+
+@pytest.mark.parametrize("method", ["torch", "kdtree"])
+def test_directed_halves_add_up_to_the_chamfer_matrix_and_match_brute_force(method):
+    g = torch.Generator().manual_seed(1)
+    a, b = torch.rand(3, 200, 3, generator=g), torch.rand(4, 150, 3, generator=g)
+    ab, ba = directed_chamfer_matrices(a, b, method=method)
+    for i in range(3):
+        for j in range(4):
+            d = ((a[i].double()[:, None] - b[j].double()[None]) ** 2).sum(-1)
+            assert np.isclose(float(ab[i, j]), float(d.min(1).values.mean()), rtol=1e-4)
+            assert np.isclose(float(ba[i, j]), float(d.min(0).values.mean()), rtol=1e-4)
+    assert torch.allclose(ab + ba, chamfer_matrix(a, b, method=method))
+
+
+def test_mmd_parts_say_whether_parts_are_missing_or_extra():
+    """Real shapes of two separate pieces (points on two unit squares 1 apart in z); a generated copy of only
+    the lower piece lacks the upper one: its own points lie on the real surface (extra 0), half the real
+    points lie 1 away (missing = 0.5 * 1^2). The reverse (real = one piece, generated = two) swaps the terms."""
+    rng = np.random.default_rng(0)
+    lower = np.concatenate([rng.random((400, 2)), np.zeros((400, 1))], 1)
+    upper = lower + [0.0, 0.0, 1.0]
+    two = torch.tensor(np.stack([np.concatenate([lower, upper])] * 3), dtype=torch.float32)  # 800 points each
+    one = torch.tensor(np.stack([lower] * 3), dtype=torch.float32)  # the lower piece's 400 points
+    res = compare_shape_sets(one, two)
+    assert res["mmd_extra"] == pytest.approx(0.0, abs=1e-9)
+    assert res["mmd_missing"] == pytest.approx(0.5, rel=1e-5)  # each upper point's nearest is the one below it
+    assert res["mmd_extra"] + res["mmd_missing"] == pytest.approx(res["mmd"], rel=1e-9)
+    rev = compare_shape_sets(two, one)
+    assert rev["mmd_missing"] == pytest.approx(0.0, abs=1e-9) and rev["mmd_extra"] == pytest.approx(0.5, rel=1e-5)

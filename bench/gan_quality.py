@@ -317,6 +317,19 @@ def _curves(names: list[str], work: Path, path: Path) -> None:
     plt.close(fig)
 
 
+def write_rows(rows: list[dict], args, work: Path, stem: str) -> dict:
+    """The ``real`` row (the data's own scores) and ``OUT/STEM.csv`` / ``.json`` of ``rows`` and it."""
+    real = with_shape_reference({**real_reference(args.data, work, args.eval_n),
+                                 **feature_reference(args.data, work, args.eval_n, args.chair_features)}, rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    with (args.out / f"{stem}.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + [real] for k in r)), restval="")
+        w.writeheader()
+        w.writerows(rows + [real])
+    (args.out / f"{stem}.json").write_text(json.dumps(rows + [real], indent=2))
+    return real
+
+
 #: the quality-per-minute plot: (row key, title, the real reference's key in the row or in the real row)
 BUDGET_PANELS = [("coverage", "coverage", "coverage"), ("fake_nn_iou", "nearest-real IoU", "real_nn_iou"),
                  ("fake_semi_transparent", "semi-transparent fraction", "real_semi_transparent"),
@@ -370,15 +383,8 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
         _run_group([job], args, work, None)
     rows = [_row(n, work, f"alone, {os.cpu_count()} threads", folder, b) for folder, n, b in jobs]
     rows.sort(key=lambda r: (names.index(r["row"]), r["minutes"]))
-    real = with_shape_reference({**real_reference(args.data, work, args.eval_n),
-                                 **feature_reference(args.data, work, args.eval_n, args.chair_features)}, rows)
+    real = write_rows(rows, args, work, "gan_budget")
     out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    with (out / "gan_budget.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + [real] for k in r)), restval="")
-        w.writeheader()
-        w.writerows(rows + [real])
-    (out / "gan_budget.json").write_text(json.dumps(rows + [real], indent=2))
     _budget_plot(rows, real, out / "budget.png")
     pictures = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
     for name in names:
@@ -477,16 +483,8 @@ def main(argv: list[str] | None = None) -> int:
     threads_all = os.cpu_count()
     rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
     rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]
-    real = with_shape_reference({**real_reference(args.data, work, args.eval_n),
-                                 **feature_reference(args.data, work, args.eval_n, args.chair_features)}, rows)
-
+    real = write_rows(rows, args, work, "gan_quality")
     out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    with (out / "gan_quality.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + [real] for k in r)), restval="")
-        w.writeheader()
-        w.writerows(rows + [real])
-    (out / "gan_quality.json").write_text(json.dumps(rows + [real], indent=2))
     _curves(main_rows + abl_rows, work, out / "curves.png")
     pictures = []
     for name in main_rows + abl_rows:

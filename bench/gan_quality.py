@@ -79,6 +79,10 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                              "for 1,000 steps, then scales in [0.5, 1]), 32 samples per ray", "chairs-tiny",
                              ["resolution=64", "full_frames=false", "patch_size=32", "min_scale=0.5", "max_scale=1.0",
                               "scale_anneal=1.0", "num_samples=32"]),
+    "silhouette64-patches-p32": ("... with 32 x 32 tri-planes (the 32 px generator; auto makes them 64 x 64 at 64 px)",
+                                 "chairs-tiny", ["resolution=64", "full_frames=false", "patch_size=32", "min_scale=0.5",
+                                                 "max_scale=1.0", "scale_anneal=1.0", "num_samples=32",
+                                                 "triplane.plane_resolution=32"]),
     "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny-rgb", _BLUR + ["triplane.blob_fade=0.2"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
     "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),

@@ -53,6 +53,9 @@ ROOT = Path(__file__).resolve().parents[1]
 #: the recipe the first round's ablations start from: chairs-tiny-rgb (the demo's preset then) with EG3D's blur of
 #: D's inputs (2 px, fading over the first third); the benchmark found the run better without it, so it has none now
 _BLUR = ["blur_sigma=2.0"]
+#: 64 px images seen by D through 32 x 32 patches whose scale reaches [0.5, 1] after 1,000 steps (GRAF's schedule)
+_PATCHES_64 = ["resolution=64", "full_frames=false", "patch_size=32", "min_scale=0.5", "max_scale=1.0",
+               "scale_anneal=1.0", "num_samples=32"]
 ROWS: dict[str, tuple[str, str, list[str]]] = {
     "mlp": ("GRAF-like MLP (chairs-tiny-mlp)", "chairs-tiny-mlp", []),
     "triplane": ("tri-planes, D sees RGB (chairs-tiny-rgb: the demo's until 2026-12-17)", "chairs-tiny-rgb", []),
@@ -76,13 +79,9 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "silhouette64": ("chairs-tiny at 64 px (32 samples per ray, full 64 px frames)", "chairs-tiny",
                      ["resolution=64", "patch_size=64", "num_samples=32"]),
     "silhouette64-patches": ("chairs-tiny at 64 px through 32 x 32 patches (GRAF / EpiGRAF: the whole image at scale 1 "
-                             "for 1,000 steps, then scales in [0.5, 1]), 32 samples per ray", "chairs-tiny",
-                             ["resolution=64", "full_frames=false", "patch_size=32", "min_scale=0.5", "max_scale=1.0",
-                              "scale_anneal=1.0", "num_samples=32"]),
+                             "for 1,000 steps, then scales in [0.5, 1]), 32 samples per ray", "chairs-tiny", _PATCHES_64),
     "silhouette64-patches-p32": ("... with 32 x 32 tri-planes (the 32 px generator; auto makes them 64 x 64 at 64 px)",
-                                 "chairs-tiny", ["resolution=64", "full_frames=false", "patch_size=32", "min_scale=0.5",
-                                                 "max_scale=1.0", "scale_anneal=1.0", "num_samples=32",
-                                                 "triplane.plane_resolution=32"]),
+                                 "chairs-tiny", _PATCHES_64 + ["triplane.plane_resolution=32"]),
     "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny-rgb", _BLUR + ["triplane.blob_fade=0.2"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
     "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),
@@ -192,6 +191,21 @@ def real_reference(data: Path, work: Path, eval_n: int, resolution: int = 32, se
     return row
 
 
+def object_images(data: Path, res: int):
+    """``(images (N, 3, H, W) in [0, 1], object index (N,))`` of a prepared collection, object by object."""
+    import torch
+
+    from anerf.data.collections import load_collection
+    from anerf.data.object_meshes import object_folders
+
+    images, owner = [], []
+    for i, folder in enumerate(object_folders(data)):
+        c = load_collection(folder, res)
+        images.append((c.batch(torch.arange(len(c))) + 1.0) * 0.5)
+        owner.append(torch.full((len(c),), i))
+    return torch.cat(images), torch.cat(owner)
+
+
 def feature_reference(data: Path, work: Path, eval_n: int, chair_features: Path | None, resolution: int = 32,
                       seed: int = 0) -> dict:
     """The feature-space yardstick: FID / KID / precision / recall between ``eval_n`` images of one half of the
@@ -203,22 +217,17 @@ def feature_reference(data: Path, work: Path, eval_n: int, chair_features: Path 
         return json.loads(cache.read_text())
     import torch
 
-    from anerf.data.collections import load_collection
-    from anerf.data.object_meshes import object_folders
     from anerf.eval.gan_metrics import generation_metrics
     from anerf.eval.model_metrics import feature_extractor
 
-    folders = object_folders(data)
-    perm = torch.randperm(len(folders), generator=torch.Generator().manual_seed(seed)).tolist()
+    images, owner = object_images(data, resolution)
+    n_obj = int(owner.max()) + 1
+    perm = torch.randperm(n_obj, generator=torch.Generator().manual_seed(seed)).tolist()
     halves = []
-    for part in (perm[: len(folders) // 2], perm[len(folders) // 2:]):
-        imgs = []
-        for i in part:
-            c = load_collection(folders[i], resolution)
-            imgs.append(c.batch(torch.arange(len(c))))
-        imgs = torch.cat(imgs)
+    for part in (perm[: n_obj // 2], perm[n_obj // 2:]):
+        imgs = torch.cat([images[owner == i] for i in part])  # object by object, in the drawn order
         pick = torch.randperm(len(imgs), generator=torch.Generator().manual_seed(seed + 1))[:eval_n]
-        halves.append((imgs[pick] + 1.0) * 0.5)
+        halves.append(imgs[pick])
     row = {"feature_reference": f"two object-disjoint halves of the collection, {len(halves[0])} against "
            f"{len(halves[1])} images"}
     spaces = {"": feature_extractor("random-conv")}
@@ -334,6 +343,26 @@ def write_rows(rows: list[dict], args, work: Path, stem: str) -> dict:
     return real
 
 
+def _readme_header(title: str, t0: float, argv) -> list[str]:
+    return [f"# {title}", "",
+            f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
+            f"wall time of this invocation {(time.time() - t0) / 60:.0f} min (runs reused from earlier invocations "
+            "excluded)",
+            "- command: `python bench/gan_quality.py " + " ".join(argv if argv is not None else sys.argv[1:]) + "`"]
+
+
+def _copy_pictures(work: Path, folder: str, out: Path, pictures: tuple[str, ...]) -> dict[str, str | None]:
+    """``anerf sample``'s ``pictures`` of run ``folder`` copied to ``OUT/FOLDER_PIC.png``: ``{pic: markdown image
+    or None when the run has none}``."""
+    cells: dict[str, str | None] = {}
+    for pic in pictures:
+        src = work / "runs" / folder / "pictures" / f"{pic}.png"
+        if src.is_file():
+            shutil.copyfile(src, out / f"{folder}_{pic}.png")
+        cells[pic] = f"![]({folder}_{pic}.png)" if (out / f"{folder}_{pic}.png").is_file() else None
+    return cells
+
+
 #: the quality-per-minute plot: (row key, title, the real reference's key in the row or in the real row)
 BUDGET_PANELS = [("coverage", "coverage", "coverage"), ("fake_nn_iou", "nearest-real IoU", "real_nn_iou"),
                  ("fake_semi_transparent", "semi-transparent fraction", "real_semi_transparent"),
@@ -390,28 +419,15 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
     real = write_rows(rows, args, work, "gan_budget")
     out = args.out
     _budget_plot(rows, real, out / "budget.png")
-    pictures = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
+    head = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
+    pictures, meshes = list(head), list(head)
     for name in names:
-        cells = []
-        for b in budgets:
-            folder = run_folder(name, b, args.minutes)
-            for pic in ("identities", "meshes"):
-                src = work / "runs" / folder / "pictures" / f"{pic}.png"
-                if src.is_file():
-                    shutil.copyfile(src, out / f"{folder}_{pic}.png")
-            cells.append(f"![]({folder}_identities.png)" if (out / f"{folder}_identities.png").is_file() else "not run")
-        pictures.append(f"| {name} | " + " | ".join(cells) + " |")
-    meshes = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
-    for name in names:
-        meshes.append(f"| {name} | " + " | ".join(
-            f"![]({run_folder(name, b, args.minutes)}_meshes.png)"
-            if (out / f"{run_folder(name, b, args.minutes)}_meshes.png").is_file() else "not run" for b in budgets) + " |")
+        cells = [_copy_pictures(work, run_folder(name, b, args.minutes), out, ("identities", "meshes")) for b in budgets]
+        pictures.append(f"| {name} | " + " | ".join(c["identities"] or "not run" for c in cells) + " |")
+        meshes.append(f"| {name} | " + " | ".join(c["meshes"] or "not run" for c in cells) + " |")
     table_rows = [{**r, "setting": f"{r['minutes']:g} min"} for r in rows] + [real]
     readme = [
-        "# Quality per minute (`bench/gan_quality.py --budgets`)", "",
-        f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
-        f"wall time of this invocation {(time.time() - t0) / 60:.0f} min (runs reused from earlier invocations excluded)",
-        "- command: `python bench/gan_quality.py " + " ".join(argv if argv is not None else sys.argv[1:]) + "`",
+        *_readme_header("Quality per minute (`bench/gan_quality.py --budgets`)", t0, argv),
         f"- data: {args.data} (the demo's collection); every run alone with every core, trained for its budget "
         "(the schedules sized to the run: EMA, density noise, opacity prior), evaluation excluded; seed "
         f"{args.seed}; the {args.minutes:g}-minute runs are the fixed-budget table's",
@@ -492,19 +508,11 @@ def main(argv: list[str] | None = None) -> int:
     _curves(main_rows + abl_rows, work, out / "curves.png")
     pictures = []
     for name in main_rows + abl_rows:
-        for pic in ("identities", "depth", "real_poses", "meshes"):
-            src = work / "runs" / name / "pictures" / f"{pic}.png"
-            if src.is_file():
-                shutil.copyfile(src, out / f"{name}_{pic}.png")
-        meshes = f"![]({name}_meshes.png)" if (out / f"{name}_meshes.png").is_file() else "n/a"
-        pictures.append(f"| {name} | ![]({name}_identities.png) | ![]({name}_depth.png) | ![]({name}_real_poses.png) "
-                        f"| {meshes} |")
+        cells = _copy_pictures(work, name, out, ("identities", "depth", "real_poses", "meshes"))
+        pictures.append(f"| {name} | " + " | ".join(c or "n/a" for c in cells.values()) + " |")
     space = "random-conv" + (" and chairs (`" + str(args.chair_features.name) + "`)" if args.chair_features else "")
     readme = [
-        "# Generator quality at a fixed budget (`bench/gan_quality.py`)", "",
-        f"- date: {datetime.date.today()}; machine: {platform.machine()}, {os.cpu_count()} cores, CPU; "
-        f"wall time of this invocation {(time.time() - t0) / 60:.0f} min (rows reused from earlier invocations excluded)",
-        "- command: `python bench/gan_quality.py " + " ".join(argv if argv is not None else sys.argv[1:]) + "`",
+        *_readme_header("Generator quality at a fixed budget (`bench/gan_quality.py`)", t0, argv),
         f"- data: {args.data} (the demo's collection); budget {args.minutes:g} min of training per row "
         "(evaluation excluded); seed " + str(args.seed),
         f"- feature spaces: {space} (weights made by `anerf make-chair-features` with its defaults); {args.eval_n} "

@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from gan_quality import real_reference, with_shape_reference  # noqa: E402  (the real-vs-real references)
+from gan_quality import object_images, real_reference, with_shape_reference  # noqa: E402  (the real-vs-real references)
 
 SHARED_LIBRARY = ROOT.parent / "shared" / "data" / "meshes" / "sweethome3d" / "BlendSwap-CC-0.sh3f"
 PRESET = "chairs-tiny"
@@ -135,21 +135,6 @@ def multiview(data: Path, seed: int) -> dict:
     log(f"multiview check: median {rep['median_px']:.2e} px over {rep['count']} points, {rep['objects']} objects, "
         f"{len(rep['failed_objects'])} failed, {len(reasons)} untested -> {'passed' if rep['passed'] else 'FAILED'}")
     return rep
-
-
-def object_images(data: Path, res: int):
-    """``(images (N, 3, H, W) in [0, 1], object index (N,))`` of a prepared collection, object by object."""
-    import torch
-
-    from anerf.data.collections import load_collection
-    from anerf.data.object_meshes import object_folders
-
-    images, owner = [], []
-    for i, folder in enumerate(object_folders(data)):
-        c = load_collection(folder, res)
-        images.append((c.batch(torch.arange(len(c))) + 1.0) * 0.5)
-        owner.append(torch.full((len(c),), i))
-    return torch.cat(images), torch.cat(owner)
 
 
 def separation(data: Path, procedural: Path, args, spaces: dict) -> dict:

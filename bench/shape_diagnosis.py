@@ -63,41 +63,34 @@ def solidified(mesh, resolution: int = 128, points: int = 300_000, lo: float = -
 
 
 def clouds(meshes, seed: int, frame: str = "own") -> torch.Tensor:
-    """``(S, 2048, 3)`` as the shape metrics sample them; ``frame="shared"``: no per-shape normalisation,
-    the generator's box ``[-1, 1]^3`` scaled to diagonal 1 for every shape."""
-    from anerf.eval.shape_metrics import normalise_points, sample_surface_points
+    """``(S, 2048, 3)`` as the shape metrics sample them (``shape_point_clouds``); ``frame="shared"``: no
+    per-shape normalisation, the generator's box ``[-1, 1]^3`` scaled to diagonal 1 for every shape."""
+    from anerf.eval.shape_metrics import sample_surface_points, shape_point_clouds
 
-    out = []
-    for k, m in enumerate(meshes):
-        pts = sample_surface_points(m, 2048, torch.Generator().manual_seed(seed + k))
-        out.append(normalise_points(pts, m) if frame == "own" else pts / (2.0 * 3.0 ** 0.5))
-    return torch.stack(out)
+    if frame == "own":
+        return shape_point_clouds(meshes, 2048, seed=seed)
+    return torch.stack([sample_surface_points(m, 2048, torch.Generator().manual_seed(seed + k)) / (2.0 * 3.0 ** 0.5)
+                        for k, m in enumerate(meshes)])
 
 
-def _metrics(fake: torch.Tensor, real: torch.Tensor) -> dict:
+def _metrics(fake: torch.Tensor, real: torch.Tensor, real_matrix: torch.Tensor | None = None) -> dict:
+    """COV / MMD / 1-NNA (and the real halves', the MMD parts) as ``anerf eval`` computes them; ``real_matrix``:
+    ``real``'s own Chamfer matrix when already known (it depends on the real set alone)."""
     from anerf.eval.shape_metrics import compare_shape_sets
 
     n = min(len(fake), len(real))
-    res = compare_shape_sets(fake[:n], real[:n], seed=0)
+    res = compare_shape_sets(fake[:n], real[:n], seed=0,
+                             real_matrix=None if real_matrix is None else real_matrix[:n, :n])
     return ({k: res[k] for k in KEYS} | {f"real_{k}": res[f"real_{k}"] for k in KEYS}
             | {k: res[k] for k in ("mmd_extra", "mmd_missing")})
 
 
 def generated(G, n: int, level_scale: float = 1.0) -> list:
-    from anerf.eval.field_surfaces import generator_surface_fields
-    from anerf.eval.mesh_extraction import EmptyFieldError, extract_mesh
+    """The evaluation's ``n`` identities meshed at 64 cells (``generator_shapes.generated_meshes``)."""
+    from anerf.eval.generator_shapes import generated_meshes
 
-    zs, za = G.sample_latents(n, torch.Generator().manual_seed(0))  # the evaluation's identities
-    meshes = []
     with torch.no_grad():
-        for k in range(n):
-            f = generator_surface_fields(G, zs[k:k + 1], za[k:k + 1])
-            try:
-                meshes.append(extract_mesh(f.density, f.box_min.numpy(), f.box_max.numpy(), resolution=64,
-                                           level=f.level * level_scale, progress=False))
-            except EmptyFieldError:
-                pass
-    return meshes
+        return generated_meshes(G, n, seed=0, resolution=64, level_scale=level_scale).meshes
 
 
 def diagnose(run: Path, n: int = 64) -> dict:
@@ -114,18 +107,21 @@ def diagnose(run: Path, n: int = 64) -> dict:
     rec: dict = {"run": str(run), "step": meta.get("step"), "data": str(source), "n_real": len(real),
                  "n_generated": len(fake_meshes)}
     fake, rr = clouds(fake_meshes, 1_000_003), clouds(real.meshes, 0)
-    rec["as_evaluated"] = _metrics(fake, rr)
+    from anerf.eval.shape_metrics import chamfer_matrix
+
+    d_rr = chamfer_matrix(rr)  # once: every comparison against the raw real set reuses it
+    rec["as_evaluated"] = _metrics(fake, rr, d_rr)
     rec["shared_frame"] = _metrics(clouds(fake_meshes, 1_000_003, "shared"), clouds(real.meshes, 0, "shared"))
     solid = clouds([solidified(m) for m in real.meshes], 0)
     half = len(rr) // 2
     rec["cad_interiors"] = {
-        "raw_vs_solid_same_objects": _metrics(solid, rr)["mmd"],
+        "raw_vs_solid_same_objects": _metrics(solid, rr, d_rr)["mmd"],
         "raw_half_vs_solid_half": _metrics(solid[:half], rr[half:2 * half]),
         "generated_vs_solid": _metrics(fake, solid)}
     rec["levels"] = {}
     for scale in LEVELS:
         meshes = fake_meshes if scale == 1.0 else generated(G, n, scale)
-        rec["levels"][str(scale)] = {"n": len(meshes), **_metrics(clouds(meshes, 1_000_003), rr)}
+        rec["levels"][str(scale)] = {"n": len(meshes), **_metrics(clouds(meshes, 1_000_003), rr, d_rr)}
     halves = _metrics(rr[:half], rr[half:2 * half])
     rec["directed"] = {"mmd_extra": rec["as_evaluated"]["mmd_extra"], "mmd_missing": rec["as_evaluated"]["mmd_missing"],
                        "real_halves_mmd_extra": halves["mmd_extra"], "real_halves_mmd_missing": halves["mmd_missing"]}

@@ -50,9 +50,10 @@ class GeneratedMeshes:
 
 
 def generated_meshes(G, n: int = DEFAULT_SHAPES, seed: int = 0, resolution: int = DEFAULT_SHAPE_RESOLUTION,
-                     chunk: int = 1 << 17) -> GeneratedMeshes:
+                     chunk: int = 1 << 17, level_scale: float = 1.0) -> GeneratedMeshes:
     """Surfaces of ``n`` identities of ``G`` (module docstring; the latents of
-    ``G.sample_latents(n, torch.Generator().manual_seed(seed))``, as ``anerf sample``).
+    ``G.sample_latents(n, torch.Generator().manual_seed(seed))``, as ``anerf sample``); ``level_scale``
+    multiplies the default level (to see how much the surfaces depend on it).
 
     Raises:
         NoDensityError: ``G`` has no density (2D GAN, HoloGAN).
@@ -62,10 +63,10 @@ def generated_meshes(G, n: int = DEFAULT_SHAPES, seed: int = 0, resolution: int 
     out = GeneratedMeshes([], [], [], 0.0, resolution)
     for k in range(n):
         fields = generator_surface_fields(G, zs[k:k + 1], za[k:k + 1])
-        out.level = fields.level
+        out.level = fields.level * level_scale
         try:
             mesh = extract_mesh(fields.density, fields.box_min.numpy(), fields.box_max.numpy(), resolution=resolution,
-                                level=fields.level, chunk=chunk, device=G.aabb.device, progress=False)
+                                level=out.level, chunk=chunk, device=G.aabb.device, progress=False)
         except EmptyFieldError:
             out.empty.append(k)
             continue

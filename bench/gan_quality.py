@@ -83,6 +83,10 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "silhouette64-patches-p32": ("... with 32 x 32 tri-planes (the 32 px generator; auto makes them 64 x 64 at 64 px)",
                                  "chairs-tiny", _PATCHES_64 + ["triplane.plane_resolution=32"]),
     "blob-fade": ("... with the blob faded out over the first 20 %", "chairs-tiny-rgb", _BLUR + ["triplane.blob_fade=0.2"]),
+    # fourth round (issue 35): chairs-tiny's diversity (coverage, recall, COV), each change on its own
+    "r1-1": ("chairs-tiny with R1 weight 1 instead of 10 (StyleGAN2-ADA's gamma heuristic at 32 px is far below 10)",
+             "chairs-tiny", ["r1_weight=1.0"]),
+    "batch16": ("chairs-tiny with 16 views per step instead of 8", "chairs-tiny", ["batch_size=16"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
     "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),
     "unbounded-planes": ("... planes without tanh (features grow unbounded)", "chairs-tiny-rgb",

@@ -87,6 +87,15 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "r1-1": ("chairs-tiny with R1 weight 1 instead of 10 (StyleGAN2-ADA's gamma heuristic at 32 px is far below 10)",
              "chairs-tiny", ["r1_weight=1.0"]),
     "batch16": ("chairs-tiny with 16 views per step instead of 8", "chairs-tiny", ["batch_size=16"]),
+    "r1-30": ("chairs-tiny with R1 weight 30 instead of 10 (r1-1 collapsed: the other direction)", "chairs-tiny",
+              ["r1_weight=30.0"]),
+    "seed1": ("chairs-tiny with seed 1 (what two seeds of one recipe differ by)", "chairs-tiny", ["seed=1"]),
+    "diffaug-t": ("chairs-tiny with DiffAugment translation (1/8 of the side) of D's inputs", "chairs-tiny",
+                  ["disc_augment=translation"]),
+    "diffaug-tc": ("chairs-tiny with DiffAugment translation and cutout (half the side) of D's inputs", "chairs-tiny",
+                   ["disc_augment=translation,cutout"]),
+    "planes64": ("chairs-tiny with 64 x 64 tri-planes at 32 px (EG3D's planes are finer than its renders; thin parts)",
+                 "chairs-tiny", ["triplane.plane_resolution=64"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
     "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),
     "unbounded-planes": ("... planes without tanh (features grow unbounded)", "chairs-tiny-rgb",
@@ -153,10 +162,12 @@ def _run_group(jobs: list[tuple[str, str, float]], args, work: Path, threads: in
     for folder, name, minutes in todo:
         _, preset, sets = ROWS[name]
         run = work / "runs" / folder
+        seed = next((s.split("=", 1)[1] for s in sets if s.startswith("seed=")), str(args.seed))  # a row's own
         cmd = ["train", str(args.data), "--preset", preset, "--out", str(run), "--minutes", f"{minutes:g}",
-               "--quiet", "--seed", str(args.seed)]
+               "--quiet", "--seed", seed]
         for s in sets:
-            cmd += ["--set", s]
+            if not s.startswith("seed="):
+                cmd += ["--set", s]
         print(f"[gan_quality] train {folder} ({minutes:g} min, threads {threads or 'all'})", flush=True)
         procs.append((folder, _anerf(cmd, work / "logs" / f"{folder}.log", threads)))
     _wait(procs)

@@ -11,11 +11,28 @@ from typing import Any
 
 __all__ = ["DENSITY_ACTIVATIONS", "check_budget", "check_int", "check_betas", "check_nonnegative", "check_positive",
            "check_choice", "check_band", "check_auto_bool", "check_power_of_two", "check_fraction",
-           "check_setting_types", "check_seed", "settings_from_saved"]
+           "check_setting_types", "check_seed", "settings_from_saved", "DISC_AUGMENTATIONS", "parse_augment_policy"]
 
 DENSITY_ACTIVATIONS = ("softplus", "trunc_exp")
+#: the DiffAugment transformations of D's inputs a policy may name (anerf.models.gan.augment)
+DISC_AUGMENTATIONS = ("translation", "cutout")
 #: the longest time budget (minutes): a century
 MAX_MINUTES = 100 * 365.25 * 24 * 60
+
+
+def parse_augment_policy(policy: Any, where: str = "disc_augment") -> tuple[str, ...]:
+    """``"translation,cutout"`` -> ``("translation", "cutout")``; ``""``: none.
+
+    Raises:
+        ValueError: naming ``where`` and the entry that is not one of :data:`DISC_AUGMENTATIONS`.
+    """
+    if not isinstance(policy, str):
+        raise ValueError(f"{where}: expected a comma-separated string such as 'translation,cutout', got {policy!r}")
+    names = tuple(p.strip() for p in policy.split(",") if p.strip())
+    unknown = [n for n in names if n not in DISC_AUGMENTATIONS]
+    if unknown:
+        raise ValueError(f"{where}: unknown augmentation {unknown[0]!r} (choose from {', '.join(DISC_AUGMENTATIONS)})")
+    return names
 
 
 def check_budget(where: str, iters: int | None, minutes: float | None, min_iters: int = 0) -> None:

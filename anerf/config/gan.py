@@ -19,7 +19,7 @@ from typing import Any
 
 from anerf.config.checks import (DENSITY_ACTIVATIONS, check_auto_bool, check_band, check_betas, check_budget,
                                  check_choice, check_fraction, check_int, check_positive, check_seed,
-                                 check_setting_types)
+                                 check_setting_types, parse_augment_policy)
 from anerf.config.fit import FieldConfig
 
 __all__ = ["GanConfig", "section_types", "section_class", "gan_config_of"]
@@ -95,6 +95,8 @@ class GanConfig:
     d_pose_conditioned: bool = False  # projection discriminator conditioned on the camera pose (EG3D)
     disc_minibatch_std: int = 0  # StyleGAN's minibatch-std channel in D (group size; 0: off)
     disc_alpha: bool = False  # D also sees the silhouette: real masks / rendered opacity as a 4th channel (GET3D)
+    # DiffAugment of D's inputs, real and fake alike: "translation", "cutout" or both ("translation,cutout"); "" off
+    disc_augment: str = ""
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -226,6 +228,7 @@ class GanConfig:
                                             != {"name", "options"}):
             raise ValueError(f"{w}.pose_prior: expected {{'name': ..., 'options': {{...}}}} or None, "
                              f"got {self.pose_prior!r}")
+        parse_augment_policy(self.disc_augment, f"{w}.disc_augment")
         gate = self.d_accuracy_gate  # D's accuracy is in [0, 1]: a gate below 0 never steps D, 1 always does
         if gate is not None and (isinstance(gate, bool) or not isinstance(gate, (int, float)) or not math.isfinite(gate)):
             raise ValueError(f"{w}.d_accuracy_gate: must be a number or None, got {gate!r}")

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 
 from anerf.config import GanConfig
 from anerf.geometry import sample_image_patches, sample_patch_grid
+from anerf.models.gan.augment import augment_images, parse_augment_policy
 from anerf.models.gan.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
                                      mode_seeking_loss, opacity_binary_prior, r1_penalty)
 from anerf.train import distributed as dd
@@ -90,6 +91,7 @@ class GanSteps:
         self.collection, self.gen, self.render_gen, self.info, self.device = collection, gen, render_gen, info, device
         self.mine = mine
         self.terms = generator_loss_terms(config, coverage_target)
+        self.augment = parse_augment_policy(config.disc_augment)
         self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if config.precision == "bf16"
                          else contextlib.nullcontext())
         self.fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
@@ -131,6 +133,8 @@ class GanSteps:
 
     def d_call(self, x: Tensor, poses, blur: float) -> Tensor:
         x = gaussian_blur(x, blur)
+        if self.augment:  # after the blur: the blur stands for a lower resolution, the augmentation for the data
+            x = augment_images(x, self.augment, self.render_gen)
         return self.D(x, poses) if self.config.d_pose_conditioned else self.D(x)
 
     # ------------------------------------------------------------------ phases

@@ -140,6 +140,8 @@ class GanConfig:
     checkpoint_every: int = 500
     max_images: int | None = None
     render_chunk: int = 16384
+    # training renders in chunks of this many images (0: the whole batch at once); same losses, smaller tensors
+    train_chunk_images: int = 0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -194,7 +196,7 @@ class GanConfig:
         check_int(f"{w}.eval_samples", self.eval_samples, minimum=2)  # the KID needs two samples
         check_int(f"{w}.eval_shape_resolution", self.eval_shape_resolution, minimum=8)
         for name in ("shape_dim", "appearance_dim", "num_importance", "eval_every", "eval_shapes", "pe_warmup_steps",
-                     "density_noise_steps", "disc_minibatch_std"):
+                     "density_noise_steps", "disc_minibatch_std", "train_chunk_images"):
             check_int(f"{w}.{name}", getattr(self, name), minimum=0)
         if self.resolution < 4:
             raise ValueError(f"{w}.resolution: must be >= 4, got {self.resolution}")

@@ -121,6 +121,32 @@ class GanSteps:
                                  generator=self.gen).to(device)[self.mine]
         return sample_image_patches(images, grid), poses, idx, grid
 
+    def render(self, zs: Tensor, za: Tensor, poses: Tensor, grid: Tensor | None, s: Schedules) -> dict[str, Any]:
+        """G's training render of a batch, ``config.train_chunk_images`` images at a time (0: all at once).
+
+        Each image is rendered on its own either way, so the chunks change no loss, only the size of the
+        tensors each op works on: on a CPU a whole batch of samples falls out of the caches (32 px, batch 16:
+        3x the time of batch 8; bench/results/gan_step_profile.md), a few images at a time stay in them.
+        Per-image tensors are concatenated, ``samples_evaluated`` summed, scalars (the generator's
+        regulariser, a per-image mean) averaged over the images."""
+        per = self.config.train_chunk_images
+        b = zs.shape[0]
+        if per <= 0 or per >= b:
+            return self.G.render(zs, za, poses, grid, raw_noise_std=s.density_noise, generator=self.render_gen)
+        parts = [self.G.render(zs[i:i + per], za[i:i + per], poses[i:i + per], None if grid is None else grid[i:i + per],
+                               raw_noise_std=s.density_noise, generator=self.render_gen) for i in range(0, b, per)]
+        sizes = [min(per, b - i) for i in range(0, b, per)]
+        out: dict[str, Any] = {}
+        for key, first in parts[0].items():
+            values = [p[key] for p in parts]
+            if key == "samples_evaluated":
+                out[key] = sum(values)
+            elif isinstance(first, Tensor) and first.dim() > 0 and first.shape[0] == sizes[0]:
+                out[key] = torch.cat(values)
+            else:  # a per-image mean over the chunk
+                out[key] = sum(v * n for v, n in zip(values, sizes)) / b
+        return out
+
     def d_input(self, out: dict) -> Tensor:
         """What D sees of a render: colour in [-1, 1], plus the opacity as a 4th channel with disc_alpha."""
         rgb = out["rgb"].float()
@@ -145,8 +171,7 @@ class GanSteps:
         real, real_poses, _, _ = self.real_batch(s)
         zs, za, poses, grid_fake = self.fake_batch(s)
         with torch.no_grad(), self.autocast:
-            fake = self.d_input(self.G.render(zs, za, poses, grid_fake, raw_noise_std=s.density_noise,
-                                              generator=self.render_gen))
+            fake = self.d_input(self.render(zs, za, poses, grid_fake, s))
         do_r1 = config.r1_weight > 0 and step % max(1, config.r1_every) == 0
         real.requires_grad_(do_r1)
         D.requires_grad_(True)
@@ -177,7 +202,7 @@ class GanSteps:
         zs, za, poses, grid_fake = self.fake_batch(s)
         self.D.requires_grad_(False)
         with self.autocast:
-            out = G.render(zs, za, poses, grid_fake, raw_noise_std=s.density_noise, generator=self.render_gen)
+            out = self.render(zs, za, poses, grid_fake, s)
         loss_g = g_loss_nonsaturating(self.d_call(self.d_input(out), poses, s.blur_sigma))
         opacity = out.get("opacity")
         if opacity is not None:

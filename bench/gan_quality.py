@@ -94,6 +94,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                   ["disc_augment=translation"]),
     "diffaug-tc": ("chairs-tiny with DiffAugment translation and cutout (half the side) of D's inputs", "chairs-tiny",
                    ["disc_augment=translation,cutout"]),
+    "mbstd8": ("chairs-tiny with the minibatch-std statistic over groups of 8 (the whole batch) instead of 4",
+               "chairs-tiny", ["disc_minibatch_std=8"]),
     "planes64": ("chairs-tiny with 64 x 64 tri-planes at 32 px (EG3D's planes are finer than its renders; thin parts)",
                  "chairs-tiny", ["triplane.plane_resolution=64"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off

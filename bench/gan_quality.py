@@ -134,17 +134,6 @@ def _wait(procs: list[tuple[str, subprocess.Popen]]) -> None:
             raise RuntimeError(f"row {name}: {' '.join(map(str, p.args))} failed (exit {p.returncode})")
 
 
-def _prepare(data: Path) -> None:
-    if (data / "index.json").is_file():
-        return
-    from anerf.data.prepare import PrepareOptions, procedural_sources
-    from anerf.data.prepare_collection import prepare_collection
-
-    prepare_collection(procedural_sources(128), data, PrepareOptions(
-        views=12, resolution=64, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}, seed=0),
-        workers=2, show_progress=False)
-
-
 def _records(run: Path) -> list[dict]:
     return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
 
@@ -494,7 +483,9 @@ def main(argv: list[str] | None = None) -> int:
     work = args.work
     (work / "logs").mkdir(parents=True, exist_ok=True)
     args.data = args.data or work / "chairs"
-    _prepare(args.data)
+    from anerf.data.prepare_collection import prepare_demo_chairs
+
+    prepare_demo_chairs(args.data)
     if args.real_only:
         real = real_reference(args.data, work, args.eval_n)
         args.out.mkdir(parents=True, exist_ok=True)

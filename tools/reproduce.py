@@ -130,19 +130,10 @@ def _eval_report(run: Path, chairs: Path, args: argparse.Namespace, log: Path, f
 
 
 def _procedural_chairs(args: argparse.Namespace, work: Path) -> Path:
-    """The demo's collection (128 procedural chairs x 12 views at 64 px), prepared once in ``WORK/chairs``."""
-    from anerf.data.prepare import PrepareOptions, procedural_sources
-    from anerf.data.prepare_collection import prepare_collection
+    """``--chairs``, else the demo's collection (128 procedural chairs x 12 views at 64 px) made once in ``WORK/chairs``."""
+    from anerf.data.prepare_collection import prepare_demo_chairs
 
-    if args.chairs:
-        return Path(args.chairs)
-    chairs = work / "chairs"
-    if not (chairs / "index.json").is_file():
-        prepare_collection(procedural_sources(128), chairs,
-                           PrepareOptions(views=12, resolution=64, sampler="chairs3d",
-                                          sampler_options={"radius": 2.5, "mode": "continuous"}),
-                           workers=2, show_progress=False)
-    return chairs
+    return Path(args.chairs) if args.chairs else prepare_demo_chairs(work / "chairs")
 
 
 def collection_rows(args: argparse.Namespace) -> list[tuple[str, Path, Path]]:

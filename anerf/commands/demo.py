@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from anerf.commands.arg_types import nonnegative_float, nonnegative_int, positive_float, positive_int
+from anerf.data.prepare import DEMO_CHAIRS
 from anerf.io import atomic_write_json
 
 
@@ -36,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the sampler poses, the procedural chairs' views, the training run and its samples")
     parser.add_argument("--radius", type=positive_float, default=2.5, help="camera distance to the object")
-    parser.add_argument("--chairs", type=nonnegative_int, default=128, help="procedural chairs to render (0: skip)")
+    parser.add_argument("--chairs", type=nonnegative_int, default=DEMO_CHAIRS,
+                        help="procedural chairs to render (0: skip)")
     parser.add_argument("--chair-views", type=positive_int, default=12, help="views per chair")
     parser.add_argument("--res", type=positive_int, default=64, help="chair image size")
     parser.add_argument("--preset", default="chairs-tiny", help="anerf train preset")
@@ -133,16 +135,14 @@ def _chairs(args: argparse.Namespace) -> dict:
     import numpy as np
 
     from anerf.data.parsers import parse_blender
-    from anerf.data.prepare import PrepareOptions, procedural_sources
+    from anerf.data.prepare import demo_chair_options, procedural_sources
     from anerf.data.prepare_collection import prepare_collection
     from anerf.data.depth_views import load_depth_views
     from anerf.eval.dataset_check import check_dataset
     from anerf.viz.image_grid import depth_to_gray, image_grid
 
     out = args.out / "chairs"
-    # the 3D Chairs viewpoint prior (elevation 20-30 degrees, any azimuth), continuous
-    options = PrepareOptions(views=args.chair_views, resolution=args.res, sampler="chairs3d",
-                             sampler_options={"radius": args.radius, "mode": "continuous"}, seed=args.seed)
+    options = demo_chair_options(views=args.chair_views, resolution=args.res, radius=args.radius, seed=args.seed)
     index = prepare_collection(procedural_sources(args.chairs), out, options, workers=2,
                                show_progress=not args.quiet)
     tiles = []

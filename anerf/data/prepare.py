@@ -67,6 +67,8 @@ __all__ = [
     "MeshSource",
     "find_mesh_sources",
     "procedural_sources",
+    "demo_chair_options",
+    "DEMO_CHAIRS",
     "prepare_object",
     "auto_fov",
     "TOOL_VERSION",
@@ -198,6 +200,18 @@ def find_mesh_sources(path: str | Path) -> list[MeshSource]:
 def procedural_sources(n: int, first_seed: int = 0) -> list[MeshSource]:
     """``n`` procedural chairs with seeds ``first_seed .. first_seed + n - 1``."""
     return [MeshSource(f"chair_{s:05d}", chair_seed=s) for s in range(first_seed, first_seed + n)]
+
+
+#: chairs in the demo's procedural collection (``anerf demo``, ``bench/gan_quality.py``, ``tools/reproduce.py``)
+DEMO_CHAIRS = 128
+
+
+def demo_chair_options(views: int = 12, resolution: int = 64, radius: float = 2.5, seed: int = 0) -> PrepareOptions:
+    """The demo collection's dataset options: the 3D Chairs viewpoint prior (elevation 20-30 degrees, any
+    azimuth, continuous) at ``radius``, ``views`` views per chair at ``resolution`` px; the benchmarks measure
+    on the same collection, so they build it from here."""
+    return PrepareOptions(views=views, resolution=resolution, sampler="chairs3d",
+                          sampler_options={"radius": radius, "mode": "continuous"}, seed=seed)
 
 
 def auto_fov(sampler_options: dict, bounding_radius: float = 1.0, margin: float = 1.05) -> float:

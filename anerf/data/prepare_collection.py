@@ -17,10 +17,11 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from anerf.data.prepare import DATASET_FORMAT, SPLITS, TOOL_VERSION, MeshSource, PrepareOptions, prepare_object
+from anerf.data.prepare import (DATASET_FORMAT, DEMO_CHAIRS, SPLITS, TOOL_VERSION, MeshSource, PrepareOptions,
+                                demo_chair_options, prepare_object, procedural_sources)
 from anerf.io import atomic_write_bytes, atomic_write_json, remove_stale_temporaries
 
-__all__ = ["prepare_collection"]
+__all__ = ["prepare_collection", "prepare_demo_chairs"]
 
 
 #: the files of one object's dataset, relative to its folder (what :func:`prepare_object` writes)
@@ -213,3 +214,13 @@ def prepare_collection(
     if not single_object_layout:
         atomic_write_json(out / "index.json", index)
     return index
+
+
+def prepare_demo_chairs(out: str | Path, workers: int = 2, show_progress: bool = False) -> Path:
+    """The demo's collection (:data:`DEMO_CHAIRS` procedural chairs, :func:`demo_chair_options`) in ``out``;
+    a finished one (its ``index.json``) is reused as it is. Returns ``out``."""
+    out = Path(out)
+    if not (out / "index.json").is_file():
+        prepare_collection(procedural_sources(DEMO_CHAIRS), out, demo_chair_options(), workers=workers,
+                           show_progress=show_progress)
+    return out

@@ -15,7 +15,9 @@ compare runs with each other, not with published FIDs), ``pixels`` (downsampled 
 For a GAN run the report also has ``"shape"``: COV / MMD / 1-NNA by Chamfer distance between meshes of
 ``--shapes`` identities (marching cubes at ``--shape-resolution``) and the real meshes of a prepared
 collection, with the same numbers for two halves of the real set (``real_cov`` ...).
-The report is printed and written to ``RUN/eval_<features>.json`` (or ``--json``).
+The report is printed and written to ``RUN/eval_<features>.json`` (or ``--json``). ``--resolution R``
+renders a GAN run at R px (a generator trained at 32 px, at 64) against the real images at R px, into
+``RUN/eval_<features>_<R>px.json``.
 """
 
 from __future__ import annotations
@@ -52,6 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "distance against as many real meshes of a prepared collection; 0: skip them)")
     parser.add_argument("--shape-resolution", type=int_at_least(8), default=64,
                         help="marching-cubes cells along the object box's longest side for the shape metrics")
+    parser.add_argument("--resolution", type=int_at_least(4), default=None,
+                        help="anerf train runs: render (and load the real images) at this many pixels instead of the "
+                             "trained resolution (a radiance generator renders any size; the report goes to "
+                             "RUN/eval_<features>_<R>px.json)")
     parser.add_argument("--supersample", type=int_at_least(1), default=None,
                         help="fit runs: s x s rays per pixel, averaged (default: the run's eval_supersample)")
 
@@ -72,10 +78,12 @@ def feature_weights(args: argparse.Namespace) -> str | None:
 
 def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: str = "random-conv", n: int = 256,
                  weights: str | None = None, seed: int = 0, checkpoint: str = "latest",
-                 supersample: int | None = None, shapes: int = 64, shape_resolution: int = 64) -> dict[str, Any]:
+                 supersample: int | None = None, shapes: int = 64, shape_resolution: int = 64,
+                 resolution: int | None = None) -> dict[str, Any]:
     """The report of a run folder of ``anerf train`` (against ``real``, by default its own data) or
     ``anerf fit`` (its held-out test views): the run loaded through :mod:`anerf.train`, measured by
-    :mod:`anerf.eval.model_metrics`."""
+    :mod:`anerf.eval.model_metrics`. ``resolution``: a GAN run rendered and compared at that many pixels
+    (default: its trained resolution)."""
     from anerf.eval.model_metrics import fit_metrics, gan_metrics
 
     run = Path(run)
@@ -91,12 +99,15 @@ def evaluate_run(run: str | Path, real: str | Path | None = None, *, features: s
 
         real = saved["data"] if real is None else real
         r, meta = load_run(run, checkpoint)
-        collection = load_collection(real, r.config.resolution)
+        size = r.set_output_resolution(resolution)
+        collection = load_collection(real, size)
         res = gan_metrics(r.G_ema.eval(), collection, features=features, n=n, weights=weights, seed=seed,
                           chunk=r.config.render_chunk, shapes=shapes, shape_resolution=shape_resolution)
         res.update({"run": str(run), "kind": "gan", "model": r.config.model, "step": meta["step"], "real": str(real),
-                    "resolution": r.config.resolution})
+                    "resolution": size, "trained_resolution": r.config.resolution})
         return res
+    if resolution is not None:
+        raise ValueError(f"{run}: --resolution is for anerf train runs (a fit run is measured on its test views)")
     from anerf.train.fitted import load_fitted_run, render_views
 
     fitted = load_fitted_run(run, checkpoint, max_test_views=n)
@@ -130,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
     from anerf.data.parsers import DatasetError
     from anerf.io import atomic_write_json, check_writable_file, dumps_strict, json_safe
 
-    path = args.json or args.run / f"eval_{args.features}.json"
+    suffix = f"_{args.resolution}px" if args.resolution is not None else ""
+    path = args.json or args.run / f"eval_{args.features}{suffix}.json"
     try:
         if not args.run.is_dir():
             raise FileNotFoundError(f"{args.run}: no such run folder")
@@ -139,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
         weights = feature_weights(args)
         report = evaluate_run(args.run, args.real, features=args.features, n=args.n, weights=weights,
                               seed=args.seed, checkpoint=args.checkpoint, supersample=args.supersample,
-                              shapes=args.shapes, shape_resolution=args.shape_resolution)
+                              shapes=args.shapes, shape_resolution=args.shape_resolution,
+                              resolution=args.resolution)
     except (ValueError, OSError, DatasetError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -4,6 +4,7 @@ Examples::
 
     anerf sample runs/chairs --n 16 --out samples/chairs
     anerf sample runs/chairs --n 8 --out samples/chairs --no-orbit --seed 3
+    anerf sample runs/chairs --n 16 --out samples/chairs_64 --resolution 64   # a 32 px run rendered at 64 px
 
 Writes ``identities.png``, ``depth.png``, ``swap.png`` (rows share the shape code, columns the
 appearance code), ``orbit_XX.gif`` per identity and ``orbits.gif`` (all identities), and for a
@@ -31,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", choices=["latest", "best"], default="latest",
                         help="which checkpoint of RUN/checkpoints: latest or best (lowest KID so far)")
     parser.add_argument("--raw", action="store_true", help="sample the raw generator instead of its EMA")
+    parser.add_argument("--resolution", type=positive_int, default=None,
+                        help="render at this many pixels instead of the trained resolution (radiance generators)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,12 +45,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         check_writable_folder(args.out)
         r, meta = load_run(args.run, args.checkpoint)
+        size = r.set_output_resolution(args.resolution)
         collection = None
         if meta.get("collection", {}).get("kind") == "prepared":
             from anerf.data.collections import load_collection
 
             try:
-                collection = load_collection(meta["data"], r.config.resolution, max_images=r.config.max_images)
+                collection = load_collection(meta["data"], size, max_images=r.config.max_images)
             except (DatasetError, FileNotFoundError) as exc:  # data moved: skip the real-pose renders
                 print(f"warning: no real-pose renders ({exc})", file=sys.stderr)
         G = r.G if args.raw else r.G_ema

@@ -97,6 +97,12 @@ class GanConfig:
     disc_alpha: bool = False  # D also sees the silhouette: real masks / rendered opacity as a 4th channel (GET3D)
     # DiffAugment of D's inputs, real and fake alike: "translation", "cutout" or both ("translation,cutout"); "" off
     disc_augment: str = ""
+    # A second D, as large as D, judging local patches at a finer pixel density (EG3D's second look at the
+    # image, EpiGRAF's patches): resolution x resolution patches spanning disc_local_scale of the image, so
+    # rays resolution / disc_local_scale px apart, the real ones cut from the images at that resolution; D
+    # itself still sees whole frames at resolution (full frames only; 0: off)
+    disc_local_scale: float = 0.0
+    disc_local_weight: float = 1.0  # weight of the local D's term in G's loss
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -176,6 +182,11 @@ class GanConfig:
             out.update(value if key == "sections" else {key: value})
         return out
 
+    @property
+    def local_resolution(self) -> int:
+        """Size of the images the local discriminator's real patches are cut from (0: no local D)."""
+        return round(self.resolution / self.disc_local_scale) if self.disc_local_scale > 0 else 0
+
     def validate(self, min_iters: int = 0) -> GanConfig:
         """Check the settings; returns the config. Raises ``ValueError`` naming the field at fault
         (``GanConfig.patch_size: ...``); each section checks its own (``validate(where)``). ``min_iters``:
@@ -231,6 +242,20 @@ class GanConfig:
             raise ValueError(f"{w}.pose_prior: expected {{'name': ..., 'options': {{...}}}} or None, "
                              f"got {self.pose_prior!r}")
         parse_augment_policy(self.disc_augment, f"{w}.disc_augment")
+        if not 0.0 <= self.disc_local_scale < 1.0:
+            raise ValueError(f"{w}.disc_local_scale: must lie in [0, 1) (0: no local discriminator), got "
+                             f"{self.disc_local_scale}")
+        if not self.disc_local_weight >= 0.0:
+            raise ValueError(f"{w}.disc_local_weight: must be >= 0, got {self.disc_local_weight}")
+        if self.disc_local_scale > 0:
+            if not self.full_frames:
+                raise ValueError(f"{w}.disc_local_scale: the local discriminator complements a whole-frame D "
+                                 f"(set {w}.full_frames=true, or disc_local_scale=0 with patches)")
+            local = self.resolution / self.disc_local_scale
+            if abs(local - round(local)) > 1e-6:
+                raise ValueError(f"{w}.disc_local_scale: resolution / disc_local_scale must be a whole number of "
+                                 f"pixels (the local patches' image size), got {self.resolution} / "
+                                 f"{self.disc_local_scale} = {local:g}")
         gate = self.d_accuracy_gate  # D's accuracy is in [0, 1]: a gate below 0 never steps D, 1 always does
         if gate is not None and (isinstance(gate, bool) or not isinstance(gate, (int, float)) or not math.isfinite(gate)):
             raise ValueError(f"{w}.d_accuracy_gate: must be a number or None, got {gate!r}")

@@ -61,6 +61,7 @@ from anerf.geometry.spherical import pose_angles, poses_looking_at, spherical_to
 from anerf.geometry.rays import (
     RayBundle,
     ndc_rays,
+    patch_grid_for_size,
     patch_grid_to_pixels,
     pixel_grid,
     random_pixels,
@@ -89,7 +90,7 @@ __all__ = [
     # the 3D Chairs camera prior
     "CHAIRS3D_DISTANCE", "Chairs3DCameraPrior", "Chairs3DPriorSampler", "chairs3d_camera_prior", "chairs3d_pose",
     # rays
-    "RayBundle", "ndc_rays", "patch_grid_to_pixels", "pixel_grid", "random_pixels", "rays_from_cameras",
+    "RayBundle", "ndc_rays", "patch_grid_for_size", "patch_grid_to_pixels", "pixel_grid", "random_pixels", "rays_from_cameras",
     "rays_from_intrinsics", "sample_image_patches", "sample_image_pixels", "sample_patch_grid",
     # bounds
     "intersect_aabb", "intersect_sphere", "ndc_box", "rays_with_aabb_bounds", "rays_with_sphere_bounds",

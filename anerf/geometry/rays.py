@@ -30,6 +30,7 @@ __all__ = [
     "rays_from_cameras",
     "sample_patch_grid",
     "patch_grid_to_pixels",
+    "patch_grid_for_size",
     "sample_image_patches",
     "sample_image_pixels",
     "ndc_rays",
@@ -228,6 +229,30 @@ def patch_grid_to_pixels(grid: torch.Tensor, width: int, height: int) -> torch.T
     """
     size = torch.tensor([width - 1, height - 1], dtype=grid.dtype, device=grid.device)
     return (grid + 1.0) * 0.5 * size
+
+
+def patch_grid_for_size(grid: torch.Tensor, from_size: tuple[int, int], to_size: tuple[int, int]) -> torch.Tensor:
+    """The same image points in the normalised coordinates of the image resized to ``to_size``.
+
+    Normalised coordinates (``align_corners=True``) run from the first to the last pixel centre, so they
+    name different points at different sizes: a 32 px patch grid read from a 64 px image must move by half
+    a 64 px pixel and shrink by 62 / 63. Per axis, ``u = (g + 1) (W - 1) / 2``, the resize maps
+    ``u -> (u + 0.5) W' / W - 0.5`` (as :meth:`anerf.geometry.Intrinsics.resize`), and back to ``g'``.
+
+    Args:
+        grid: ``(..., 2)`` coordinates ``(x, y)`` over an image of ``from_size = (width, height)``.
+        to_size: ``(width, height)`` of the image the grid samples instead.
+
+    Returns:
+        ``(..., 2)`` coordinates over the ``to_size`` image, pointing at the same image points.
+    """
+    src = torch.tensor(from_size, dtype=grid.dtype, device=grid.device)
+    dst = torch.tensor(to_size, dtype=grid.dtype, device=grid.device)
+    if bool((src < 2).any()) or bool((dst < 2).any()):
+        raise ValueError(f"patch_grid_for_size needs images of at least 2 x 2 px, got {from_size} -> {to_size}")
+    u = (grid + 1.0) * 0.5 * (src - 1.0)
+    u = (u + 0.5) * (dst / src) - 0.5
+    return 2.0 * u / (dst - 1.0) - 1.0
 
 
 def sample_image_patches(images: torch.Tensor, grid: torch.Tensor, mode: str = "bilinear") -> torch.Tensor:

@@ -126,6 +126,9 @@ class _GanRun:
         main = info.is_main
         torch.manual_seed(config.seed)
         self.collection = collection = load_collection(data_path, config.resolution, max_images=config.max_images)
+        # the local discriminator's real patches come from the same images at the finer resolution
+        self.local_collection = (load_collection(data_path, config.local_resolution, max_images=config.max_images)
+                                 if config.disc_local_scale > 0 else None)
         fingerprint = data_fingerprint(collection)
         folder.check_data(fingerprint)
         self.derived = derive_settings(config, collection)
@@ -220,7 +223,7 @@ def _log_record(run: _GanRun, steps: GanSteps, s: Schedules, means: dict[str, fl
            "density_noise": s.density_noise, "images": run.loop.step * run.config.batch_size,
            "planned_images": run.planned, "progress": s.progress, "blur_sigma": s.blur_sigma, "ema_decay": ema_decay,
            "opacity_prior": s.opacity_prior, **{f"train_opacity_{k}": v for k, v in steps.fake_opacity.items()},
-           **steps.d_gate, "peak_memory_mb": round(_peak_memory_mb(run.device), 1), "world_size": run.info.world_size}
+           **steps.d_gate, **steps.local_stats, "peak_memory_mb": round(_peak_memory_mb(run.device), 1), "world_size": run.info.world_size}
     # the last step's raw values too: a resumed run must reproduce them exactly
     rec["last_d_loss"], rec["last_g_loss"] = last[0].item(), last[1].item()
     return rec
@@ -278,7 +281,8 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                          "(use --preset chairs-tiny-rgb, or --set disc_alpha=false)")
     coverage_target = run.derived.foreground_fraction if config.coverage_prior > 0 else None
     steps = GanSteps(config, run.G, run.D, run.opt_g, run.opt_d, collection, gen=run.gen, render_gen=run.render_gen,
-                     mine=mine, info=info, device=device, coverage_target=coverage_target)
+                     mine=mine, info=info, device=device, coverage_target=coverage_target,
+                     local_collection=run.local_collection)
     if not config.adversarial and collection.poses is None:
         raise ValueError(f"{data_path}: --no-adversarial needs posed data (a prepared dataset or 3D Chairs); "
                          f"this is a {collection.kind} collection without camera poses")

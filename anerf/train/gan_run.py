@@ -28,6 +28,24 @@ class GanRun:
         self.G, self.D = registry.build_models(config, derived)
         self.G_ema = copy_for_ema(self.G)
 
+    def set_output_resolution(self, resolution: int | None) -> int:
+        """Render ``G`` and ``G_ema`` at ``resolution`` px (``None``: the trained one); returns the resolution.
+
+        Raises:
+            ValueError: naming the model when its image size is fixed (the 2D GAN, HoloGAN).
+        """
+        if resolution is None or resolution == self.config.resolution:
+            return self.config.resolution
+        for g in (self.G, self.G_ema):
+            if not hasattr(g, "set_output_resolution"):
+                raise ValueError(f"the {self.config.model} generator renders {self.config.resolution} px only "
+                                 "(a 2D image generator)")
+            try:
+                g.set_output_resolution(resolution)
+            except ValueError as exc:
+                raise ValueError(f"the {self.config.model} generator: {exc}") from None
+        return resolution
+
 
 def load_run(run: str | Path, checkpoint: str = "latest") -> tuple[GanRun, dict[str, Any]]:
     """Rebuild a run's models and load ``checkpoints/<checkpoint>.pt``; returns the run and its

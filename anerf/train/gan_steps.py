@@ -20,7 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from anerf.config import GanConfig
-from anerf.geometry import sample_image_patches, sample_patch_grid
+from anerf.geometry import patch_grid_for_size, sample_image_patches, sample_patch_grid
 from anerf.models.gan.augment import augment_images, parse_augment_policy
 from anerf.models.gan.losses import (d_loss_nonsaturating, g_loss_nonsaturating, gaussian_blur, logit_stats,
                                      mode_seeking_loss, opacity_binary_prior, r1_penalty)
@@ -86,9 +86,15 @@ class GanSteps:
 
     def __init__(self, config: GanConfig, G: nn.Module, D: nn.Module, opt_g, opt_d, collection, *,
                  gen: torch.Generator, render_gen: torch.Generator, mine: slice, info, device: torch.device,
-                 coverage_target: float | None) -> None:
+                 coverage_target: float | None, local_collection=None) -> None:
         self.config, self.G, self.D, self.opt_g, self.opt_d = config, G, D, opt_g, opt_d
         self.collection, self.gen, self.render_gen, self.info, self.device = collection, gen, render_gen, info, device
+        # disc_local_scale: D is a TwoScaleDiscriminator, local_collection the images at config.local_resolution
+        self.local = config.disc_local_scale > 0
+        if self.local and (local_collection is None or not hasattr(D, "local")):
+            raise ValueError("disc_local_scale needs a TwoScaleDiscriminator and the images at the local resolution")
+        self.local_collection = local_collection
+        self.local_stats: dict[str, float] = {}  # the local D's mean probabilities, last step (this rank)
         self.mine = mine
         self.terms = generator_loss_terms(config, coverage_target)
         self.augment = parse_augment_policy(config.disc_augment)
@@ -120,6 +126,22 @@ class GanSteps:
         grid = sample_patch_grid(config.batch_size, config.patch_size, s.s_min, s.s_max,
                                  generator=self.gen).to(device)[self.mine]
         return sample_image_patches(images, grid), poses, idx, grid
+
+    def local_grid(self) -> Tensor:
+        """This rank's local patch grids: ``resolution``-sided patches spanning ``disc_local_scale`` of the
+        image at a random shift, in G's normalised image coordinates."""
+        c = self.config
+        scale = c.disc_local_scale
+        return sample_patch_grid(c.batch_size, c.resolution, scale, scale, generator=self.gen).to(self.device)[self.mine]
+
+    def real_local_batch(self) -> tuple[Tensor, Tensor | None]:
+        """Real local patches, cut from the images at ``local_resolution`` where G's grid points, and their poses."""
+        c, collection = self.config, self.local_collection
+        idx = torch.randint(0, len(collection), (c.batch_size,), generator=self.gen)[self.mine]
+        images = collection.batch(idx, alpha=c.disc_alpha).to(self.device)
+        poses = collection.poses[idx].to(self.device) if collection.poses is not None else None
+        size, local = (c.resolution, c.resolution), (c.local_resolution, c.local_resolution)
+        return sample_image_patches(images, patch_grid_for_size(self.local_grid(), size, local)), poses
 
     def render(self, zs: Tensor, za: Tensor, poses: Tensor, grid: Tensor | None, s: Schedules) -> dict[str, Any]:
         """G's training render of a batch, ``config.train_chunk_images`` images at a time (0: all at once).
@@ -157,11 +179,13 @@ class GanSteps:
             rgb = torch.cat([rgb, out["opacity"].float()[:, None]], 1)
         return rgb * 2.0 - 1.0
 
-    def d_call(self, x: Tensor, poses, blur: float) -> Tensor:
+    def d_call(self, x: Tensor, poses, blur: float, local: bool = False) -> Tensor:
+        """D's logits of ``x`` (``local``: the local discriminator's, of local patches)."""
         x = gaussian_blur(x, blur)
         if self.augment:  # after the blur: the blur stands for a lower resolution, the augmentation for the data
             x = augment_images(x, self.augment, self.render_gen)
-        return self.D(x, poses) if self.config.d_pose_conditioned else self.D(x)
+        net = self.D.local if local else self.D
+        return net(x, poses) if self.config.d_pose_conditioned else net(x)
 
     # ------------------------------------------------------------------ phases
     def discriminator_phase(self, step: int, s: Schedules) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -181,6 +205,20 @@ class GanSteps:
         if do_r1:
             r1 = r1_penalty(d_real, real)
             loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
+        if self.local:  # the same fakes' local patches against real ones, R1 on those too
+            real_l, real_l_poses = self.real_local_batch()
+            with torch.no_grad(), self.autocast:
+                fake_l = self.d_input(self.render(zs, za, poses, self.local_grid(), s))
+            real_l.requires_grad_(do_r1)
+            d_real_l = self.d_call(real_l, real_l_poses, s.blur_sigma, local=True)
+            d_fake_l = self.d_call(fake_l, poses, s.blur_sigma, local=True)
+            loss_d = loss_d + d_loss_nonsaturating(d_real_l, d_fake_l)
+            if do_r1:
+                r1_l = r1_penalty(d_real_l, real_l)
+                loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1_l
+                r1 = r1 + r1_l
+            stats = logit_stats(d_real_l.detach(), d_fake_l.detach())
+            self.local_stats.update(d_local_real=float(stats["d_real"]), d_local_fake=float(stats["d_fake"]))
         update_d = True
         if config.d_accuracy_gate is not None:  # Platonic GAN: D learns only while it is not winning
             accuracy = torch.tensor([logit_stats(d_real.detach(), d_fake.detach())["accuracy"]],
@@ -204,6 +242,11 @@ class GanSteps:
         with self.autocast:
             out = self.render(zs, za, poses, grid_fake, s)
         loss_g = g_loss_nonsaturating(self.d_call(self.d_input(out), poses, s.blur_sigma))
+        if self.local and self.config.disc_local_weight > 0:  # the same objects seen up close
+            with self.autocast:
+                out_l = self.render(zs, za, poses, self.local_grid(), s)
+            loss_g = loss_g + self.config.disc_local_weight * g_loss_nonsaturating(
+                self.d_call(self.d_input(out_l), poses, s.blur_sigma, local=True))
         opacity = out.get("opacity")
         if opacity is not None:
             o = opacity.detach()

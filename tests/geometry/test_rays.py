@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -162,3 +164,32 @@ def test_gradients_flow_through_ray_construction():
         return out.origins, out.directions
 
     assert torch.autograd.gradcheck(fn_ndc, (eye, fx, pix))
+
+
+def test_patch_grid_for_size_names_the_same_image_points():
+    from anerf.geometry import patch_grid_for_size
+
+    torch.manual_seed(0)
+    small = torch.rand(2, 4, 8, 6)  # (B, C, H, W): 6 x 8 px
+    big = small.repeat_interleave(4, 2).repeat_interleave(4, 3)  # 24 x 32 px, every pixel a 4 x 4 block
+    grid = sample_patch_grid(2, 5, 0.3, 1.0, generator=torch.Generator().manual_seed(1))
+    # at the small image's pixel centres a block's centre; elsewhere bilinear weights over the blocks differ,
+    # so compare at the pixel centres (exact) and the grid's round trip (anywhere)
+    cx = torch.linspace(-1.0, 1.0, 6)
+    cy = torch.linspace(-1.0, 1.0, 8)
+    gy, gx = torch.meshgrid(cy, cx, indexing="ij")
+    centres = torch.stack([gx, gy], -1)[None].expand(2, -1, -1, -1)
+    on_big = patch_grid_for_size(centres, (6, 8), (24, 32))
+    torch.testing.assert_close(sample_image_patches(big, on_big), small, atol=1e-6, rtol=0)
+    back = patch_grid_for_size(patch_grid_for_size(grid, (6, 8), (24, 32)), (24, 32), (6, 8))
+    torch.testing.assert_close(back, grid, atol=1e-6, rtol=0)
+    # the camera agrees: the ray through a point is the same in both images' intrinsics
+    K = Intrinsics.from_fov(math.radians(50.0), 6, 8)
+    p_small = patch_grid_to_pixels(grid, 6, 8).reshape(2, -1, 2)
+    p_big = patch_grid_to_pixels(patch_grid_for_size(grid, (6, 8), (24, 32)), 24, 32).reshape(2, -1, 2)
+    c2w = torch.eye(4).expand(2, 4, 4)
+    a = rays_from_intrinsics(K, c2w, p_small).directions
+    b = rays_from_intrinsics(K.resize(24, 32), c2w, p_big).directions
+    torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="at least 2 x 2"):
+        patch_grid_for_size(grid, (1, 8), (4, 32))

@@ -40,7 +40,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn.utils.parametrizations import spectral_norm
 
-__all__ = ["PatchDiscriminator", "NormKind"]
+__all__ = ["PatchDiscriminator", "TwoScaleDiscriminator", "NormKind"]
 
 NormKind = Literal["spectral", "instance", "spectral+instance", "none"]
 _NORMS = ("spectral", "instance", "spectral+instance", "none")
@@ -184,3 +184,26 @@ class PatchDiscriminator(nn.Module):
 
     def extra_repr(self) -> str:
         return f"resolution={self.resolution}, channels={self.channels}, norm={self.norm!r}"
+
+
+class TwoScaleDiscriminator(nn.Module):
+    """Two discriminators trained together: ``whole`` judges whole frames, ``local`` patches of the image at a
+    finer pixel density (``GanConfig.disc_local_scale``). One module, so one optimiser, one checkpoint entry
+    and one gradient average under torch.distributed serve both; calling it is calling ``whole``.
+
+    Args:
+        whole: the discriminator of whole frames.
+        local: the discriminator of local patches (the same input size).
+    """
+
+    def __init__(self, whole: nn.Module, local: nn.Module) -> None:
+        super().__init__()
+        self.whole, self.local = whole, local
+
+    @property
+    def resolution(self) -> int:
+        return self.whole.resolution
+
+    def forward(self, x: Tensor, c2w: Tensor | None = None) -> Tensor:
+        """``whole``'s ``(B,)`` logits of ``x``; ``self.local(x)`` for a patch's."""
+        return self.whole(x) if c2w is None else self.whole(x, c2w)

@@ -80,6 +80,28 @@ class PosedGenerator(nn.Module):
         """``(height, width)`` of full images."""
         return self.intrinsics.height, self.intrinsics.width
 
+    #: whether :meth:`set_output_resolution` may change the image size (rays from intrinsics: any size)
+    renders_any_resolution: bool = True
+
+    def set_output_resolution(self, height: int, width: int | None = None) -> None:
+        """Render full images of ``height x width`` (default square) from here on: the same cameras' intrinsics
+        resized (:meth:`anerf.geometry.Intrinsics.resize`), so a generator trained at 32 px renders the same
+        scenes at 64 px with a ray through every new pixel centre (patch grids, normalised to the first and last
+        pixel centres, follow the new pixels).
+
+        Raises:
+            ValueError: for a generator whose image size is fixed by its architecture, or a size below 1.
+        """
+        width = height if width is None else width
+        if (int(height), int(width)) == self.resolution:
+            return
+        if not self.renders_any_resolution:
+            raise ValueError(f"{type(self).__name__} renders {self.intrinsics.height} x {self.intrinsics.width} px "
+                             "only (its image size is fixed by its layers)")
+        if int(height) < 1 or int(width) < 1:
+            raise ValueError(f"the output resolution must be positive, got {height} x {width}")
+        self.intrinsics = self.intrinsics.resize(int(width), int(height))
+
     def sample_latents(self, n: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """``z_shape (n, shape_dim)``, ``z_app (n, appearance_dim)`` ~ N(0, I) (zeros without a latent)."""
         z = randn((n, self.shape_dim + self.appearance_dim), generator, self.aabb.device)

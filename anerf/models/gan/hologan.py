@@ -185,6 +185,8 @@ class HoloGenerator(PosedGenerator):
         shape_dim, appearance_dim: the latent split, concatenated into HoloGAN's one code.
     """
 
+    renders_any_resolution = False  # 2D deconvs after the projection unit: a fixed image size
+
     def __init__(self, synthesis: HoloSynthesis, intrinsics: Intrinsics, pose_sampler: PoseSampler, aabb: Tensor,
                  shape_dim: int = 0, appearance_dim: int = 0, pose_bank_size: int = 0) -> None:
         if synthesis.latent_dim != shape_dim + appearance_dim:

@@ -121,8 +121,14 @@ def build_generator(config, derived: GanSettings, pose_bank: torch.Tensor | None
 
 
 def build_discriminator(config) -> nn.Module:
-    """The discriminator of ``config.model``."""
-    return model_spec(config.model).build_discriminator(config)
+    """The discriminator of ``config.model``; with ``disc_local_scale`` a
+    :class:`~anerf.models.gan.discriminator.TwoScaleDiscriminator` of two of them (whole frames, local patches)."""
+    spec = model_spec(config.model)
+    if getattr(config, "disc_local_scale", 0.0) > 0:
+        from anerf.models.gan.discriminator import TwoScaleDiscriminator
+
+        return TwoScaleDiscriminator(spec.build_discriminator(config), spec.build_discriminator(config))
+    return spec.build_discriminator(config)
 
 
 def build_models(config, derived: GanSettings, pose_bank: torch.Tensor | None = None

@@ -1,0 +1,83 @@
+"""The local discriminator (``disc_local_scale``): a second D on patches at a finer pixel density, beside
+the whole-frame D; its configuration errors, both D's learning, its log and an exact resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from anerf.config import GanConfig, TriplaneConfig
+from anerf.train.adversarial import train
+from anerf.train.gan_run import load_run
+
+
+@pytest.fixture(scope="module")
+def chairs(tmp_path_factory):
+    from tiny_data import prepare_posed_chairs
+
+    return prepare_posed_chairs(tmp_path_factory.mktemp("chairs"), objects=3, views=6, resolution=32)
+
+
+def _tiny(**kw) -> GanConfig:
+    cfg = GanConfig(preset="test", model="triplane", resolution=16, full_frames=True, patch_size=16,
+                    min_scale=1.0, max_scale=1.0, shape_dim=4, appearance_dim=2, num_samples=8,
+                    triplane=TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8),
+                    density_noise=0.5, density_noise_fraction=0.5, pose_source="data", disc_alpha=True,
+                    disc_channels=8, disc_max_channels=16, disc_norm="none", optimizer="adam", adam_betas=(0.5, 0.999),
+                    lr_g=1e-3, lr_d=1e-3, r1_weight=1.0, batch_size=2, ema_kimg=0.01, iters=4, log_every=1,
+                    sample_every=100, eval_every=0, checkpoint_every=100, render_chunk=512, disc_local_scale=0.5)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+def test_the_settings_are_checked_by_name():
+    assert _tiny().validate().local_resolution == 32 and GanConfig().local_resolution == 0
+    for kw, match in ((dict(disc_local_scale=1.0), "disc_local_scale: must lie in"),
+                      (dict(disc_local_scale=-0.1), "disc_local_scale: must lie in"),
+                      (dict(full_frames=False, patch_size=8), "complements a whole-frame D"),
+                      (dict(disc_local_scale=0.3), "whole number of pixels"),
+                      (dict(disc_local_weight=-1.0), "disc_local_weight: must be >= 0")):
+        with pytest.raises(ValueError, match=match):
+            _tiny(**kw).validate()
+
+
+def test_both_discriminators_learn_and_the_log_has_the_local_one(chairs, tmp_path):
+    from anerf.models.gan import registry
+    from anerf.models.gan.discriminator import TwoScaleDiscriminator
+    from anerf.models.gan.settings import GanSettings
+
+    cfg = _tiny()
+    out = train(chairs, tmp_path / "run", cfg, progress=False)
+    assert out["step"] == 4 and np.isfinite(out["d_loss"]) and np.isfinite(out["g_loss"])
+    recs = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    steps = [r for r in recs if "d_loss" in r]
+    assert all(0.0 < r["d_local_real"] < 1.0 and 0.0 < r["d_local_fake"] < 1.0 for r in steps)
+    r, saved = load_run(tmp_path / "run")
+    assert isinstance(r.D, TwoScaleDiscriminator) and r.D.whole.in_channels == r.D.local.in_channels == 4
+    # the trainer's initial weights (seeded, G then D), against the trained ones: every tensor of both moved
+    torch.manual_seed(cfg.seed)
+    _, d0 = registry.build_models(cfg, GanSettings.from_dict(saved["derived"]))
+    trained = r.D.state_dict()
+    for name, p0 in d0.state_dict().items():
+        assert not torch.equal(p0, trained[name]), name
+    assert any(n.startswith("local.") for n in trained) and any(n.startswith("whole.") for n in trained)
+
+
+def test_the_local_term_enters_g_loss_and_a_resumed_run_is_exact(chairs, tmp_path):
+    full = train(chairs, tmp_path / "full", _tiny(), progress=False)
+    train(chairs, tmp_path / "split", _tiny(), progress=False, max_steps=2)
+    train(chairs, tmp_path / "split", _tiny(), progress=False)
+    a = [json.loads(x) for x in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
+    b = [json.loads(x) for x in (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()]
+    for ra, rb in zip(a[2:], b[2:]):
+        assert (ra["last_d_loss"], ra["last_g_loss"]) == (rb["last_d_loss"], rb["last_g_loss"])
+    assert full["step"] == 4
+    # the same first D step (same draws); G's loss without the local term differs
+    unweighted = train(chairs, tmp_path / "w0", _tiny(iters=1, disc_local_weight=0.0), progress=False)
+    weighted = train(chairs, tmp_path / "w1", _tiny(iters=1), progress=False)
+    assert unweighted["last_d_loss"] == weighted["last_d_loss"]
+    assert unweighted["last_g_loss"] != weighted["last_g_loss"]

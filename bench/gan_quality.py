@@ -98,6 +98,15 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                "chairs-tiny", ["disc_minibatch_std=8"]),
     "planes64": ("chairs-tiny with 64 x 64 tri-planes at 32 px (EG3D's planes are finer than its renders; thin parts)",
                  "chairs-tiny", ["triplane.plane_resolution=64"]),
+    # 64 px (issue 35). "eval_resolution=R" is not a setting: the row's evaluation and pictures render at R px
+    # (anerf eval / sample --resolution), compared with the real images at R (--reference-resolution R)
+    "render64": ("chairs-tiny trained at 32 px, rendered and evaluated at 64 px (no 64 px training at all)",
+                 "chairs-tiny", ["eval_resolution=64"]),
+    "local64": ("chairs-tiny plus a local D on 32 x 32 patches spanning half the image (64 px pixel density, "
+                "disc_local_scale 0.5), evaluated at 64 px", "chairs-tiny", ["disc_local_scale=0.5", "eval_resolution=64"]),
+    "silhouette64-chunk2": ("chairs-tiny at 64 px full frames (32 samples), rendered 2 images at a time "
+                            "(train_chunk_images: -40 % a step on this CPU)", "chairs-tiny",
+                            ["resolution=64", "patch_size=64", "num_samples=32", "train_chunk_images=2"]),
     # second round (He init of the plane CNN in every row): the new parts of chairs-tiny-rgb switched off
     "ref2": ("tri-planes, chairs-tiny-rgb as it is (reference of the second round)", "chairs-tiny-rgb", []),
     "unbounded-planes": ("... planes without tanh (features grow unbounded)", "chairs-tiny-rgb",
@@ -144,6 +153,15 @@ def run_folder(name: str, minutes: float, main_minutes: float) -> str:
     return name if minutes == main_minutes else f"{name}_{minutes:g}min"
 
 
+#: a row's entries that are not ``--set`` settings of anerf train: its seed, the resolution it is evaluated at
+ROW_OPTIONS = ("seed", "eval_resolution")
+
+
+def _row_option(sets: list[str], key: str) -> str | None:
+    """The value of a row's ``KEY=VALUE`` entry among its sets (``ROW_OPTIONS``), else ``None``."""
+    return next((x.split("=", 1)[1] for x in sets if x.startswith(key + "=")), None)
+
+
 def _run_group(jobs: list[tuple[str, str, float]], args, work: Path, threads: int | None) -> None:
     """Train, evaluate and sample the runs of one group side by side; ``jobs``: (run folder, row, minutes)."""
     todo = [j for j in jobs if not (work / "runs" / j[0] / "eval_random-conv.json").is_file()]
@@ -153,24 +171,26 @@ def _run_group(jobs: list[tuple[str, str, float]], args, work: Path, threads: in
     for folder, name, minutes in todo:
         _, preset, sets = ROWS[name]
         run = work / "runs" / folder
-        seed = next((s.split("=", 1)[1] for s in sets if s.startswith("seed=")), str(args.seed))  # a row's own
+        seed = _row_option(sets, "seed") or str(args.seed)  # a row's own
         cmd = ["train", str(args.data), "--preset", preset, "--out", str(run), "--minutes", f"{minutes:g}",
                "--quiet", "--seed", seed]
         for s in sets:
-            if not s.startswith("seed="):
+            if s.split("=", 1)[0] not in ROW_OPTIONS:
                 cmd += ["--set", s]
         print(f"[gan_quality] train {folder} ({minutes:g} min, threads {threads or 'all'})", flush=True)
         procs.append((folder, _anerf(cmd, work / "logs" / f"{folder}.log", threads)))
     _wait(procs)
     procs = []
-    for folder, _, _ in todo:  # evaluation is not timed: run it with the same thread setting, side by side
+    for folder, name, _ in todo:  # evaluation is not timed: run it with the same thread setting, side by side
         run = work / "runs" / folder
         log = work / "logs" / f"{folder}.log"
-        cmds = [["sample", str(run), "--out", str(run / "pictures"), "--n", "16", "--no-orbit"]]
+        size = _row_option(ROWS[name][2], "eval_resolution")
+        at = ["--resolution", size] if size else []
+        cmds = [["sample", str(run), "--out", str(run / "pictures"), "--n", "16", "--no-orbit", *at]]
         if args.chair_features:
             cmds.append(["eval", str(run), "--n", str(args.eval_n), "--features", "chairs", "--feature-weights",
-                         str(args.chair_features), "--json", str(run / "eval_chairs.json")])
-        cmds.append(["eval", str(run), "--n", str(args.eval_n), "--json", str(run / "eval_random-conv.json")])
+                         str(args.chair_features), "--json", str(run / "eval_chairs.json"), *at])
+        cmds.append(["eval", str(run), "--n", str(args.eval_n), "--json", str(run / "eval_random-conv.json"), *at])
         procs.append((folder, cmds, log))
     for folder, cmds, log in procs:
         for cmd in cmds:
@@ -272,7 +292,8 @@ def _row(name: str, work: Path, setting: str, folder: str | None = None, minutes
     sil = rep.get("silhouette") or {}
     cons = rep.get("consistency") or {}
     shape = rep.get("shape") or {}
-    return {"row": name, "what": ROWS[name][0], "setting": setting, "minutes": minutes, "iterations": train[-1]["step"] if train else 0,
+    return {"row": name, "what": ROWS[name][0], "setting": setting, "px": rep.get("resolution"), "minutes": minutes,
+            "iterations": train[-1]["step"] if train else 0,
             "images_seen": train[-1].get("images") if train else None,
             **{k: sil.get(k) for k in SIL_KEYS},
             "kid": rep.get("kid_mean"), "kid_std": rep.get("kid_std"), "fid": rep.get("fid"),
@@ -285,7 +306,7 @@ def _row(name: str, work: Path, setting: str, folder: str | None = None, minutes
             "peak_memory_mb": max((r.get("peak_memory_mb", 0) for r in train), default=None)}
 
 
-COLUMNS = [("row", "row", "s"), ("setting", "setting", "s"), ("iterations", "iters", "d"),
+COLUMNS = [("row", "row", "s"), ("setting", "setting", "s"), ("px", "px", "d"), ("iterations", "iters", "d"),
            ("fake_semi_transparent", "semi-transp. fake", ".3f"), ("real_semi_transparent", "real", ".3f"),
            ("fake_nn_iou", "nn-IoU fake", ".3f"), ("real_nn_iou", "real", ".3f"), ("coverage", "coverage", ".2f"),
            ("kid", "KID rc", ".4f"), ("precision", "P rc", ".2f"), ("recall", "R rc", ".2f"),
@@ -338,8 +359,10 @@ def _curves(names: list[str], work: Path, path: Path) -> None:
 
 def write_rows(rows: list[dict], args, work: Path, stem: str) -> dict:
     """The ``real`` row (the data's own scores) and ``OUT/STEM.csv`` / ``.json`` of ``rows`` and it."""
-    real = with_shape_reference({**real_reference(args.data, work, args.eval_n),
-                                 **feature_reference(args.data, work, args.eval_n, args.chair_features)}, rows)
+    res = args.reference_resolution
+    real = with_shape_reference({**real_reference(args.data, work, args.eval_n, resolution=res),
+                                 **feature_reference(args.data, work, args.eval_n, args.chair_features,
+                                                     resolution=res), "px": res}, rows)
     args.out.mkdir(parents=True, exist_ok=True)
     with (args.out / f"{stem}.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + [real] for k in r)), restval="")
@@ -470,6 +493,8 @@ def main(argv: list[str] | None = None) -> int:
                         "(default bench/results/gan_budget)")
     p.add_argument("--report-only", action="store_true", help="with --budgets: train nothing, tabulate the runs there are")
     p.add_argument("--eval-n", type=int, default=256)
+    p.add_argument("--reference-resolution", type=int, default=32,
+                   help="resolution of the real row (the data's own scores): 64 for the 64 px rows")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="smoke run: 0.3 min, rows triplane and no-blur")
     p.add_argument("--real-only", action="store_true",
@@ -487,7 +512,7 @@ def main(argv: list[str] | None = None) -> int:
 
     prepare_demo_chairs(args.data)
     if args.real_only:
-        real = real_reference(args.data, work, args.eval_n)
+        real = real_reference(args.data, work, args.eval_n, resolution=args.reference_resolution)
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "real_reference.json").write_text(json.dumps(real, indent=2))
         print(_table([real]))

@@ -5,7 +5,9 @@ The paper's Algorithm 1 (GRAF's loop): :meth:`GanSteps.discriminator_phase` scor
 ``L_D = softplus(-D(real)) + softplus(D(fake))`` plus the R1 penalty every ``r1_every`` steps (its weight
 times ``r1_every``); :meth:`GanSteps.generator_phase` renders new latents and poses and takes
 ``L_G = softplus(-D(G(z, pose)))`` plus the generator's :class:`LossTerm` list (priors whose weights follow
-the schedules, the generator's own regulariser, mode seeking). Every random draw comes from the
+the schedules, the generator's own regulariser, mode seeking). With ``disc_local_scale`` a second, local D
+(:class:`~anerf.models.gan.discriminator.TwoScaleDiscriminator`) judges patches of the same fakes at a finer pixel
+density against patches of the real images at ``local_resolution``, in both phases. Every random draw comes from the
 trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a fixed order, so a
 resumed run repeats the losses of an uninterrupted one.
 """

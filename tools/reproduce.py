@@ -503,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
                      + _write_table(args.out / "table2.csv", all_main, cols_table2))
     if abl_rows:
         parts.append("## Table 3 analogue: ablations of ANeRF\n\n"
-                     + _write_table(args.out / "table3.csv", abl_rows, [("what", "variant", "s"), *cols_metrics[1:]]))
+                     + _write_table(args.out / "table3.csv", abl_rows, [("what", "variant", "s"), *cols_table1[1:]]))
     if len(prec_rows) == 2:
         parts.append("## Precision: fp32 vs bf16 autocast of the field, same budget\n\n" + _write_table(
             args.out / "precision.csv", prec_rows,

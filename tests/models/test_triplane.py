@@ -117,11 +117,9 @@ def test_pose_bank_draws_real_poses():
 
 
 def _derived():
-    from anerf.models.gan.settings import GanSettings
+    from tiny_configs import sphere_settings
 
-    return GanSettings.from_dict({"pose_prior": {"name": "sphere", "options": {"radius": 3.0}}, "fov_x": math.radians(40.0),
-                                  "aabb": [[-1.0] * 3, [1.0] * 3], "background": [1.0, 1.0, 1.0], "coord_scale": 1.0,
-                                  "pos_bands": 2, "view_dependent": False, "pose_bank_size": 0})
+    return sphere_settings()
 
 
 def test_registry_builds_every_model_and_names_unknown_ones():

@@ -14,29 +14,19 @@ import imageio.v3 as iio
 import pytest
 import torch
 
-from anerf.config import TriplaneConfig, gan_preset
 from anerf.models.gan import registry
-from anerf.models.gan.settings import GanSettings
 
 
-def _derived() -> GanSettings:
-    return GanSettings.from_dict({"pose_prior": {"name": "sphere", "options": {"radius": 3.0}}, "fov_x": math.radians(40.0),
-                                  "aabb": [[-1.0] * 3, [1.0] * 3], "background": [1.0, 1.0, 1.0], "coord_scale": 1.0,
-                                  "pos_bands": 2, "view_dependent": False, "pose_bank_size": 0})
+def _derived():
+    from tiny_configs import sphere_settings
+
+    return sphere_settings()
 
 
 def _tiny_triplane(**kw):
-    cfg = gan_preset("chairs-tiny")
-    cfg.resolution = cfg.patch_size = 16
-    cfg.triplane = TriplaneConfig(features=4, base_channels=8, mapping_width=8, hidden=8, bounded_planes=True,
-                                  plane_resolution=16)
-    for k, v in dict(shape_dim=4, appearance_dim=2, num_samples=8, disc_channels=8, disc_max_channels=16,
-                     disc_minibatch_std=0, batch_size=2, iters=2, log_every=1, sample_every=100, eval_every=0,
-                     checkpoint_every=100, render_chunk=1024).items():
-        setattr(cfg, k, v)
-    for k, v in kw.items():
-        setattr(cfg, k, v)
-    return cfg
+    from tiny_configs import tiny_chairs_tiny
+
+    return tiny_chairs_tiny(**{"eval_every": 0, **kw})
 
 
 def test_a_resized_generator_casts_the_same_rays():

@@ -8,7 +8,6 @@ import shutil
 import numpy as np
 import pytest
 
-from anerf.config import TriplaneConfig, gan_preset
 from anerf.train.adversarial import train
 
 SHAPE_KEYS = ("cov", "mmd", "nna", "real_cov", "real_mmd", "real_nna", "n_generated", "n_real", "resolution",
@@ -23,19 +22,9 @@ def chairs(tmp_path_factory):
 
 
 def _tiny_triplane(**kw):
-    """Tri-planes at 16 px: the solid start's blob is a ball, so every identity has a surface from step 0."""
-    cfg = gan_preset("chairs-tiny")
-    cfg.resolution = cfg.patch_size = 16
-    cfg.triplane = TriplaneConfig(features=4, base_channels=8, mapping_width=8, hidden=8, bounded_planes=True,
-                                  plane_resolution=16)
-    for k, v in dict(shape_dim=4, appearance_dim=2, num_samples=8, disc_channels=8, disc_max_channels=16,
-                     disc_minibatch_std=0, batch_size=2, iters=2, log_every=1, sample_every=100, eval_every=2,
-                     eval_samples=4, checkpoint_every=100, render_chunk=1024, eval_shapes=4,
-                     eval_shape_resolution=16).items():
-        setattr(cfg, k, v)
-    for k, v in kw.items():
-        setattr(cfg, k, v)
-    return cfg
+    from tiny_configs import tiny_chairs_tiny
+
+    return tiny_chairs_tiny(**{**dict(eval_every=2, eval_samples=4, eval_shapes=4, eval_shape_resolution=16), **kw})
 
 
 @pytest.fixture(scope="module")

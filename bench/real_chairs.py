@@ -68,11 +68,10 @@ def write_json(path: Path, data) -> None:
 
 # ------------------------------------------------------------------------------------------- data
 def prepare_options(args):
-    from anerf.data.prepare import PrepareOptions
+    from anerf.data.prepare import demo_chair_options
 
-    # the demo's collection: the 3D Chairs viewpoint prior (elevation 20-30 degrees, any azimuth), continuous
-    return PrepareOptions(views=args.views, resolution=args.res, sampler="chairs3d",
-                          sampler_options={"radius": RADIUS, "mode": "continuous"}, seed=args.seed)
+    # as the demo's collection: the 3D Chairs viewpoint prior, continuous
+    return demo_chair_options(views=args.views, resolution=args.res, radius=RADIUS, seed=args.seed)
 
 
 def import_default_meshes(work: Path, quiet: bool) -> Path:

@@ -7,12 +7,11 @@ from pathlib import Path
 
 def prepare_posed_chairs(out: Path, objects: int, views: int, resolution: int) -> Path:
     """Procedural chairs at 3D Chairs-style cameras (radius 2.5, continuous angles) into ``out``."""
-    from anerf.data.prepare import PrepareOptions, procedural_sources
+    from anerf.data.prepare import demo_chair_options, procedural_sources
     from anerf.data.prepare_collection import prepare_collection
 
-    prepare_collection(procedural_sources(objects), out, PrepareOptions(
-        views=views, resolution=resolution, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}),
-        show_progress=False)
+    prepare_collection(procedural_sources(objects), out, demo_chair_options(views=views, resolution=resolution),
+                       show_progress=False)
     return out
 
 

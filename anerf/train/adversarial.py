@@ -223,7 +223,8 @@ def _log_record(run: _GanRun, steps: GanSteps, s: Schedules, means: dict[str, fl
            "density_noise": s.density_noise, "images": run.loop.step * run.config.batch_size,
            "planned_images": run.planned, "progress": s.progress, "blur_sigma": s.blur_sigma, "ema_decay": ema_decay,
            "opacity_prior": s.opacity_prior, **{f"train_opacity_{k}": v for k, v in steps.fake_opacity.items()},
-           **steps.d_gate, **steps.local_stats, "peak_memory_mb": round(_peak_memory_mb(run.device), 1), "world_size": run.info.world_size}
+           **steps.d_gate, **steps.local_stats, "peak_memory_mb": round(_peak_memory_mb(run.device), 1),
+           "world_size": run.info.world_size}
     # the last step's raw values too: a resumed run must reproduce them exactly
     rec["last_d_loss"], rec["last_g_loss"] = last[0].item(), last[1].item()
     return rec

@@ -99,11 +99,14 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "planes64": ("chairs-tiny with 64 x 64 tri-planes at 32 px (EG3D's planes are finer than its renders; thin parts)",
                  "chairs-tiny", ["triplane.plane_resolution=64"]),
     # 64 px (issue 35). "eval_resolution=R" is not a setting: the row's evaluation and pictures render at R px
-    # (anerf eval / sample --resolution), compared with the real images at R (--reference-resolution R)
+    # (anerf eval / sample --resolution), compared with the real images at R (the table has a real row at R)
     "render64": ("chairs-tiny trained at 32 px, rendered and evaluated at 64 px (no 64 px training at all)",
                  "chairs-tiny", ["eval_resolution=64"]),
     "local64": ("chairs-tiny plus a local D on 32 x 32 patches spanning half the image (64 px pixel density, "
                 "disc_local_scale 0.5), evaluated at 64 px", "chairs-tiny", ["disc_local_scale=0.5", "eval_resolution=64"]),
+    "local64-late": ("chairs-tiny at 32 px for the first two thirds of the run, then the local D of local64 on "
+                     "(disc_local_start 0.67: progressive growth as GRAM-HD / EpiGRAF schedule it), evaluated at 64 px",
+                     "chairs-tiny", ["disc_local_scale=0.5", "disc_local_start=0.67", "eval_resolution=64"]),
     "silhouette64-chunk2": ("chairs-tiny at 64 px full frames (32 samples), rendered 2 images at a time "
                             "(train_chunk_images: -40 % a step on this CPU)", "chairs-tiny",
                             ["resolution=64", "patch_size=64", "num_samples=32", "train_chunk_images=2"]),
@@ -357,19 +360,21 @@ def _curves(names: list[str], work: Path, path: Path) -> None:
     plt.close(fig)
 
 
-def write_rows(rows: list[dict], args, work: Path, stem: str) -> dict:
-    """The ``real`` row (the data's own scores) and ``OUT/STEM.csv`` / ``.json`` of ``rows`` and it."""
-    res = args.reference_resolution
-    real = with_shape_reference({**real_reference(args.data, work, args.eval_n, resolution=res),
-                                 **feature_reference(args.data, work, args.eval_n, args.chair_features,
-                                                     resolution=res), "px": res}, rows)
+def write_rows(rows: list[dict], args, work: Path, stem: str) -> list[dict]:
+    """The ``real`` rows (the data's own scores, one at each resolution the rows are evaluated at;
+    ``--reference-resolution`` for a row whose report names none) and ``OUT/STEM.csv`` / ``.json`` of ``rows``
+    and them."""
+    sizes = sorted({r.get("px") or args.reference_resolution for r in rows}) or [args.reference_resolution]
+    reals = [with_shape_reference({**real_reference(args.data, work, args.eval_n, resolution=res),
+                                   **feature_reference(args.data, work, args.eval_n, args.chair_features,
+                                                       resolution=res), "px": res}, rows) for res in sizes]
     args.out.mkdir(parents=True, exist_ok=True)
     with (args.out / f"{stem}.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + [real] for k in r)), restval="")
+        w = csv.DictWriter(fh, fieldnames=list(dict.fromkeys(k for r in rows + reals for k in r)), restval="")
         w.writeheader()
-        w.writerows(rows + [real])
-    (args.out / f"{stem}.json").write_text(json.dumps(rows + [real], indent=2))
-    return real
+        w.writerows(rows + reals)
+    (args.out / f"{stem}.json").write_text(json.dumps(rows + reals, indent=2))
+    return reals
 
 
 def _readme_header(title: str, t0: float, argv) -> list[str]:
@@ -401,7 +406,7 @@ BUDGET_PANELS = [("coverage", "coverage", "coverage"), ("fake_nn_iou", "nearest-
                  ("shape_mmd", "shape MMD-CD", "shape_mmd"), ("shape_nna", "shape 1-NNA (0.5 ideal)", "shape_nna")]
 
 
-def _budget_plot(rows: list[dict], real: dict, path: Path) -> None:
+def _budget_plot(rows: list[dict], reals: list[dict], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -415,11 +420,15 @@ def _budget_plot(rows: list[dict], real: dict, path: Path) -> None:
             pts = sorted((r["minutes"], r[key]) for r in rows if r["row"] == name and r.get(key) is not None)
             if pts:
                 ax.plot(*zip(*pts), marker="o", color=colours[i % 10], label=name)
-        ref = real.get(ref_key) if ref_key else None
-        if ref is None and ref_key:
-            ref = next((r[ref_key] for r in rows if r.get(ref_key) is not None), None)
-        if ref is not None:
-            ax.axhline(ref, color="k", linestyle="--", linewidth=1, label="real data")
+        for real, style in zip(reals, ("--", ":", "-.")):  # the data's own score at each resolution
+            px = real["px"]
+            ref = real.get(ref_key)
+            if ref is None:  # a silhouette reference the rows at this resolution carry
+                ref = next((r[ref_key] for r in rows if r.get(ref_key) is not None
+                            and (r.get("px") or px) == px), None)
+            if ref is not None:
+                ax.axhline(ref, color="k", linestyle=style, linewidth=1,
+                           label="real data" + (f" ({px} px)" if len(reals) > 1 else ""))
         ax.set_xscale("log")
         ax.set_xticks(sorted({r["minutes"] for r in rows}))
         ax.get_xaxis().set_major_formatter(matplotlib.ticker.ScalarFormatter())
@@ -445,16 +454,17 @@ def budget_curve(names: list[str], args, work: Path, t0: float, argv) -> int:
         _run_group([job], args, work, None)
     rows = [_row(n, work, f"alone, {os.cpu_count()} threads", folder, b) for folder, n, b in jobs]
     rows.sort(key=lambda r: (names.index(r["row"]), r["minutes"]))
-    real = write_rows(rows, args, work, "gan_budget")
+    reals = write_rows(rows, args, work, "gan_budget")
+    real = reals[0]
     out = args.out
-    _budget_plot(rows, real, out / "budget.png")
+    _budget_plot(rows, reals, out / "budget.png")
     head = ["| row | " + " | ".join(f"{b:g} min" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
     pictures, meshes = list(head), list(head)
     for name in names:
         cells = [_copy_pictures(work, run_folder(name, b, args.minutes), out, ("identities", "meshes")) for b in budgets]
         pictures.append(f"| {name} | " + " | ".join(c["identities"] or "not run" for c in cells) + " |")
         meshes.append(f"| {name} | " + " | ".join(c["meshes"] or "not run" for c in cells) + " |")
-    table_rows = [{**r, "setting": f"{r['minutes']:g} min"} for r in rows] + [real]
+    table_rows = [{**r, "setting": f"{r['minutes']:g} min"} for r in rows] + reals
     readme = [
         *_readme_header("Quality per minute (`bench/gan_quality.py --budgets`)", t0, argv),
         f"- data: {args.data} (the demo's collection); every run alone with every core, trained for its budget "
@@ -494,7 +504,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--report-only", action="store_true", help="with --budgets: train nothing, tabulate the runs there are")
     p.add_argument("--eval-n", type=int, default=256)
     p.add_argument("--reference-resolution", type=int, default=32,
-                   help="resolution of the real row (the data's own scores): 64 for the 64 px rows")
+                   help="resolution of the real row (the data's own scores) for --real-only and for rows whose "
+                        "report names none; the tables have a real row at each resolution their rows are evaluated at")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="smoke run: 0.3 min, rows triplane and no-blur")
     p.add_argument("--real-only", action="store_true",
@@ -536,7 +547,8 @@ def main(argv: list[str] | None = None) -> int:
     threads_all = os.cpu_count()
     rows = [_row(n, work, f"alone, {threads_all} threads") for n in main_rows]
     rows += [_row(n, work, f"{args.parallel} at once, {args.threads} thread(s) each") for n in abl_rows]
-    real = write_rows(rows, args, work, "gan_quality")
+    reals = write_rows(rows, args, work, "gan_quality")
+    real = reals[0]
     out = args.out
     _curves(main_rows + abl_rows, work, out / "curves.png")
     pictures = []
@@ -555,7 +567,7 @@ def main(argv: list[str] | None = None) -> int:
         "- rows 'alone' ran one after another with every core; the others ran side by side, so compare each "
         f"ablation with `{abl_rows[0] if abl_rows else 'ref'}` (the reference recipe in the same setting), not with "
         "`triplane`", "",
-        _table(rows + [real]), "", *(["Readings by hand, the targets met and missed: [NOTES.md](NOTES.md)", ""]
+        _table(rows + reals), "", *(["Readings by hand, the targets met and missed: [NOTES.md](NOTES.md)", ""]
                                       if (out / "NOTES.md").is_file() else []), "Rows:", "", f"- `real`: {real['what']}; KID / FID / precision / recall: {real.get('feature_reference', 'n/a')}; "
         "shapes: two halves of the real meshes",
         *[f"- `{r['row']}`: {r['what']} (`--preset {ROWS[r['row']][1]}"
@@ -564,7 +576,7 @@ def main(argv: list[str] | None = None) -> int:
         "| row | identities (canonical view) | depth (opacity > 0.5) | real view / sample at its pose | meshes (two views each) |",
         "|---|---|---|---|---|", *pictures, ""]
     (out / "README.md").write_text("\n".join(readme))
-    print(_table(rows + [real]))
+    print(_table(rows + reals))
     print(f"-> {out / 'README.md'}")
     return 0
 

@@ -103,6 +103,10 @@ class GanConfig:
     # itself still sees whole frames at resolution (full frames only; 0: off)
     disc_local_scale: float = 0.0
     disc_local_weight: float = 1.0  # weight of the local D's term in G's loss
+    # fraction of the run's planned images before the local D comes in (a 32 -> 64 schedule: the cheap whole-frame
+    # steps shape the objects first, the local D sharpens them after; a time-budgeted run plans its images at the
+    # whole-frame rate, so the switch falls at this fraction of the minutes; 0: from the start)
+    disc_local_start: float = 0.0
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -247,6 +251,9 @@ class GanConfig:
                              f"{self.disc_local_scale}")
         if not self.disc_local_weight >= 0.0:
             raise ValueError(f"{w}.disc_local_weight: must be >= 0, got {self.disc_local_weight}")
+        if not 0.0 <= self.disc_local_start < 1.0:
+            raise ValueError(f"{w}.disc_local_start: must lie in [0, 1) (a fraction of the run), got "
+                             f"{self.disc_local_start}")
         if self.disc_local_scale > 0:
             if not self.full_frames:
                 raise ValueError(f"{w}.disc_local_scale: the local discriminator complements a whole-frame D "

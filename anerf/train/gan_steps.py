@@ -7,7 +7,8 @@ times ``r1_every``); :meth:`GanSteps.generator_phase` renders new latents and po
 ``L_G = softplus(-D(G(z, pose)))`` plus the generator's :class:`LossTerm` list (priors whose weights follow
 the schedules, the generator's own regulariser, mode seeking). With ``disc_local_scale`` a second, local D
 (:class:`~anerf.models.gan.discriminator.TwoScaleDiscriminator`) judges patches of the same fakes at a finer pixel
-density against patches of the real images at ``local_resolution``, in both phases. Every random draw comes from the
+density against patches of the real images at ``local_resolution``, in both phases, from ``disc_local_start`` of the
+run on (before it the local D neither learns nor draws anything). Every random draw comes from the
 trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a fixed order, so a
 resumed run repeats the losses of an uninterrupted one.
 """
@@ -105,6 +106,10 @@ class GanSteps:
         self.fake_opacity: dict[str, float] = {}  # of the last G batch (this rank), for the log
         self.d_gate: dict[str, float] = {}  # D's accuracy and whether it stepped, last step (d_accuracy_gate only)
         self.step = 0  # the iteration under way (named when a loss diverges)
+
+    def local_on(self, s: Schedules) -> bool:
+        """Whether the local D takes part in this step: it exists and the run is past ``disc_local_start``."""
+        return self.local and s.progress >= self.config.disc_local_start
 
     # ------------------------------------------------------------------ batches
     def fake_batch(self, s: Schedules):
@@ -207,7 +212,7 @@ class GanSteps:
         if do_r1:
             r1 = r1_penalty(d_real, real)
             loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
-        if self.local:  # the same fakes' local patches against real ones, R1 on those too
+        if self.local_on(s):  # the same fakes' local patches against real ones, R1 on those too
             real_l, real_l_poses = self.real_local_batch()
             with torch.no_grad(), self.autocast:
                 fake_l = self.d_input(self.render(zs, za, poses, self.local_grid(), s))
@@ -244,7 +249,7 @@ class GanSteps:
         with self.autocast:
             out = self.render(zs, za, poses, grid_fake, s)
         loss_g = g_loss_nonsaturating(self.d_call(self.d_input(out), poses, s.blur_sigma))
-        if self.local and self.config.disc_local_weight > 0:  # the same objects seen up close
+        if self.local_on(s) and self.config.disc_local_weight > 0:  # the same objects seen up close
             with self.autocast:
                 out_l = self.render(zs, za, poses, self.local_grid(), s)
             loss_g = loss_g + self.config.disc_local_weight * g_loss_nonsaturating(

@@ -40,7 +40,8 @@ def test_the_settings_are_checked_by_name():
                       (dict(disc_local_scale=-0.1), "disc_local_scale: must lie in"),
                       (dict(full_frames=False, patch_size=8), "complements a whole-frame D"),
                       (dict(disc_local_scale=0.3), "whole number of pixels"),
-                      (dict(disc_local_weight=-1.0), "disc_local_weight: must be >= 0")):
+                      (dict(disc_local_weight=-1.0), "disc_local_weight: must be >= 0"),
+                      (dict(disc_local_start=1.0), "disc_local_start: must lie in")):
         with pytest.raises(ValueError, match=match):
             _tiny(**kw).validate()
 
@@ -81,3 +82,25 @@ def test_the_local_term_enters_g_loss_and_a_resumed_run_is_exact(chairs, tmp_pat
     weighted = train(chairs, tmp_path / "w1", _tiny(iters=1), progress=False)
     assert unweighted["last_d_loss"] == weighted["last_d_loss"]
     assert unweighted["last_g_loss"] != weighted["last_g_loss"]
+
+
+def test_a_late_local_d_leaves_the_first_steps_as_they_were_and_resumes_across_the_switch(chairs, tmp_path):
+    """disc_local_start 0.5 of 4 iterations: steps 0-1 are those of a run without a local D (same draws, the
+    whole-frame D built first with the same weights), steps 2-3 have the local D's terms; a run split at the
+    switch repeats the uninterrupted one."""
+    def records(run):
+        return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if "d_loss" in x]
+
+    train(chairs, tmp_path / "none", _tiny(disc_local_scale=0.0), progress=False)
+    train(chairs, tmp_path / "late", _tiny(disc_local_start=0.5), progress=False)
+    none, late = records(tmp_path / "none"), records(tmp_path / "late")
+    assert [r["progress"] for r in late] == [0.0, 0.25, 0.5, 0.75]
+    for a, b in zip(none[:2], late[:2]):
+        assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])
+        assert "d_local_real" not in b
+    assert all("d_local_real" in r for r in late[2:])
+    assert none[2]["last_d_loss"] != late[2]["last_d_loss"]
+    train(chairs, tmp_path / "split", _tiny(disc_local_start=0.5), progress=False, max_steps=2)
+    train(chairs, tmp_path / "split", _tiny(disc_local_start=0.5), progress=False)
+    for a, b in zip(late[2:], records(tmp_path / "split")[2:]):
+        assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])

@@ -98,6 +98,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                "chairs-tiny", ["disc_minibatch_std=8"]),
     "planes64": ("chairs-tiny with 64 x 64 tri-planes at 32 px (EG3D's planes are finer than its renders; thin parts)",
                  "chairs-tiny", ["triplane.plane_resolution=64"]),
+    "mode-seeking": ("chairs-tiny with MSGAN's mode-seeking term (weight 1, as the paper): distinct codes must give "
+                     "distinct images and silhouettes", "chairs-tiny", ["mode_seeking=1.0"]),
     # 64 px (issue 35). "eval_resolution=R" is not a setting: the row's evaluation and pictures render at R px
     # (anerf eval / sample --resolution), compared with the real images at R (the table has a real row at R)
     "render64": ("chairs-tiny trained at 32 px, rendered and evaluated at 64 px (no 64 px training at all)",

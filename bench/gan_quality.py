@@ -100,6 +100,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                  "chairs-tiny", ["triplane.plane_resolution=64"]),
     "mode-seeking": ("chairs-tiny with MSGAN's mode-seeking term (weight 1, as the paper): distinct codes must give "
                      "distinct images and silhouettes", "chairs-tiny", ["mode_seeking=1.0"]),
+    "mode-seeking-0.1": ("chairs-tiny with the mode-seeking term at weight 0.1 (weight 1 made fog)", "chairs-tiny",
+                         ["mode_seeking=0.1"]),
     # 64 px (issue 35). "eval_resolution=R" is not a setting: the row's evaluation and pictures render at R px
     # (anerf eval / sample --resolution), compared with the real images at R (the table has a real row at R)
     "render64": ("chairs-tiny trained at 32 px, rendered and evaluated at 64 px (no 64 px training at all)",

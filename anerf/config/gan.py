@@ -254,6 +254,9 @@ class GanConfig:
         if not 0.0 <= self.disc_local_start < 1.0:
             raise ValueError(f"{w}.disc_local_start: must lie in [0, 1) (a fraction of the run), got "
                              f"{self.disc_local_start}")
+        if self.disc_local_start > 0 and self.disc_local_scale <= 0:
+            raise ValueError(f"{w}.disc_local_start: schedules the local discriminator, which is off "
+                             f"(set {w}.disc_local_scale, e.g. 0.5)")
         if self.disc_local_scale > 0:
             if not self.full_frames:
                 raise ValueError(f"{w}.disc_local_scale: the local discriminator complements a whole-frame D "

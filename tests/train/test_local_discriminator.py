@@ -41,7 +41,8 @@ def test_the_settings_are_checked_by_name():
                       (dict(full_frames=False, patch_size=8), "complements a whole-frame D"),
                       (dict(disc_local_scale=0.3), "whole number of pixels"),
                       (dict(disc_local_weight=-1.0), "disc_local_weight: must be >= 0"),
-                      (dict(disc_local_start=1.0), "disc_local_start: must lie in")):
+                      (dict(disc_local_start=1.0), "disc_local_start: must lie in"),
+                      (dict(disc_local_scale=0.0, disc_local_start=0.5), "disc_local_start: schedules the local")):
         with pytest.raises(ValueError, match=match):
             _tiny(**kw).validate()
 

@@ -74,6 +74,11 @@ GAN_PRESETS: dict[str, dict[str, Any]] = {
     },
     "chairs-tiny": _CHAIRS_TINY,
     "chairs-tiny-rgb": _CHAIRS_TINY_RGB,
+    # 64 px on the CPU in 30 minutes: chairs-tiny plus a local D on 32 x 32 patches spanning half the image (64 px
+    # pixel density, real patches from the images at 64 px); it trains at 32 px and is rendered at 64 (anerf sample /
+    # eval --resolution 64). Twice chairs-tiny's step; ahead of chairs-tiny rendered at 64 px only past ~10 minutes
+    # (bench/results/gan_budget)
+    "chairs-tiny-local64": {**_CHAIRS_TINY, "disc_local_scale": 0.5},
     # The GRAF-like MLP at CPU size (the reproduction tables, bench/gan_quality.py): 32 px, a 4 x 64 field, 24 samples
     "chairs-tiny-mlp": {
         "resolution": 32,

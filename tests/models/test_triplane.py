@@ -13,6 +13,7 @@ from anerf.geometry import Intrinsics, look_at, make_pose_sampler
 from anerf.models.gan import registry
 from anerf.models.rendering.volume_renderer import RenderSettings
 from anerf.models.gan.triplane import TriplaneDecoder, TriplaneGenerator, TriplaneSynthesis, sample_triplanes
+from tiny_configs import sphere_settings
 
 
 def _generator(solid_start=True, res=16, samples=32, seed=0, features=4, app=3):
@@ -116,21 +117,16 @@ def test_pose_bank_draws_real_poses():
     assert torch.equal(G2.pose_bank, bank)
 
 
-def _derived():
-    from tiny_configs import sphere_settings
-
-    return sphere_settings()
-
 
 def test_registry_builds_every_model_and_names_unknown_ones():
     assert {"mlp", "triplane", "gan2d"} <= set(registry.available_models())  # mlp: once "anerf" (a loader alias)
     cfg = GanConfig(model="triplane", resolution=16, patch_size=16, full_frames=True, shape_dim=4, appearance_dim=2,
                     num_samples=8, triplane=TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8),
                     disc_channels=8, disc_max_channels=16)
-    G, D = registry.build_models(cfg, _derived())
+    G, D = registry.build_models(cfg, sphere_settings())
     assert isinstance(G, TriplaneGenerator) and D.resolution == 16
     with pytest.raises(ValueError, match="unknown model 'nope'"):
-        registry.build_models(GanConfig(model="nope"), _derived())
+        registry.build_models(GanConfig(model="nope"), sphere_settings())
 
 
 def test_pose_conditioned_discriminator_sees_the_pose():

@@ -15,12 +15,8 @@ import pytest
 import torch
 
 from anerf.models.gan import registry
+from tiny_configs import sphere_settings
 
-
-def _derived():
-    from tiny_configs import sphere_settings
-
-    return sphere_settings()
 
 
 def _tiny_triplane(**kw):
@@ -31,7 +27,7 @@ def _tiny_triplane(**kw):
 
 def test_a_resized_generator_casts_the_same_rays():
     torch.manual_seed(0)
-    G, _ = registry.build_models(_tiny_triplane(), _derived())
+    G, _ = registry.build_models(_tiny_triplane(), sphere_settings())
     G.eval()
     fx16 = float(G.intrinsics.fx)
     assert fx16 == pytest.approx(8.0 / math.tan(math.radians(20.0)), rel=1e-5)  # 16 px across 40 degrees
@@ -61,11 +57,11 @@ def test_generators_of_a_fixed_size_say_so():
 
     cfg = _tiny_triplane(model="hologan", disc_alpha=False, hologan=HologanConfig(
         base_channels=16, volume_resolution=8, volume_channels=8, projection_channels=16, image_channels=8))
-    G, _ = registry.build_models(cfg, _derived())
+    G, _ = registry.build_models(cfg, sphere_settings())
     with pytest.raises(ValueError, match="HoloGenerator renders 16 x 16 px only"):
         G.set_output_resolution(32)
     G.set_output_resolution(16)  # asking for the trained size is fine
-    tri, _ = registry.build_models(_tiny_triplane(), _derived())
+    tri, _ = registry.build_models(_tiny_triplane(), sphere_settings())
     with pytest.raises(ValueError, match="must be positive"):
         tri.set_output_resolution(0)
 

@@ -104,13 +104,28 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                          ["mode_seeking=0.1"]),
     # 64 px (issue 35). "eval_resolution=R" is not a setting: the row's evaluation and pictures render at R px
     # (anerf eval / sample --resolution), compared with the real images at R (the table has a real row at R)
+    "shape128": ("chairs-tiny with a 128-d shape code instead of 64 (a larger latent against the missing variety)",
+                 "chairs-tiny", ["shape_dim=128"]),
+    "disc128": ("chairs-tiny with a D of twice the channels (128 to 512 instead of 64 to 256)", "chairs-tiny",
+                ["disc_channels=128", "disc_max_channels=512"]),
+    "g256": ("chairs-tiny with twice the plane CNN's start channels and mapping width (256 instead of 128)",
+             "chairs-tiny", ["triplane.base_channels=256", "triplane.mapping_width=256"]),
     "render64": ("chairs-tiny trained at 32 px, rendered and evaluated at 64 px (no 64 px training at all)",
                  "chairs-tiny", ["eval_resolution=64"]),
     "local64": ("chairs-tiny plus a local D on 32 x 32 patches spanning half the image (64 px pixel density, "
                 "disc_local_scale 0.5), evaluated at 64 px", "chairs-tiny", ["disc_local_scale=0.5", "eval_resolution=64"]),
+    "local32": ("local64's recipe judged at the resolution it trains at, 32 px (does the local D's finer view help "
+                "the 32 px targets?)", "chairs-tiny", ["disc_local_scale=0.5"]),
     "local64-late": ("chairs-tiny at 32 px for the first two thirds of the run, then the local D of local64 on "
                      "(disc_local_start 0.67: progressive growth as GRAM-HD / EpiGRAF schedule it), evaluated at 64 px",
                      "chairs-tiny", ["disc_local_scale=0.5", "disc_local_start=0.67", "eval_resolution=64"]),
+    "local64-planes64": ("local64 with 64 x 64 tri-planes (the field can hold the detail the local D asks for; "
+                         "32 x 32 planes spread an edge over two 64 px pixels)", "chairs-tiny",
+                         ["disc_local_scale=0.5", "triplane.plane_resolution=64", "eval_resolution=64"]),
+    "local64-late-ramp": ("chairs-tiny at 32 px for the first half of the run, then the local D of local64, its term "
+                          "in G's loss faded in over 15 % of the run (disc_local_start 0.5, disc_local_ramp 0.15; "
+                          "local64-late's abrupt switch doubled KID), evaluated at 64 px", "chairs-tiny",
+                          ["disc_local_scale=0.5", "disc_local_start=0.5", "disc_local_ramp=0.15", "eval_resolution=64"]),
     "silhouette64-chunk2": ("chairs-tiny at 64 px full frames (32 samples), rendered 2 images at a time "
                             "(train_chunk_images: -40 % a step on this CPU)", "chairs-tiny",
                             ["resolution=64", "patch_size=64", "num_samples=32", "train_chunk_images=2"]),

@@ -83,7 +83,7 @@ def test_chairs_tiny_silhouette_is_an_alias_only_the_loader_knows(tmp_path, caps
 
 # ----------------------------------------------------------------------------- config.json of earlier releases
 #: keys added after a run could have been written, whose value in every preset is the default they replaced
-LATER_GAN_KEYS = ("triplane.plane_tv", "mode_seeking", "platonic", "hologan", "disc_local_start")
+LATER_GAN_KEYS = ("triplane.plane_tv", "mode_seeking", "platonic", "hologan", "disc_local_start", "disc_local_ramp")
 LATER_FIT_KEYS = ("grid.vm_scales", "grid.vm_components", "grid.vm_init_scale", "grid.train_stop_eps", "ray_region")
 
 

@@ -107,6 +107,10 @@ class GanConfig:
     # steps shape the objects first, the local D sharpens them after; a time-budgeted run plans its images at the
     # whole-frame rate, so the switch falls at this fraction of the minutes; 0: from the start)
     disc_local_start: float = 0.0
+    # fraction of the run after disc_local_start over which the local term's weight in G's loss rises linearly
+    # from 0 to disc_local_weight (progressive GANs' fade-in; the local D itself learns from the start on, so G
+    # meets a trained judge gently instead of all at once); 0: the full weight at once
+    disc_local_ramp: float = 0.0
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -256,6 +260,12 @@ class GanConfig:
                              f"{self.disc_local_start}")
         if self.disc_local_start > 0 and self.disc_local_scale <= 0:
             raise ValueError(f"{w}.disc_local_start: schedules the local discriminator, which is off "
+                             f"(set {w}.disc_local_scale, e.g. 0.5)")
+        if not 0.0 <= self.disc_local_ramp <= 1.0 - self.disc_local_start:
+            raise ValueError(f"{w}.disc_local_ramp: must lie in [0, 1 - disc_local_start] = [0, "
+                             f"{1.0 - self.disc_local_start:g}] (a fraction of the run), got {self.disc_local_ramp}")
+        if self.disc_local_ramp > 0 and self.disc_local_scale <= 0:
+            raise ValueError(f"{w}.disc_local_ramp: ramps the local discriminator's term, which is off "
                              f"(set {w}.disc_local_scale, e.g. 0.5)")
         if self.disc_local_scale > 0:
             if not self.full_frames:

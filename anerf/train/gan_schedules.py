@@ -15,7 +15,8 @@ from torch import nn
 from anerf.config import GanConfig
 
 __all__ = ["PLAN_WARMUP_STEPS", "Schedules", "schedules_at", "patch_scale_bounds", "pe_progress_at", "set_pe_progress",
-           "density_noise_at", "blur_sigma_at", "opacity_prior_at", "ema_decay_at", "planned_images"]
+           "density_noise_at", "blur_sigma_at", "opacity_prior_at", "local_weight_at", "ema_decay_at",
+           "planned_images"]
 
 def patch_scale_bounds(config: GanConfig, step: int) -> tuple[float, float]:
     """``(s_min, s_max)`` of the patch scale at ``step``: GRAF's ``s_min = max_scale * exp(-k * anneal)``
@@ -73,6 +74,15 @@ def opacity_prior_at(config: GanConfig, progress: float) -> float:
     return config.opacity_prior * (1.0 if f <= 0 else min(1.0, progress / f))
 
 
+def local_weight_at(config: GanConfig, progress: float) -> float:
+    """Weight of the local D's term in G's loss: 0 without a local D or before ``disc_local_start``, then
+    ramped in linearly over ``disc_local_ramp`` of the run to ``disc_local_weight``."""
+    if config.disc_local_scale <= 0 or progress < config.disc_local_start:
+        return 0.0
+    ramp = config.disc_local_ramp
+    return config.disc_local_weight * (1.0 if ramp <= 0 else min(1.0, (progress - config.disc_local_start) / ramp))
+
+
 def ema_decay_at(config: GanConfig, images_seen: int) -> float:
     """Per-step EMA decay. With ``ema_kimg`` (EG3D / StyleGAN2): a half-life of ``min(ema_kimg * 1000,
     ema_rampup * images_seen)`` images, so a short run averages over its recent past instead of
@@ -111,6 +121,7 @@ class Schedules:
     density_noise: float
     blur_sigma: float
     opacity_prior: float  # weight of the opacity prior
+    local_weight: float = 0.0  # weight of the local D's term in G's loss
 
 
 def schedules_at(config: GanConfig, step: int, planned: int | None) -> Schedules:
@@ -118,4 +129,4 @@ def schedules_at(config: GanConfig, step: int, planned: int | None) -> Schedules
     progress = min(1.0, step * config.batch_size / planned) if planned else 0.0
     s_min, s_max = patch_scale_bounds(config, step)
     return Schedules(progress, s_min, s_max, density_noise_at(config, step, progress), blur_sigma_at(config, progress),
-                     opacity_prior_at(config, progress))
+                     opacity_prior_at(config, progress), local_weight_at(config, progress))

@@ -8,7 +8,8 @@ times ``r1_every``); :meth:`GanSteps.generator_phase` renders new latents and po
 the schedules, the generator's own regulariser, mode seeking). With ``disc_local_scale`` a second, local D
 (:class:`~anerf.models.gan.discriminator.TwoScaleDiscriminator`) judges patches of the same fakes at a finer pixel
 density against patches of the real images at ``local_resolution``, in both phases, from ``disc_local_start`` of the
-run on (before it the local D neither learns nor draws anything). Every random draw comes from the
+run on (before it the local D neither learns nor draws anything), its term in G's loss weighted by the schedule
+``local_weight`` (ramped in over ``disc_local_ramp``). Every random draw comes from the
 trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a fixed order, so a
 resumed run repeats the losses of an uninterrupted one.
 """
@@ -249,10 +250,10 @@ class GanSteps:
         with self.autocast:
             out = self.render(zs, za, poses, grid_fake, s)
         loss_g = g_loss_nonsaturating(self.d_call(self.d_input(out), poses, s.blur_sigma))
-        if self.local_on(s) and self.config.disc_local_weight > 0:  # the same objects seen up close
+        if self.local_on(s) and s.local_weight > 0:  # the same objects seen up close
             with self.autocast:
                 out_l = self.render(zs, za, poses, self.local_grid(), s)
-            loss_g = loss_g + self.config.disc_local_weight * g_loss_nonsaturating(
+            loss_g = loss_g + s.local_weight * g_loss_nonsaturating(
                 self.d_call(self.d_input(out_l), poses, s.blur_sigma, local=True))
         opacity = out.get("opacity")
         if opacity is not None:

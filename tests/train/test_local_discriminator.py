@@ -12,6 +12,7 @@ import torch
 from anerf.config import GanConfig, TriplaneConfig
 from anerf.train.adversarial import train
 from anerf.train.gan_run import load_run
+from anerf.train.gan_schedules import local_weight_at
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,11 @@ def test_the_settings_are_checked_by_name():
                       (dict(disc_local_scale=0.3), "whole number of pixels"),
                       (dict(disc_local_weight=-1.0), "disc_local_weight: must be >= 0"),
                       (dict(disc_local_start=1.0), "disc_local_start: must lie in"),
-                      (dict(disc_local_scale=0.0, disc_local_start=0.5), "disc_local_start: schedules the local")):
+                      (dict(disc_local_scale=0.0, disc_local_start=0.5), "disc_local_start: schedules the local"),
+                      (dict(disc_local_ramp=-0.1), "disc_local_ramp: must lie in"),
+                      (dict(disc_local_start=0.5, disc_local_ramp=0.6), r"disc_local_ramp: must lie in \[0, 1 - "),
+                      (dict(disc_local_ramp=float("nan")), "disc_local_ramp: must lie in"),
+                      (dict(disc_local_scale=0.0, disc_local_ramp=0.5), "disc_local_ramp: ramps the local")):
         with pytest.raises(ValueError, match=match):
             _tiny(**kw).validate()
 
@@ -104,4 +109,29 @@ def test_a_late_local_d_leaves_the_first_steps_as_they_were_and_resumes_across_t
     train(chairs, tmp_path / "split", _tiny(disc_local_start=0.5), progress=False, max_steps=2)
     train(chairs, tmp_path / "split", _tiny(disc_local_start=0.5), progress=False)
     for a, b in zip(late[2:], records(tmp_path / "split")[2:]):
+        assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])
+
+
+def test_the_local_weight_is_zero_before_the_start_then_ramps_linearly_to_its_value():
+    cfg = _tiny(disc_local_start=0.25, disc_local_ramp=0.5, disc_local_weight=2.0).validate()
+    assert [local_weight_at(cfg, p) for p in (0.0, 0.2, 0.25, 0.5, 0.75, 1.0)] == [0.0, 0.0, 0.0, 1.0, 2.0, 2.0]
+    assert local_weight_at(_tiny(disc_local_start=0.25), 0.25) == 1.0  # no ramp: the whole weight at the start
+    assert local_weight_at(_tiny(disc_local_scale=0.0), 0.5) == 0.0  # no local D, no term
+
+
+def test_a_ramped_local_term_starts_as_a_run_without_it_and_resumes_within_the_ramp(chairs, tmp_path):
+    """disc_local_ramp 0.5 of 4 iterations: G's local weight 0, 0.5, 1, 1; at weight 0 the step is that of a run
+    whose local term weighs nothing (the local D learns in both); a run split inside the ramp repeats it."""
+    def records(run):
+        return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if "d_loss" in x]
+
+    train(chairs, tmp_path / "w0", _tiny(disc_local_weight=0.0), progress=False)
+    train(chairs, tmp_path / "ramp", _tiny(disc_local_ramp=0.5), progress=False)
+    w0, ramp = records(tmp_path / "w0"), records(tmp_path / "ramp")
+    assert [r["local_weight"] for r in ramp] == [0.0, 0.5, 1.0, 1.0]
+    assert (w0[0]["last_d_loss"], w0[0]["last_g_loss"]) == (ramp[0]["last_d_loss"], ramp[0]["last_g_loss"])
+    assert w0[1]["last_g_loss"] != ramp[1]["last_g_loss"]
+    train(chairs, tmp_path / "split", _tiny(disc_local_ramp=0.5), progress=False, max_steps=2)
+    train(chairs, tmp_path / "split", _tiny(disc_local_ramp=0.5), progress=False)
+    for a, b in zip(ramp[2:], records(tmp_path / "split")[2:]):
         assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])

@@ -116,6 +116,9 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                 "disc_local_scale 0.5), evaluated at 64 px", "chairs-tiny", ["disc_local_scale=0.5", "eval_resolution=64"]),
     "local32": ("local64's recipe judged at the resolution it trains at, 32 px (does the local D's finer view help "
                 "the 32 px targets?)", "chairs-tiny", ["disc_local_scale=0.5"]),
+    "local32-half": ("local32 with the local D on half of each batch's objects (disc_local_fraction 0.5: 1.5x a "
+                     "chairs-tiny step instead of 2x, for more iterations in 10 minutes)", "chairs-tiny",
+                     ["disc_local_scale=0.5", "disc_local_fraction=0.5"]),
     "local64-late": ("chairs-tiny at 32 px for the first two thirds of the run, then the local D of local64 on "
                      "(disc_local_start 0.67: progressive growth as GRAM-HD / EpiGRAF schedule it), evaluated at 64 px",
                      "chairs-tiny", ["disc_local_scale=0.5", "disc_local_start=0.67", "eval_resolution=64"]),

@@ -31,3 +31,22 @@ def tiny_chairs_tiny(**kw):
     for k, v in kw.items():
         setattr(cfg, k, v)
     return cfg
+
+
+def tiny_triplane(**kw):
+    """A 16 px full-frame tri-plane run of batch 2 (4-channel planes, 8 samples a ray, an 8-channel D), 6
+    iterations with samples, evaluations and checkpoints every few, the schedules sized to the run; ``kw``
+    overrides any setting. torchrun children of the distributed tests import it too (tests/ on their path)."""
+    from anerf.config import GanConfig, TriplaneConfig
+
+    cfg = GanConfig(preset="test", model="triplane", resolution=16, full_frames=True, patch_size=16,
+                    min_scale=1.0, max_scale=1.0, shape_dim=4, appearance_dim=2, num_samples=8,
+                    triplane=TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8),
+                    density_noise=0.5, density_noise_fraction=0.5, blur_sigma=1.0, blur_fraction=0.5,
+                    pose_source="data", opacity_prior=0.5, disc_channels=8, disc_max_channels=16, disc_norm="none",
+                    optimizer="adam", adam_betas=(0.5, 0.999), lr_g=1e-3, lr_d=1e-3, r1_weight=1.0, batch_size=2,
+                    ema_kimg=0.01, iters=6, log_every=1, sample_every=3, eval_every=3, eval_samples=8,
+                    checkpoint_every=2, render_chunk=512)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg

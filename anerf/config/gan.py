@@ -111,6 +111,9 @@ class GanConfig:
     # from 0 to disc_local_weight (progressive GANs' fade-in; the local D itself learns from the start on, so G
     # meets a trained judge gently instead of all at once); 0: the full weight at once
     disc_local_ramp: float = 0.0
+    # fraction of each batch's objects the local D sees up close (fakes and reals alike, the first of this rank's
+    # share; at least one): below 1 the second render costs that fraction of a frame's (a speed / quality trade)
+    disc_local_fraction: float = 1.0
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -264,6 +267,9 @@ class GanConfig:
         if not 0.0 <= self.disc_local_ramp <= 1.0 - self.disc_local_start:
             raise ValueError(f"{w}.disc_local_ramp: must lie in [0, 1 - disc_local_start] = [0, "
                              f"{1.0 - self.disc_local_start:g}] (a fraction of the run), got {self.disc_local_ramp}")
+        if not 0.0 < self.disc_local_fraction <= 1.0:
+            raise ValueError(f"{w}.disc_local_fraction: must lie in (0, 1] (a fraction of the batch), got "
+                             f"{self.disc_local_fraction}")
         if self.disc_local_ramp > 0 and self.disc_local_scale <= 0:
             raise ValueError(f"{w}.disc_local_ramp: ramps the local discriminator's term, which is off "
                              f"(set {w}.disc_local_scale, e.g. 0.5)")

@@ -9,7 +9,7 @@ the schedules, the generator's own regulariser, mode seeking). With ``disc_local
 (:class:`~anerf.models.gan.discriminator.TwoScaleDiscriminator`) judges patches of the same fakes at a finer pixel
 density against patches of the real images at ``local_resolution``, in both phases, from ``disc_local_start`` of the
 run on (before it the local D neither learns nor draws anything), its term in G's loss weighted by the schedule
-``local_weight`` (ramped in over ``disc_local_ramp``). Every random draw comes from the
+``local_weight`` (ramped in over ``disc_local_ramp``), on ``disc_local_fraction`` of the batch. Every random draw comes from the
 trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a fixed order, so a
 resumed run repeats the losses of an uninterrupted one.
 """
@@ -135,6 +135,10 @@ class GanSteps:
                                  generator=self.gen).to(device)[self.mine]
         return sample_image_patches(images, grid), poses, idx, grid
 
+    def local_count(self, n: int) -> int:
+        """How many of this rank's ``n`` objects the local D sees: ``disc_local_fraction`` of them, at least one."""
+        return max(1, min(n, round(self.config.disc_local_fraction * n)))
+
     def local_grid(self) -> Tensor:
         """This rank's local patch grids: ``resolution``-sided patches spanning ``disc_local_scale`` of the
         image at a random shift, in G's normalised image coordinates."""
@@ -215,11 +219,13 @@ class GanSteps:
             loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
         if self.local_on(s):  # the same fakes' local patches against real ones, R1 on those too
             real_l, real_l_poses = self.real_local_batch()
+            k = self.local_count(zs.shape[0])  # the draws are the whole batch's either way: only the first k are used
+            real_l, real_l_poses = real_l[:k], None if real_l_poses is None else real_l_poses[:k]
             with torch.no_grad(), self.autocast:
-                fake_l = self.d_input(self.render(zs, za, poses, self.local_grid(), s))
+                fake_l = self.d_input(self.render(zs[:k], za[:k], poses[:k], self.local_grid()[:k], s))
             real_l.requires_grad_(do_r1)
             d_real_l = self.d_call(real_l, real_l_poses, s.blur_sigma, local=True)
-            d_fake_l = self.d_call(fake_l, poses, s.blur_sigma, local=True)
+            d_fake_l = self.d_call(fake_l, poses[:k], s.blur_sigma, local=True)
             loss_d = loss_d + d_loss_nonsaturating(d_real_l, d_fake_l)
             if do_r1:
                 r1_l = r1_penalty(d_real_l, real_l)
@@ -251,10 +257,11 @@ class GanSteps:
             out = self.render(zs, za, poses, grid_fake, s)
         loss_g = g_loss_nonsaturating(self.d_call(self.d_input(out), poses, s.blur_sigma))
         if self.local_on(s) and s.local_weight > 0:  # the same objects seen up close
+            k = self.local_count(zs.shape[0])
             with self.autocast:
-                out_l = self.render(zs, za, poses, self.local_grid(), s)
+                out_l = self.render(zs[:k], za[:k], poses[:k], self.local_grid()[:k], s)
             loss_g = loss_g + s.local_weight * g_loss_nonsaturating(
-                self.d_call(self.d_input(out_l), poses, s.blur_sigma, local=True))
+                self.d_call(self.d_input(out_l), poses[:k], s.blur_sigma, local=True))
         opacity = out.get("opacity")
         if opacity is not None:
             o = opacity.detach()

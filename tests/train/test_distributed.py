@@ -41,7 +41,7 @@ def _torchrun(script: str, tmp_path, nproc: int = 2, timeout: float = 240.0, fre
     path.write_text(script)
     here = os.path.dirname(os.path.abspath(__file__))
     root = os.path.dirname(os.path.dirname(here))
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([root, here])}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([root, here, os.path.dirname(here)])}
     for attempt in range(2 if fresh is not None else 1):
         cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc), "--master_addr",
                "127.0.0.1", "--master_port", str(_free_port()), str(path)]
@@ -174,5 +174,5 @@ def test_triplane_two_ranks_match_one(tmp_path):
         views=4, resolution=16, sampler="chairs3d", sampler_options={"radius": 2.5, "mode": "continuous"}),
         show_progress=False)
     overrides = dict(perturb=False, density_noise=0.0, iters=3, eval_every=0, batch_size=4)
-    one, two = _one_and_two_ranks(data, tmp_path, "_tiny_triplane", "test_gan_recipe", overrides)
+    one, two = _one_and_two_ranks(data, tmp_path, "tiny_triplane", "tiny_configs", overrides)
     _assert_same_losses_and_weights(one, two, tmp_path, ("last_d_loss", "last_g_loss"), modules=("G",))

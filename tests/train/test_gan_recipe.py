@@ -16,6 +16,7 @@ from anerf.train.adversarial import train
 from anerf.train.gan_schedules import (blur_sigma_at, density_noise_at, ema_decay_at, opacity_prior_at, pe_progress_at,
                                        planned_images)
 from anerf.train.gan_run import load_run
+from tiny_configs import tiny_triplane
 
 
 def test_ema_half_life_ramps_with_images_seen_and_caps_at_ema_kimg():
@@ -72,26 +73,12 @@ def chairs(tmp_path_factory):
     return prepare_posed_chairs(tmp_path_factory.mktemp("chairs"), objects=3, views=6, resolution=32)
 
 
-def _tiny_triplane(**kw) -> GanConfig:
-    cfg = GanConfig(preset="test", model="triplane", resolution=16, full_frames=True, patch_size=16,
-                    min_scale=1.0, max_scale=1.0, shape_dim=4, appearance_dim=2, num_samples=8,
-                    triplane=TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8),
-                    density_noise=0.5, density_noise_fraction=0.5, blur_sigma=1.0, blur_fraction=0.5,
-                    pose_source="data", opacity_prior=0.5, disc_channels=8, disc_max_channels=16, disc_norm="none",
-                    optimizer="adam", adam_betas=(0.5, 0.999), lr_g=1e-3, lr_d=1e-3, r1_weight=1.0, batch_size=2,
-                    ema_kimg=0.01, iters=6, log_every=1, sample_every=3, eval_every=3, eval_samples=8,
-                    checkpoint_every=2, render_chunk=512)
-    for k, v in kw.items():
-        setattr(cfg, k, v)
-    return cfg
-
-
 def _records(run):
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
 def test_triplane_trains_on_posed_data_logs_silhouettes_and_resumes_exactly(chairs, tmp_path):
-    cfg = _tiny_triplane()
+    cfg = tiny_triplane()
     full = train(chairs, tmp_path / "full", cfg, progress=False, feature_space="pixels")
     assert full["step"] == 6
     recs = _records(tmp_path / "full")
@@ -125,10 +112,10 @@ def test_triplane_trains_on_posed_data_logs_silhouettes_and_resumes_exactly(chai
 
 
 def test_pose_conditioned_discriminator_and_patches_train(chairs, tmp_path):
-    out = train(chairs, tmp_path / "pc", _tiny_triplane(d_pose_conditioned=True, iters=2, eval_every=0),
+    out = train(chairs, tmp_path / "pc", tiny_triplane(d_pose_conditioned=True, iters=2, eval_every=0),
                 progress=False)
     assert np.isfinite(out["d_loss"])
-    out = train(chairs, tmp_path / "patch", _tiny_triplane(full_frames=False, patch_size=8, min_scale=0.5, iters=2,
+    out = train(chairs, tmp_path / "patch", tiny_triplane(full_frames=False, patch_size=8, min_scale=0.5, iters=2,
                                                            eval_every=0, pose_source="prior"), progress=False)
     assert np.isfinite(out["g_loss"])
 
@@ -146,7 +133,7 @@ def test_a_registered_model_trains_without_touching_the_trainer(chairs, tmp_path
     registry.register_model("test-frozen-blob", registry.ModelSpec(build, registry.model_spec("triplane").build_discriminator,
                                                                    "test"), overwrite=True)
     try:
-        cfg = _tiny_triplane(model="test-frozen-blob", iters=2, eval_every=0)
+        cfg = tiny_triplane(model="test-frozen-blob", iters=2, eval_every=0)
         out = train(chairs, tmp_path / "custom", cfg, progress=False)
         assert out["step"] == 2
         r, _ = load_run(tmp_path / "custom")
@@ -158,7 +145,7 @@ def test_a_registered_model_trains_without_touching_the_trainer(chairs, tmp_path
 def test_eval_reports_silhouettes_for_the_triplane(chairs, tmp_path, capsys):
     from anerf.cli import main
 
-    train(chairs, tmp_path / "run", _tiny_triplane(iters=2, eval_every=0), progress=False)
+    train(chairs, tmp_path / "run", tiny_triplane(iters=2, eval_every=0), progress=False)
     assert main(["eval", str(tmp_path / "run"), "--n", "8", "--features", "pixels"]) == 0
     rep = json.loads((tmp_path / "run" / "eval_pixels.json").read_text())
     assert set(rep["silhouette"]) == {"fake_semi_transparent", "real_semi_transparent", "fake_nn_iou",
@@ -171,11 +158,11 @@ def test_eval_reports_silhouettes_for_the_triplane(chairs, tmp_path, capsys):
 
 def test_generator_terms_mode_seeking_and_plane_tv_enter_g_loss(chairs, tmp_path):
     # one step from the same seed: the D step is identical, G's loss gains each term
-    base = _tiny_triplane(iters=1, eval_every=0, density_noise=0.0)
+    base = tiny_triplane(iters=1, eval_every=0, density_noise=0.0)
     plain = train(chairs, tmp_path / "plain", base, progress=False)
-    ms = train(chairs, tmp_path / "ms", _tiny_triplane(iters=1, eval_every=0, density_noise=0.0, mode_seeking=1.0),
+    ms = train(chairs, tmp_path / "ms", tiny_triplane(iters=1, eval_every=0, density_noise=0.0, mode_seeking=1.0),
                progress=False)
-    tv_cfg = _tiny_triplane(iters=1, eval_every=0, density_noise=0.0)
+    tv_cfg = tiny_triplane(iters=1, eval_every=0, density_noise=0.0)
     tv_cfg.triplane = TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8, plane_tv=10.0,
                                      bounded_planes=True)
     tv = train(chairs, tmp_path / "tv", tv_cfg, progress=False)

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from anerf.config import GanConfig, TriplaneConfig
+from anerf.config import GanConfig
 from anerf.train.adversarial import train
 from anerf.train.gan_run import load_run
 from anerf.train.gan_schedules import local_weight_at
+from tiny_configs import tiny_triplane
 
 
 @pytest.fixture(scope="module")
@@ -23,16 +24,10 @@ def chairs(tmp_path_factory):
 
 
 def _tiny(**kw) -> GanConfig:
-    cfg = GanConfig(preset="test", model="triplane", resolution=16, full_frames=True, patch_size=16,
-                    min_scale=1.0, max_scale=1.0, shape_dim=4, appearance_dim=2, num_samples=8,
-                    triplane=TriplaneConfig(features=4, base_channels=16, mapping_width=16, hidden=8),
-                    density_noise=0.5, density_noise_fraction=0.5, pose_source="data", disc_alpha=True,
-                    disc_channels=8, disc_max_channels=16, disc_norm="none", optimizer="adam", adam_betas=(0.5, 0.999),
-                    lr_g=1e-3, lr_d=1e-3, r1_weight=1.0, batch_size=2, ema_kimg=0.01, iters=4, log_every=1,
-                    sample_every=100, eval_every=0, checkpoint_every=100, render_chunk=512, disc_local_scale=0.5)
-    for k, v in kw.items():
-        setattr(cfg, k, v)
-    return cfg
+    """tiny_triplane with D on the silhouette, no blur or opacity prior, 4 iterations, the local D at half the image."""
+    return tiny_triplane(**{**dict(blur_sigma=0.0, blur_fraction=0.33, opacity_prior=0.0, disc_alpha=True, iters=4,
+                                   sample_every=100, eval_every=0, eval_samples=256, checkpoint_every=100,
+                                   disc_local_scale=0.5), **kw})
 
 
 def test_the_settings_are_checked_by_name():
@@ -47,7 +42,10 @@ def test_the_settings_are_checked_by_name():
                       (dict(disc_local_ramp=-0.1), "disc_local_ramp: must lie in"),
                       (dict(disc_local_start=0.5, disc_local_ramp=0.6), r"disc_local_ramp: must lie in \[0, 1 - "),
                       (dict(disc_local_ramp=float("nan")), "disc_local_ramp: must lie in"),
-                      (dict(disc_local_scale=0.0, disc_local_ramp=0.5), "disc_local_ramp: ramps the local")):
+                      (dict(disc_local_scale=0.0, disc_local_ramp=0.5), "disc_local_ramp: ramps the local"),
+                      (dict(disc_local_fraction=0.0), "disc_local_fraction: must lie in"),
+                      (dict(disc_local_fraction=1.5), "disc_local_fraction: must lie in"),
+                      (dict(disc_local_fraction=float("nan")), "disc_local_fraction: must lie in")):
         with pytest.raises(ValueError, match=match):
             _tiny(**kw).validate()
 
@@ -135,3 +133,24 @@ def test_a_ramped_local_term_starts_as_a_run_without_it_and_resumes_within_the_r
     train(chairs, tmp_path / "split", _tiny(disc_local_ramp=0.5), progress=False)
     for a, b in zip(ramp[2:], records(tmp_path / "split")[2:]):
         assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])
+
+
+def test_a_local_fraction_shows_the_local_d_that_share_of_the_batch_in_both_phases(chairs, tmp_path, monkeypatch):
+    """disc_local_fraction 0.5 of a batch of 4: every local D call (real and fake patches, D and G phases) sees
+    2 images, the whole-frame D all 4; at 1 the local D sees the whole batch."""
+    from anerf.train.gan_steps import GanSteps
+
+    seen = {True: [], False: []}
+    d_call = GanSteps.d_call
+
+    def spy(self, x, poses, blur, local=False):
+        seen[local].append(x.shape[0])
+        return d_call(self, x, poses, blur, local=local)
+
+    monkeypatch.setattr(GanSteps, "d_call", spy)
+    out = train(chairs, tmp_path / "half", _tiny(batch_size=4, iters=2, disc_local_fraction=0.5), progress=False)
+    assert np.isfinite(out["d_loss"]) and np.isfinite(out["g_loss"])
+    assert seen[True] == [2] * 6 and seen[False] == [4] * 6  # 2 steps x (real, fake, G)
+    seen[True].clear(), seen[False].clear()
+    train(chairs, tmp_path / "all", _tiny(batch_size=4, iters=2), progress=False)
+    assert seen[True] == seen[False] == [4] * 6

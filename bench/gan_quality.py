@@ -98,6 +98,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                "chairs-tiny", ["disc_minibatch_std=8"]),
     "planes64": ("chairs-tiny with 64 x 64 tri-planes at 32 px (EG3D's planes are finer than its renders; thin parts)",
                  "chairs-tiny", ["triplane.plane_resolution=64"]),
+    "silhouette-rerun": ("chairs-tiny as it is, trained again beside a later round's rows (the host's speed drifts "
+                         "between sessions: the baseline at that round's speed)", "chairs-tiny", []),
     "mode-seeking": ("chairs-tiny with MSGAN's mode-seeking term (weight 1, as the paper): distinct codes must give "
                      "distinct images and silhouettes", "chairs-tiny", ["mode_seeking=1.0"]),
     "mode-seeking-0.1": ("chairs-tiny with the mode-seeking term at weight 0.1 (weight 1 made fog)", "chairs-tiny",
@@ -106,6 +108,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     # (anerf eval / sample --resolution), compared with the real images at R (the table has a real row at R)
     "shape128": ("chairs-tiny with a 128-d shape code instead of 64 (a larger latent against the missing variety)",
                  "chairs-tiny", ["shape_dim=128"]),
+    "shape128-seed1": ("shape128 with seed 1 (seed1 is chairs-tiny's second seed)", "chairs-tiny",
+                       ["shape_dim=128", "seed=1"]),
     "disc128": ("chairs-tiny with a D of twice the channels (128 to 512 instead of 64 to 256)", "chairs-tiny",
                 ["disc_channels=128", "disc_max_channels=512"]),
     "g256": ("chairs-tiny with twice the plane CNN's start channels and mapping width (256 instead of 128)",

@@ -74,13 +74,8 @@ def test_both_discriminators_learn_and_the_log_has_the_local_one(chairs, tmp_pat
 
 def test_the_local_term_enters_g_loss_and_a_resumed_run_is_exact(chairs, tmp_path):
     full = train(chairs, tmp_path / "full", _tiny(), progress=False)
-    train(chairs, tmp_path / "split", _tiny(), progress=False, max_steps=2)
-    train(chairs, tmp_path / "split", _tiny(), progress=False)
-    a = [json.loads(x) for x in (tmp_path / "full" / "metrics.jsonl").read_text().splitlines()]
-    b = [json.loads(x) for x in (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()]
-    for ra, rb in zip(a[2:], b[2:]):
-        assert (ra["last_d_loss"], ra["last_g_loss"]) == (rb["last_d_loss"], rb["last_g_loss"])
     assert full["step"] == 4
+    _assert_a_run_split_at_step_2_repeats(chairs, tmp_path, _step_records(tmp_path / "full"))
     # the same first D step (same draws); G's loss without the local term differs
     unweighted = train(chairs, tmp_path / "w0", _tiny(iters=1, disc_local_weight=0.0), progress=False)
     weighted = train(chairs, tmp_path / "w1", _tiny(iters=1), progress=False)
@@ -88,26 +83,32 @@ def test_the_local_term_enters_g_loss_and_a_resumed_run_is_exact(chairs, tmp_pat
     assert unweighted["last_g_loss"] != weighted["last_g_loss"]
 
 
+def _step_records(run):
+    return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if "d_loss" in x]
+
+
+def _assert_a_run_split_at_step_2_repeats(chairs, tmp_path, whole: list[dict], **kw) -> None:
+    """``_tiny(**kw)`` trained 2 steps, then resumed to the end, logs the losses of ``whole`` (its uninterrupted run)."""
+    train(chairs, tmp_path / "split", _tiny(**kw), progress=False, max_steps=2)
+    train(chairs, tmp_path / "split", _tiny(**kw), progress=False)
+    for a, b in zip(whole[2:], _step_records(tmp_path / "split")[2:], strict=True):
+        assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])
+
+
 def test_a_late_local_d_leaves_the_first_steps_as_they_were_and_resumes_across_the_switch(chairs, tmp_path):
     """disc_local_start 0.5 of 4 iterations: steps 0-1 are those of a run without a local D (same draws, the
     whole-frame D built first with the same weights), steps 2-3 have the local D's terms; a run split at the
     switch repeats the uninterrupted one."""
-    def records(run):
-        return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if "d_loss" in x]
-
     train(chairs, tmp_path / "none", _tiny(disc_local_scale=0.0), progress=False)
     train(chairs, tmp_path / "late", _tiny(disc_local_start=0.5), progress=False)
-    none, late = records(tmp_path / "none"), records(tmp_path / "late")
+    none, late = _step_records(tmp_path / "none"), _step_records(tmp_path / "late")
     assert [r["progress"] for r in late] == [0.0, 0.25, 0.5, 0.75]
     for a, b in zip(none[:2], late[:2]):
         assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])
         assert "d_local_real" not in b
     assert all("d_local_real" in r for r in late[2:])
     assert none[2]["last_d_loss"] != late[2]["last_d_loss"]
-    train(chairs, tmp_path / "split", _tiny(disc_local_start=0.5), progress=False, max_steps=2)
-    train(chairs, tmp_path / "split", _tiny(disc_local_start=0.5), progress=False)
-    for a, b in zip(late[2:], records(tmp_path / "split")[2:]):
-        assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])
+    _assert_a_run_split_at_step_2_repeats(chairs, tmp_path, late, disc_local_start=0.5)
 
 
 def test_the_local_weight_is_zero_before_the_start_then_ramps_linearly_to_its_value():
@@ -120,20 +121,13 @@ def test_the_local_weight_is_zero_before_the_start_then_ramps_linearly_to_its_va
 def test_a_ramped_local_term_starts_as_a_run_without_it_and_resumes_within_the_ramp(chairs, tmp_path):
     """disc_local_ramp 0.5 of 4 iterations: G's local weight 0, 0.5, 1, 1; at weight 0 the step is that of a run
     whose local term weighs nothing (the local D learns in both); a run split inside the ramp repeats it."""
-    def records(run):
-        return [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if "d_loss" in x]
-
     train(chairs, tmp_path / "w0", _tiny(disc_local_weight=0.0), progress=False)
     train(chairs, tmp_path / "ramp", _tiny(disc_local_ramp=0.5), progress=False)
-    w0, ramp = records(tmp_path / "w0"), records(tmp_path / "ramp")
+    w0, ramp = _step_records(tmp_path / "w0"), _step_records(tmp_path / "ramp")
     assert [r["local_weight"] for r in ramp] == [0.0, 0.5, 1.0, 1.0]
     assert (w0[0]["last_d_loss"], w0[0]["last_g_loss"]) == (ramp[0]["last_d_loss"], ramp[0]["last_g_loss"])
     assert w0[1]["last_g_loss"] != ramp[1]["last_g_loss"]
-    train(chairs, tmp_path / "split", _tiny(disc_local_ramp=0.5), progress=False, max_steps=2)
-    train(chairs, tmp_path / "split", _tiny(disc_local_ramp=0.5), progress=False)
-    for a, b in zip(ramp[2:], records(tmp_path / "split")[2:]):
-        assert (a["last_d_loss"], a["last_g_loss"]) == (b["last_d_loss"], b["last_g_loss"])
-
+    _assert_a_run_split_at_step_2_repeats(chairs, tmp_path, ramp, disc_local_ramp=0.5)
 
 def test_a_local_fraction_shows_the_local_d_that_share_of_the_batch_in_both_phases(chairs, tmp_path, monkeypatch):
     """disc_local_fraction 0.5 of a batch of 4: every local D call (real and fake patches, D and G phases) sees

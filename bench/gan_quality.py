@@ -132,7 +132,8 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
     "local64-late-ramp": ("chairs-tiny at 32 px for the first half of the run, then the local D of local64, its term "
                           "in G's loss faded in over 15 % of the run (disc_local_start 0.5, disc_local_ramp 0.15; "
                           "local64-late's abrupt switch doubled KID), evaluated at 64 px", "chairs-tiny",
-                          ["disc_local_scale=0.5", "disc_local_start=0.5", "disc_local_ramp=0.15", "eval_resolution=64"]),
+                          ["disc_local_scale=0.5", "disc_local_start=0.5", "disc_local_ramp=0.15",
+                           "eval_resolution=64"]),
     "silhouette64-chunk2": ("chairs-tiny at 64 px full frames (32 samples), rendered 2 images at a time "
                             "(train_chunk_images: -40 % a step on this CPU)", "chairs-tiny",
                             ["resolution=64", "patch_size=64", "num_samples=32", "train_chunk_images=2"]),

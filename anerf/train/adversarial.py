@@ -222,7 +222,8 @@ def _log_record(run: _GanRun, steps: GanSteps, s: Schedules, means: dict[str, fl
            "it_per_s": n_steps / max(seconds, 1e-9), "s_per_it": seconds / n_steps, "patch_scale_min": s.s_min,
            "density_noise": s.density_noise, "images": run.loop.step * run.config.batch_size,
            "planned_images": run.planned, "progress": s.progress, "blur_sigma": s.blur_sigma, "ema_decay": ema_decay,
-           "opacity_prior": s.opacity_prior, **({"local_weight": s.local_weight} if run.config.disc_local_scale > 0 else {}),
+           "opacity_prior": s.opacity_prior,
+           **({"local_weight": s.local_weight} if run.config.disc_local_scale > 0 else {}),
            **{f"train_opacity_{k}": v for k, v in steps.fake_opacity.items()},
            **steps.d_gate, **steps.local_stats, "peak_memory_mb": round(_peak_memory_mb(run.device), 1),
            "world_size": run.info.world_size}

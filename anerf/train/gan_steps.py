@@ -8,10 +8,10 @@ times ``r1_every``); :meth:`GanSteps.generator_phase` renders new latents and po
 the schedules, the generator's own regulariser, mode seeking). With ``disc_local_scale`` a second, local D
 (:class:`~anerf.models.gan.discriminator.TwoScaleDiscriminator`) judges patches of the same fakes at a finer pixel
 density against patches of the real images at ``local_resolution``, in both phases, from ``disc_local_start`` of the
-run on (before it the local D neither learns nor draws anything), its term in G's loss weighted by the schedule
-``local_weight`` (ramped in over ``disc_local_ramp``), on ``disc_local_fraction`` of the batch. Every random draw comes from the
-trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a fixed order, so a
-resumed run repeats the losses of an uninterrupted one.
+run on (before it the local D neither learns nor draws anything), its term in G's loss weighted by the
+schedule ``local_weight`` (ramped in over ``disc_local_ramp``), on ``disc_local_fraction`` of the batch. Every
+random draw comes from the trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a
+fixed order, so a resumed run repeats the losses of an uninterrupted one.
 """
 
 from __future__ import annotations

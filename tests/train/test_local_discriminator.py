@@ -88,7 +88,7 @@ def _step_records(run):
 
 
 def _assert_a_run_split_at_step_2_repeats(chairs, tmp_path, whole: list[dict], **kw) -> None:
-    """``_tiny(**kw)`` trained 2 steps, then resumed to the end, logs the losses of ``whole`` (its uninterrupted run)."""
+    """``_tiny(**kw)`` trained 2 steps, then resumed to the end, logs the losses of ``whole`` (its run in one go)."""
     train(chairs, tmp_path / "split", _tiny(**kw), progress=False, max_steps=2)
     train(chairs, tmp_path / "split", _tiny(**kw), progress=False)
     for a, b in zip(whole[2:], _step_records(tmp_path / "split")[2:], strict=True):

@@ -146,14 +146,15 @@ class GanSteps:
         scale = c.disc_local_scale
         return sample_patch_grid(c.batch_size, c.resolution, scale, scale, generator=self.gen).to(self.device)[self.mine]
 
-    def real_local_batch(self) -> tuple[Tensor, Tensor | None]:
-        """Real local patches, cut from the images at ``local_resolution`` where G's grid points, and their poses."""
+    def real_local_batch(self, k: int) -> tuple[Tensor, Tensor | None]:
+        """``k`` real local patches, cut from the images at ``local_resolution`` where G's grid points, and their
+        poses; the draws are the whole batch's whatever ``k`` (only the first ``k`` images are loaded)."""
         c, collection = self.config, self.local_collection
-        idx = torch.randint(0, len(collection), (c.batch_size,), generator=self.gen)[self.mine]
+        idx = torch.randint(0, len(collection), (c.batch_size,), generator=self.gen)[self.mine][:k]
         images = collection.batch(idx, alpha=c.disc_alpha).to(self.device)
         poses = collection.poses[idx].to(self.device) if collection.poses is not None else None
         size, local = (c.resolution, c.resolution), (c.local_resolution, c.local_resolution)
-        return sample_image_patches(images, patch_grid_for_size(self.local_grid(), size, local)), poses
+        return sample_image_patches(images, patch_grid_for_size(self.local_grid()[:k], size, local)), poses
 
     def render(self, zs: Tensor, za: Tensor, poses: Tensor, grid: Tensor | None, s: Schedules) -> dict[str, Any]:
         """G's training render of a batch, ``config.train_chunk_images`` images at a time (0: all at once).
@@ -218,9 +219,8 @@ class GanSteps:
             r1 = r1_penalty(d_real, real)
             loss_d = loss_d + config.r1_weight * max(1, config.r1_every) * r1
         if self.local_on(s):  # the same fakes' local patches against real ones, R1 on those too
-            real_l, real_l_poses = self.real_local_batch()
             k = self.local_count(zs.shape[0])  # the draws are the whole batch's either way: only the first k are used
-            real_l, real_l_poses = real_l[:k], None if real_l_poses is None else real_l_poses[:k]
+            real_l, real_l_poses = self.real_local_batch(k)
             with torch.no_grad(), self.autocast:
                 fake_l = self.d_input(self.render(zs[:k], za[:k], poses[:k], self.local_grid()[:k], s))
             real_l.requires_grad_(do_r1)
@@ -256,7 +256,7 @@ class GanSteps:
         with self.autocast:
             out = self.render(zs, za, poses, grid_fake, s)
         loss_g = g_loss_nonsaturating(self.d_call(self.d_input(out), poses, s.blur_sigma))
-        if self.local_on(s) and s.local_weight > 0:  # the same objects seen up close
+        if s.local_weight > 0:  # the same objects seen up close (0 without a local D or before its start)
             k = self.local_count(zs.shape[0])
             with self.autocast:
                 out_l = self.render(zs[:k], za[:k], poses[:k], self.local_grid()[:k], s)

@@ -110,6 +110,14 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                  "chairs-tiny", ["shape_dim=128"]),
     "shape128-seed1": ("shape128 with seed 1 (seed1 is chairs-tiny's second seed)", "chairs-tiny",
                        ["shape_dim=128", "seed=1"]),
+    # eighth round: the 128-d code's coverage lead, checked again with both seeds of both codes on one host
+    "silhouette-rerun2": ("chairs-tiny as it is, trained a third time beside the eighth round's rows", "chairs-tiny",
+                          []),
+    "seed1-rerun": ("seed1 trained again beside the eighth round's rows", "chairs-tiny", ["seed=1"]),
+    "shape128-rerun": ("shape128 trained again beside the eighth round's rows (does its coverage lead hold?)",
+                       "chairs-tiny", ["shape_dim=128"]),
+    "shape128-seed1-rerun": ("shape128-seed1 trained again beside the eighth round's rows", "chairs-tiny",
+                             ["shape_dim=128", "seed=1"]),
     "disc128": ("chairs-tiny with a D of twice the channels (128 to 512 instead of 64 to 256)", "chairs-tiny",
                 ["disc_channels=128", "disc_max_channels=512"]),
     "g256": ("chairs-tiny with twice the plane CNN's start channels and mapping width (256 instead of 128)",
@@ -134,6 +142,16 @@ ROWS: dict[str, tuple[str, str, list[str]]] = {
                           "local64-late's abrupt switch doubled KID), evaluated at 64 px", "chairs-tiny",
                           ["disc_local_scale=0.5", "disc_local_start=0.5", "disc_local_ramp=0.15",
                            "eval_resolution=64"]),
+    "local64-planes64-late-ramp": ("the two 64 px leads together: 64 x 64 tri-planes (local64-planes64) under the "
+                                   "late local D faded in (local64-late-ramp), evaluated at 64 px", "chairs-tiny",
+                                   ["disc_local_scale=0.5", "disc_local_start=0.5", "disc_local_ramp=0.15",
+                                    "triplane.plane_resolution=64", "eval_resolution=64"]),
+    "local64-planes64-late-ramp-prior": ("local64-planes64-late-ramp with the opacity prior on the local patches "
+                                         "too (disc_local_opacity_prior 1: the frames' prior acts at 32 px, and every "
+                                         "64 px row's edges were twice as wide as the 64 px masks')", "chairs-tiny",
+                                         ["disc_local_scale=0.5", "disc_local_start=0.5", "disc_local_ramp=0.15",
+                                          "triplane.plane_resolution=64", "disc_local_opacity_prior=1.0",
+                                          "eval_resolution=64"]),
     "silhouette64-chunk2": ("chairs-tiny at 64 px full frames (32 samples), rendered 2 images at a time "
                             "(train_chunk_images: -40 % a step on this CPU)", "chairs-tiny",
                             ["resolution=64", "patch_size=64", "num_samples=32", "train_chunk_images=2"]),

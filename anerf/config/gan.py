@@ -114,6 +114,10 @@ class GanConfig:
     # fraction of each batch's objects the local D sees up close (fakes and reals alike, the first of this rank's
     # share; at least one): below 1 the second render costs that fraction of a frame's (a speed / quality trade)
     disc_local_fraction: float = 1.0
+    # weight of the opacity prior on the local patches G renders, as a multiple of the frames' scheduled
+    # opacity_prior: the frames' prior acts at resolution, so edges stay a pixel wide there and two pixels
+    # wide at the local D's density; this prior sharpens them at that density (0: off)
+    disc_local_opacity_prior: float = 0.0
     perturb: bool = True  # jittered sample positions along rays (False: deterministic, e.g. for tests)
     disc_channels: int = 64
     disc_max_channels: int = 512
@@ -270,6 +274,11 @@ class GanConfig:
         if not 0.0 < self.disc_local_fraction <= 1.0:
             raise ValueError(f"{w}.disc_local_fraction: must lie in (0, 1] (a fraction of the batch), got "
                              f"{self.disc_local_fraction}")
+        if not self.disc_local_opacity_prior >= 0.0:
+            raise ValueError(f"{w}.disc_local_opacity_prior: must be >= 0, got {self.disc_local_opacity_prior}")
+        if self.disc_local_opacity_prior > 0 and self.disc_local_scale <= 0:
+            raise ValueError(f"{w}.disc_local_opacity_prior: acts on the local discriminator's patches, which is off "
+                             f"(set {w}.disc_local_scale, e.g. 0.5)")
         if self.disc_local_ramp > 0 and self.disc_local_scale <= 0:
             raise ValueError(f"{w}.disc_local_ramp: ramps the local discriminator's term, which is off "
                              f"(set {w}.disc_local_scale, e.g. 0.5)")

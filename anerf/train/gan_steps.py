@@ -9,7 +9,8 @@ the schedules, the generator's own regulariser, mode seeking). With ``disc_local
 (:class:`~anerf.models.gan.discriminator.TwoScaleDiscriminator`) judges patches of the same fakes at a finer pixel
 density against patches of the real images at ``local_resolution``, in both phases, from ``disc_local_start`` of the
 run on (before it the local D neither learns nor draws anything), its term in G's loss weighted by the
-schedule ``local_weight`` (ramped in over ``disc_local_ramp``), on ``disc_local_fraction`` of the batch. Every
+schedule ``local_weight`` (ramped in over ``disc_local_ramp``), on ``disc_local_fraction`` of the batch, the
+opacity prior on those patches too with ``disc_local_opacity_prior``. Every
 random draw comes from the trainer's generators (``gen`` for the global batch, ``render_gen`` per rank), in a
 fixed order, so a resumed run repeats the losses of an uninterrupted one.
 """
@@ -262,6 +263,9 @@ class GanSteps:
                 out_l = self.render(zs[:k], za[:k], poses[:k], self.local_grid()[:k], s)
             loss_g = loss_g + s.local_weight * g_loss_nonsaturating(
                 self.d_call(self.d_input(out_l), poses[:k], s.blur_sigma, local=True))
+            local_prior = self.config.disc_local_opacity_prior * s.opacity_prior
+            if local_prior > 0 and out_l.get("opacity") is not None:  # the frames' prior, at the local density
+                loss_g = loss_g + local_prior * opacity_binary_prior(out_l["opacity"])
         opacity = out.get("opacity")
         if opacity is not None:
             o = opacity.detach()

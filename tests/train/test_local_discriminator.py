@@ -45,7 +45,9 @@ def test_the_settings_are_checked_by_name():
                       (dict(disc_local_scale=0.0, disc_local_ramp=0.5), "disc_local_ramp: ramps the local"),
                       (dict(disc_local_fraction=0.0), "disc_local_fraction: must lie in"),
                       (dict(disc_local_fraction=1.5), "disc_local_fraction: must lie in"),
-                      (dict(disc_local_fraction=float("nan")), "disc_local_fraction: must lie in")):
+                      (dict(disc_local_fraction=float("nan")), "disc_local_fraction: must lie in"),
+                      (dict(disc_local_opacity_prior=-1.0), "disc_local_opacity_prior: must be >= 0"),
+                      (dict(disc_local_scale=0.0, disc_local_opacity_prior=1.0), "disc_local_opacity_prior: acts on")):
         with pytest.raises(ValueError, match=match):
             _tiny(**kw).validate()
 
@@ -148,3 +150,31 @@ def test_a_local_fraction_shows_the_local_d_that_share_of_the_batch_in_both_phas
     seen[True].clear(), seen[False].clear()
     train(chairs, tmp_path / "all", _tiny(batch_size=4, iters=2), progress=False)
     assert seen[True] == seen[False] == [4] * 6
+
+
+def test_the_local_opacity_prior_adds_its_weight_times_the_patches_prior_to_g_loss(chairs, tmp_path, monkeypatch):
+    """One step with the frames' prior at 0.5 (no ramp): with disc_local_opacity_prior 2, G's loss is that of the
+    run without it (the same draws, the same D step) plus 2 x 0.5 x the local patches' mean 4 o (1 - o)."""
+    from anerf.train import gan_steps
+
+    values = []
+    prior = gan_steps.opacity_binary_prior
+
+    def spy(opacity):
+        v = prior(opacity)
+        values.append((tuple(opacity.shape), float(v)))
+        return v
+
+    monkeypatch.setattr(gan_steps, "opacity_binary_prior", spy)
+    kw = dict(iters=1, opacity_prior=0.5, opacity_prior_fraction=0.0)
+    off = train(chairs, tmp_path / "off", _tiny(**kw), progress=False)
+    assert [shape for shape, _ in values] == [(2, 16, 16)]  # the frames' prior alone
+    frames = values[0][1]
+    values.clear()
+    on = train(chairs, tmp_path / "on", _tiny(disc_local_opacity_prior=2.0, **kw), progress=False)
+    # the local patches' prior first (their render comes first), then the frames'
+    assert [shape for shape, _ in values] == [(2, 16, 16), (2, 16, 16)]
+    assert on["last_d_loss"] == off["last_d_loss"]
+    local = values[0][1]
+    assert values[1][1] == frames and 0.0 < local < 1.0
+    assert on["last_g_loss"] == pytest.approx(off["last_g_loss"] + 2.0 * 0.5 * local, rel=1e-5, abs=1e-6)

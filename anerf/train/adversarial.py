@@ -294,6 +294,7 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
     last: dict[str, Any] = {}
     acc: dict[str, float] = {}
     n_acc, t_acc, first_dt = 0, 0.0, 0.0
+    shown_kid: float | None = None
     for step in loop:
         s = schedules_at(config, step, run.planned)
         for g in (run.G, run.G_ema):
@@ -324,8 +325,9 @@ def train(data_path: str | Path, out: str | Path, config: GanConfig, *, progress
                 is_best = rec["kid"] < run.best_kid
                 run.best_kid = min(run.best_kid, rec["kid"])
             log(rec)
+            shown_kid = rec.get("kid", shown_kid)  # the latest evaluation's, not "nan" between evaluations
             loop.bar.set_postfix(d=f"{rec['d_loss']:.3f}", g=f"{rec['g_loss']:.3f}",
-                                 kid=f"{rec.get('kid', float('nan')):.4f}")
+                                 **({} if shown_kid is None else {"kid": f"{shown_kid:.4f}"}))
             last = rec
             acc, n_acc, t_acc = {}, 0, 0.0
             if eval_now:

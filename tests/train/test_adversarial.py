@@ -73,6 +73,21 @@ def test_tiny_run_writes_everything_and_resumes_exactly(tmp_path):
         assert torch.equal(p1, p2), n1
 
 
+def test_the_progress_lines_show_the_latest_kid_never_nan(tmp_path, capsys, monkeypatch):
+    """Evaluations at steps 3 and 6 of 6, a line at every update: no line says "nan"; the lines between the
+    evaluations carry step 3's KID, the last one step 6's."""
+    monkeypatch.setenv("ANERF_PROGRESS_SECONDS", "0")
+    train(_folder(tmp_path / "imgs"), tmp_path / "run", _tiny(), progress=True, feature_space="pixels")
+    lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("train:")]
+    kid = {r["step"]: r["kid"] for r in _records(tmp_path / "run") if "kid" in r and "d_loss" in r}
+    assert sorted(kid) == [3, 6] and len(lines) >= 6 and not any("nan" in x for x in lines)
+    shown = [x.split("kid=")[1] for x in lines if "kid=" in x]
+    first, last = f"{kid[3]:.4f}", f"{kid[6]:.4f}"
+    assert first != last and shown[0] == first and shown[-1] == last
+    assert shown == [first] * shown.count(first) + [last] * shown.count(last)  # held until the next evaluation
+    assert shown.count(first) >= 2
+
+
 def test_resume_with_other_config_is_refused(tmp_path):
     data = _folder(tmp_path / "imgs")
     train(data, tmp_path / "run", _tiny(iters=1, eval_every=0), progress=False)

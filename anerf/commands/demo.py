@@ -113,7 +113,8 @@ def _train_and_sample(args: argparse.Namespace) -> dict:
     sil = [r for r in records if "sil_fake_semi_transparent" in r]
     print(f"[demo] {result['step']} iterations in {result['seconds']:.0f} s "
           f"({sorted(its)[len(its) // 2]:.3f} s/it median); KID (random-conv features) "
-          f"{kid0:.4f} at step 0 -> {kid1:.4f} at step {curve[-1][0]} (best {result['best_kid']:.4f})")
+          f"{kid0:.2e} at step 0 -> {kid1:.2e} at step {curve[-1][0]} (best {result['best_kid']:.2e}; "
+          f"unbiased, so it can dip below 0)")
     if sil:
         a, z = sil[0], sil[-1]
         print(f"[demo] silhouettes at 8 shared real views (step 0 -> {z['step']}): semi-transparent pixels "
@@ -121,7 +122,12 @@ def _train_and_sample(args: argparse.Namespace) -> dict:
               f"(real {z['sil_real_semi_transparent']:.3f}), nearest-real IoU {a['sil_fake_nn_iou']:.3f} -> "
               f"{z['sil_fake_nn_iou']:.3f} (real vs real {z['sil_real_nn_iou']:.3f}), coverage "
               f"{a['sil_coverage']:.2f} -> {z['sil_coverage']:.2f}")
-    for key in ("identities", "depth", "swap", "orbits", "orbit_strip", "real_poses"):
+    shapes = [r for r in records if "shape_cov" in r]
+    if shapes:
+        a, z = shapes[0], shapes[-1]
+        print(f"[demo] shapes, meshes against the real ones (step 0 -> {z['step']}): COV {a['shape_cov']:.2f} -> "
+              f"{z['shape_cov']:.2f}, 1-NNA {a['shape_nna']:.2f} -> {z['shape_nna']:.2f} (the ideal 0.50)")
+    for key in ("identities", "depth", "swap", "orbits", "orbit_strip", "real_poses", "meshes"):
         if key in written:
             print(f"[demo] {key:11s} -> {written[key]}")
     return {"steps": result["step"], "seconds": result["seconds"], "kid_curve": curve,

@@ -71,6 +71,12 @@ def test_demo_writes_pictures(tmp_path, capsys):
     assert train["steps"] >= 1 and train["kid_curve"][0][0] == 0
     for key in ("identities", "depth", "swap", "orbits"):
         assert (tmp_path / "samples" / Path(train["samples"][key]).name).is_file(), key
+    out = capsys.readouterr().out
+    kid0, kid1 = train["kid_curve"][0][1], train["kid_curve"][-1][1]
+    assert f"KID (random-conv features) {kid0:.2e} at step 0 -> {kid1:.2e}" in out  # no 0.0000 for a KID of 1e-5
+    for key in train["samples"]:
+        if key in ("identities", "depth", "swap", "orbits", "orbit_strip", "real_poses", "meshes"):
+            assert f"[demo] {key:11s} -> " in out, key
     # a rerun whose preset differs from the run's (an older demo's folder) is refused by name, not a traceback
     capsys.readouterr()
     assert main(["demo", "--out", str(tmp_path), "--views", "30", "--chairs", "2", "--chair-views", "6",

@@ -131,6 +131,7 @@ def test_a_ramped_local_term_starts_as_a_run_without_it_and_resumes_within_the_r
     assert w0[1]["last_g_loss"] != ramp[1]["last_g_loss"]
     _assert_a_run_split_at_step_2_repeats(chairs, tmp_path, ramp, disc_local_ramp=0.5)
 
+
 def test_a_local_fraction_shows_the_local_d_that_share_of_the_batch_in_both_phases(chairs, tmp_path, monkeypatch):
     """disc_local_fraction 0.5 of a batch of 4: every local D call (real and fake patches, D and G phases) sees
     2 images, the whole-frame D all 4; at 1 the local D sees the whole batch."""
